@@ -1,0 +1,182 @@
+"""The team spec: every constant of the paper's task in one typed, validated object.
+
+Defaults are the paper's numbers (Lin et al., Sec. IV-A "Training configurations").
+A YAML file (``config/team.yaml``) may override any field; unknown keys are rejected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is invalid; the message names the file and the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TeamSpec:
+    """Constants of the multi-robot navigation task (paper Sec. IV-A)."""
+
+    n_robots: int = 3
+    """N, robots in the team."""
+    radius: float = 0.5
+    """R, robot radius [m]."""
+    v_max: float = 0.7
+    """Maximum robot speed [m/s]; actions are clipped to this norm."""
+    n_beams: int = 30
+    """Laser beams per robot (one every 360/n_beams deg, beam 0 points along body +x)."""
+    lidar_range: float = 2.0
+    """Sensing range of each beam [m]; no return reads as this value."""
+    beam_half_width_deg: float = 6.0
+    """Each beam reads the nearest return within +-this angle of its direction [deg].
+
+    The paper says only "a laser ejector every 12 deg". Half the beam spacing makes the 30
+    sectors tile the full circle, so the simulated lidar and the resampled RPLIDAR scan are the
+    same conservative measurement and nothing thin hides between beams.
+    """
+    dt: float = 0.5
+    """Control interval Delta t [s]."""
+    arena_size: float = 10.0
+    """Side of the square arena [m]; the arena is [0, arena_size]^2."""
+    arena_walls: bool = True
+    """Whether the arena boundary is a wall: visible to the lidar and a collision on contact."""
+    goal_eps: float = 0.15
+    """epsilon_g, radius of the goal zone for the team centroid [m]."""
+    comm_range: float = 3.5
+    """d, communication range threshold between any two robots [m]."""
+    r_e: float = -0.5
+    """Per-step efficiency penalty."""
+    w_g: float = 10.0
+    """Weight of the goal term R_g."""
+    w_c: float = 1.0
+    """Weight of the collision term R_c."""
+    w_f: float = 10.0
+    """Weight of the connectivity (formation) term R_f."""
+    w_p: float = 5.0
+    """Weight of the smoothness term R_p."""
+    r_goal: float = 10.0
+    """R_g when the centroid reaches the goal zone."""
+    r_collision: float = -100.0
+    """R_c on any collision."""
+
+    def __post_init__(self) -> None:
+        """Reject physically meaningless values with a message naming the field."""
+        checks = {
+            "n_robots": self.n_robots >= 1,
+            "radius": self.radius > 0,
+            "v_max": self.v_max > 0,
+            "n_beams": self.n_beams >= 1,
+            "lidar_range": self.lidar_range > self.radius,
+            "beam_half_width_deg": 0 <= self.beam_half_width_deg < 90,
+            "dt": self.dt > 0,
+            "arena_size": self.arena_size > 4 * self.radius,
+            "goal_eps": self.goal_eps > 0,
+            "comm_range": self.comm_range > 2 * self.radius,
+        }
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                ok = False
+            if not ok:
+                raise ConfigError(f"team spec: invalid value {name}={value!r}")
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of one robot's observation [o_v, o_g, o_m, o_e]."""
+        return 2 + 2 + 2 * (self.n_robots - 1) + self.n_beams
+
+    @property
+    def beam_spacing(self) -> float:
+        """Angle between neighbouring beams [rad]."""
+        return 2.0 * math.pi / self.n_beams
+
+    @property
+    def beam_half_width(self) -> float:
+        """Half-width of each beam's sector [rad]."""
+        return math.radians(self.beam_half_width_deg)
+
+    def beam_angles(self) -> np.ndarray:
+        """Body-frame beam directions [rad], beam 0 along +x, counter-clockwise."""
+        return np.arange(self.n_beams, dtype=np.float64) * self.beam_spacing
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of all fields (for YAML/JSON sidecars)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "TeamSpec":
+        """Build a spec from a mapping, rejecting unknown keys and wrong types."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: team spec must be a mapping, got {type(data).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(fields))
+        if unknown:
+            raise ConfigError(
+                f"{source}: unknown team spec key(s) {unknown}; known keys: {sorted(fields)}"
+            )
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            default = fields[key].default
+            kwargs[key] = _coerce(value, type(default), f"{source}: field {key!r}")
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, **overrides: Any) -> "TeamSpec":
+        """Load ``config/team.yaml`` (or ``path``), then apply keyword overrides."""
+        if path is None:
+            from mrnav_ros.resources import config_path
+
+            path = config_path("team.yaml")
+        path = Path(path)
+        data = load_yaml_mapping(path)
+        data = dict(data.get("team", data))
+        data.update(overrides)
+        return cls.from_dict(data, source=str(path))
+
+    def replace(self, **changes: Any) -> "TeamSpec":
+        """Return a copy with some fields changed (validated)."""
+        return self.from_dict({**self.to_dict(), **changes}, source="<override>")
+
+
+def _coerce(value: Any, kind: type, where: str) -> Any:
+    """Convert a YAML scalar to the field's type, or raise ConfigError."""
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{where} must be true/false, got {value!r}")
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    return value
+
+
+def load_yaml_mapping(path: str | Path) -> dict[str, Any]:
+    """Read a YAML file that must hold a mapping; errors name the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    return data
