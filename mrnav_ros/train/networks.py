@@ -1,0 +1,225 @@
+"""The paper's policy and value networks (Lin et al., Sec. III-B, Figs. 4 and 5), in PyTorch.
+
+Both networks take each robot's *raw SI* observation ``[o_v, o_g, o_m, o_e]``
+(``mrnav_ros.core.observation``); the fixed input scaling lives inside the network, so the
+exported ONNX graph contains it and the robot feeds its observation unchanged.
+
+Observation feature extraction module (:class:`RobotEncoder`, the red/blue boxes of Figs. 4-5),
+one robot's observation -> ``FEATURES`` features:
+
+- lidar ``o_e / lidar_range`` (in [0, 1]) -> Conv1D(32, k5, s2)+ReLU -> Conv1D(32, k3, s2)+ReLU
+  -> FC(256)+ReLU. The paper gives "two 1-D convolutional layers with ReLU"; the sizes are those
+  of Long et al. 2018 ("Towards optimally decentralized multi-robot collision avoidance"), the
+  lidar network this line of work builds on. The beams cover the full circle, so both
+  convolutions pad *circularly* (beam n_beams-1 is the neighbour of beam 0): a return behind
+  the robot looks the same whichever beam index it falls on.
+- teammates: each relative position ``o_m^k / comm_range`` goes through ONE shared FC(64)+ReLU
+  and the results are averaged over teammates (order-insensitive, paper Sec. III-B). With
+  N = 1 there are no teammates and this part is a zero vector.
+- goal: ``o_g / arena_size`` and ``log(1 + |o_g|)`` (3 numbers: direction and distance on a
+  scale that stays informative both near the goal and across the arena).
+- velocity: ``o_v / v_max`` (2 numbers).
+- the four parts are concatenated and pass FC(128)+ReLU.
+
+Robot-level policy (:class:`RobotPolicy`): encoder -> linear(2) -> ``v_max *`` = the mean of a
+Gaussian over the body-frame velocity command [m/s], with a learned state-independent
+``log_std`` (paper: "the variance sigma is obtained during training"). Clipping the command to
+``v_max`` by norm is done by the world (training) and by the runtime (deployment), both through
+``core.observation.clip_action``; the network itself is unbounded.
+
+Value function (:class:`TeamValue`): the same encoder shape, shared by all robots; with
+``centralized=True`` (paper, joint PPO and MAPPO) the robots' features are averaged (so the value
+is insensitive to robot order) and FC(128)+ReLU -> linear(1) gives one team value; with
+``centralized=False`` (IPPO) the same head is applied to each robot's own features, giving one
+value per robot from local observations only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from mrnav_ros.core.spec import TeamSpec
+
+LIDAR_CHANNELS = (32, 32)
+"""Output channels of the two lidar convolutions (Long et al. 2018)."""
+LIDAR_KERNELS = (5, 3)
+"""Kernel sizes of the two lidar convolutions (Long et al. 2018)."""
+LIDAR_STRIDE = 2
+"""Stride of both lidar convolutions (Long et al. 2018)."""
+LIDAR_FC = 256
+"""Width of the fully connected layer after the convolutions (Long et al. 2018)."""
+MATE_FC = 64
+"""Width of the shared teammate FC layer whose outputs are averaged (paper Sec. III-B)."""
+FEATURES = 128
+"""Width of the encoder output, i.e. of the layer after the concatenation."""
+HEAD_HIDDEN = 128
+"""Width of the value head's hidden layer (the paper's unshared "subsequent modules")."""
+GOAL_FEATURES = 3
+"""Goal features: o_g / arena_size (2) and log(1 + |o_g|) (1)."""
+
+
+class ObsLayout(NamedTuple):
+    """Where each part of one robot's observation vector lies (``core.observation`` layout)."""
+
+    vel: slice
+    goal: slice
+    mates: slice
+    lidar: slice
+    obs_dim: int
+    n_mates: int
+    n_beams: int
+
+
+def obs_layout(spec: TeamSpec) -> ObsLayout:
+    """The observation layout of ``spec`` from ``core.observation.obs_slices`` (one definition)."""
+    from mrnav_ros.core.observation import obs_slices
+
+    raw = obs_slices(spec)
+    parts = {}
+    for name in ("vel", "goal", "mates", "lidar"):
+        start, stop, step = raw[name].indices(spec.obs_dim)
+        if step != 1:
+            raise ValueError(f"obs_slices({name}) = {raw[name]} is not contiguous")
+        parts[name] = slice(start, stop)
+    layout = ObsLayout(
+        **parts, obs_dim=spec.obs_dim, n_mates=spec.n_robots - 1, n_beams=spec.n_beams
+    )
+    sizes = {"vel": 2, "goal": 2, "mates": 2 * layout.n_mates, "lidar": layout.n_beams}
+    for name, size in sizes.items():
+        part = getattr(layout, name)
+        if part.stop - part.start != size:
+            raise ValueError(f"obs_slices({name}) = {part} does not have length {size}")
+    return layout
+
+
+def layer_init(layer: nn.Module, std: float = math.sqrt(2.0), bias: float = 0.0) -> nn.Module:
+    """Orthogonal weights with gain ``std`` and constant bias (CleanRL / Engstrom et al. 2020)."""
+    nn.init.orthogonal_(layer.weight, std)
+    nn.init.constant_(layer.bias, bias)
+    return layer
+
+
+def _conv_out(length: int, kernel: int, stride: int) -> int:
+    """Output length of a circularly padded (pad = kernel // 2) strided convolution."""
+    pad = kernel // 2
+    return (length + 2 * pad - kernel) // stride + 1
+
+
+def _circular_pad(x: torch.Tensor, pad: int) -> torch.Tensor:
+    """Pad the last axis by wrapping around (beam n-1 neighbours beam 0); exports to ONNX."""
+    if pad == 0:
+        return x
+    return torch.cat([x[..., -pad:], x, x[..., :pad]], dim=-1)
+
+
+class RobotEncoder(nn.Module):
+    """Observation feature extraction module: one raw SI observation -> ``FEATURES`` features."""
+
+    def __init__(self, spec: TeamSpec) -> None:
+        """Build the layers and the fixed input scales for ``spec``'s observation layout."""
+        super().__init__()
+        self.layout = obs_layout(spec)
+        self.register_buffer("lidar_scale", torch.tensor(1.0 / spec.lidar_range))
+        self.register_buffer("vel_scale", torch.tensor(1.0 / spec.v_max))
+        self.register_buffer("goal_scale", torch.tensor(1.0 / spec.arena_size))
+        self.register_buffer("mate_scale", torch.tensor(1.0 / spec.comm_range))
+        (c1, c2), (k1, k2) = LIDAR_CHANNELS, LIDAR_KERNELS
+        self.conv1 = layer_init(nn.Conv1d(1, c1, k1, stride=LIDAR_STRIDE))
+        self.conv2 = layer_init(nn.Conv1d(c1, c2, k2, stride=LIDAR_STRIDE))
+        n_out = _conv_out(_conv_out(spec.n_beams, k1, LIDAR_STRIDE), k2, LIDAR_STRIDE)
+        self.lidar_fc = layer_init(nn.Linear(c2 * n_out, LIDAR_FC))
+        self.mate_fc = layer_init(nn.Linear(2, MATE_FC))
+        self.fc = layer_init(nn.Linear(LIDAR_FC + MATE_FC + GOAL_FEATURES + 2, FEATURES))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Features ``(..., FEATURES)`` of observations ``(..., obs_dim)``."""
+        lead = obs.shape[:-1]
+        x = obs.reshape(-1, self.layout.obs_dim) if obs.dim() != 2 else obs
+        relu = torch.relu
+        # Lidar: (B, 1, n_beams) -> two circular strided convolutions -> FC.
+        scan = (x[:, self.layout.lidar] * self.lidar_scale).unsqueeze(1)
+        scan = relu(self.conv1(_circular_pad(scan, self.conv1.kernel_size[0] // 2)))
+        scan = relu(self.conv2(_circular_pad(scan, self.conv2.kernel_size[0] // 2)))
+        scan = relu(self.lidar_fc(scan.flatten(1)))
+        # Teammates: one shared FC+ReLU per relative position, averaged (order-insensitive).
+        if self.layout.n_mates > 0:
+            mates = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)
+            mates = relu(self.mate_fc(mates * self.mate_scale)).mean(dim=1)
+        else:
+            mates = x.new_zeros(x.shape[0], MATE_FC)
+        goal = x[:, self.layout.goal]
+        dist = torch.sqrt((goal * goal).sum(dim=-1, keepdim=True))
+        goal_feat = torch.cat([goal * self.goal_scale, torch.log1p(dist)], dim=-1)
+        vel = x[:, self.layout.vel] * self.vel_scale
+        out = relu(self.fc(torch.cat([scan, mates, goal_feat, vel], dim=-1)))
+        return out.reshape(*lead, FEATURES) if obs.dim() != 2 else out
+
+
+class RobotPolicy(nn.Module):
+    """Robot-level policy pi_hat_theta: Gaussian over the body-frame velocity command [m/s]."""
+
+    def __init__(self, spec: TeamSpec, init_std: float = 0.5) -> None:
+        """``init_std``: the initial sigma as a fraction of ``v_max`` (same for both axes)."""
+        super().__init__()
+        if not init_std > 0:
+            raise ValueError(f"init_std must be > 0, got {init_std!r}")
+        self.encoder = RobotEncoder(spec)
+        self.mean_head = layer_init(nn.Linear(FEATURES, 2), std=0.01)
+        self.register_buffer("v_max", torch.tensor(float(spec.v_max)))
+        self.log_std = nn.Parameter(torch.full((2,), math.log(init_std * spec.v_max)))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic action = Gaussian mean ``(..., 2)`` [m/s, body frame] (unclipped)."""
+        return self.v_max * self.mean_head(self.encoder(obs))
+
+
+class TeamValue(nn.Module):
+    """Value function V_phi: centralized team value (joint, MAPPO) or per-robot value (IPPO)."""
+
+    def __init__(self, spec: TeamSpec, centralized: bool = True) -> None:
+        """Encoder shared across robots; ``centralized`` averages features over robots first."""
+        super().__init__()
+        self.centralized = bool(centralized)
+        self.n_robots = spec.n_robots
+        self.encoder = RobotEncoder(spec)
+        self.fc = layer_init(nn.Linear(FEATURES, HEAD_HIDDEN))
+        self.out = layer_init(nn.Linear(HEAD_HIDDEN, 1), std=1.0)
+
+    def forward(self, team_obs: torch.Tensor) -> torch.Tensor:
+        """Values of team observations ``(..., N, obs_dim)``: ``(...)`` or ``(..., N)`` (IPPO)."""
+        if team_obs.dim() < 2 or team_obs.shape[-2] != self.n_robots:
+            raise ValueError(
+                f"team_obs must be (..., {self.n_robots}, obs_dim), got {tuple(team_obs.shape)}"
+            )
+        features = self.encoder(team_obs)
+        if self.centralized:
+            features = features.mean(dim=-2)
+        return self.out(torch.relu(self.fc(features))).squeeze(-1)
+
+
+def gaussian_log_prob(
+    mean: torch.Tensor, log_std: torch.Tensor, action: torch.Tensor
+) -> torch.Tensor:
+    """Log density of ``action`` under the diagonal Gaussian, summed over the 2 action axes."""
+    z = (action - mean) * torch.exp(-log_std)
+    return (-0.5 * z * z - log_std - 0.5 * math.log(2.0 * math.pi)).sum(dim=-1)
+
+
+def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
+    """Entropy of the diagonal Gaussian (one robot's action distribution), a scalar."""
+    return (log_std + 0.5 * (1.0 + math.log(2.0 * math.pi))).sum()
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return int(sum(p.numel() for p in module.parameters() if p.requires_grad))
+
+
+def numpy_obs(obs: np.ndarray) -> torch.Tensor:
+    """A float32 torch view of a numpy observation array (no copy when already float32)."""
+    return torch.as_tensor(np.ascontiguousarray(obs, dtype=np.float32))
