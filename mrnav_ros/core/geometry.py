@@ -140,9 +140,14 @@ def validate_polygon(vertices: ArrayLike, where: str = "") -> np.ndarray:
         )
     area = polygon_signed_area(v)
     scale = float(np.max(np.ptp(v, axis=0)))
-    if abs(area) <= 1e-12 * scale * scale:
+    tiny = 1e-12 * scale * scale
+    rel = v - v[0]
+    collinear = np.max(np.abs(_cross(rel[1, 0], rel[1, 1], rel[:, 0], rel[:, 1]))) <= tiny
+    if collinear:
         raise GeometryError(f"{prefix}polygon has zero area (its vertices are collinear)")
     _check_simple(v, prefix)
+    if abs(area) <= tiny:
+        raise GeometryError(f"{prefix}polygon has zero area")
     if area < 0:
         v = v[::-1].copy()
     return v
