@@ -1,0 +1,31 @@
+# PPO training config (mrnav_ros.train.ppo.PPOConfig; each field's docstring gives its source).
+# Paper values (Lin et al., Sec. IV-A): E=4, W=16, T=128, Adam, lr 2.5e-4 then 5e-5 for the
+# second half, I=24000 iterations (= 49,152,000 team-steps). Unknown keys are rejected.
+# Command-line options (mrnav-train --help) override these.
+train:
+  mode: joint               # joint (paper) | mappo | ippo
+  seed: 1
+  total_steps: 49152000     # team-steps = I * W * T (paper)
+  time_budget: 0.0          # seconds of training; 0 = no limit
+  num_envs: 16              # W (paper)
+  num_steps: 128            # T, rollout length per worker (paper)
+  horizon: 256              # episode length [steps] (contract; 128 s)
+  update_epochs: 4          # E (paper)
+  num_minibatches: 4        # CleanRL default (paper silent)
+  learning_rate: 2.5e-4     # first half (paper)
+  learning_rate_late: 5.0e-5  # second half (paper)
+  lr_switch: 0.5            # fraction of the budget where lr drops (paper: half)
+  adam_eps: 1.0e-5          # CleanRL / Engstrom et al. 2020
+  gamma: 0.99               # common default (paper silent)
+  gae_lambda: 0.95          # Schulman et al. 2016 (paper silent)
+  clip_coef: 0.2            # Schulman et al. 2017
+  ent_coef: 0.0             # CleanRL continuous default (paper silent)
+  vf_coef: 0.5              # CleanRL default
+  max_grad_norm: 0.5        # CleanRL default; policy and value clipped separately
+  norm_adv: true            # per-minibatch advantage normalisation (CleanRL)
+  init_std: 0.5             # initial action sigma / v_max (ours)
+  torch_threads: 2
+  checkpoint_every: 50      # iterations
+  export_at_end: true       # <run_dir>/policy.onnx + policy.json
+  tensorboard: true
+  progress_bar: true

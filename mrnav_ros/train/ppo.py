@@ -1,0 +1,822 @@
+"""PPO for the robot team (paper Sec. III-C, Algorithm 1), in three modes, read top to bottom.
+
+Order of this file is the order things run: the config (:class:`PPOConfig`), the Gaussian
+helpers, GAE (:func:`compute_gae`), the clipped losses of the three modes (:func:`ppo_loss`),
+the rollout buffer, and the training loop (:class:`PPOTrainer`: collect -> GAE -> update ->
+log -> checkpoint).
+
+Modes (``--mode``), all with the same shared robot-level policy pi_hat (parameter sharing):
+
+- ``joint`` (the paper's method): the team-level policy is the product of the robot-level
+  policies, so one PPO ratio per *team-step*
+  ``r = exp(sum_i [log pi(a_i|o_i) - log pi_old(a_i|o_i)])`` is clipped against one team
+  advantage from the centralized value V(o_1..o_N) and the team reward.
+- ``mappo``: one ratio per robot, each clipped against the same team advantage (centralized
+  value); the loss is averaged over robots (Yu et al. 2022, "The surprising effectiveness of
+  PPO in cooperative multi-agent games").
+- ``ippo``: one ratio per robot and a per-robot value from the robot's own observation only;
+  each robot's advantage comes from the (shared) team reward and its own value
+  (de Witt et al. 2020, "Is independent learning all you need in the StarCraft challenge?").
+
+Episode ends: the world reports ``done`` (any end) and ``truncated`` (TIMEOUT). On TIMEOUT the
+bootstrap value is V(terminal_obs) (the pre-reset observation); on SUCCESS/COLLISION there is
+no bootstrap (a true terminal state, value 0).
+
+Checkpoints hold the model, optimizer, torch generator and world state (when the world has
+``get_state``/``set_state``); a world without them is re-created on resume and reset with the
+deterministic seed :func:`resume_world_seed` ``(seed, iteration)``, so a resumed run is
+reproducible but not bit-identical to an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+import subprocess
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from mrnav_ros.core.metrics import EpisodeStatus
+from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
+from mrnav_ros.train.networks import (
+    RobotPolicy,
+    TeamValue,
+    gaussian_entropy,
+    gaussian_log_prob,
+    numpy_obs,
+)
+
+MODES = ("joint", "mappo", "ippo")
+"""The PPO variants selected by ``PPOConfig.mode``."""
+REWARD_TERMS = ("total", "efficiency", "goal", "collision", "connectivity", "smoothness")
+"""Fields of ``core.reward.RewardTerms`` that the world reports per step in ``terms``."""
+CHECKPOINT_NAME = "checkpoint.pt"
+"""File name of the (single, atomically replaced) checkpoint in a run directory."""
+PAPER_TEAM_STEPS = 24000 * 16 * 128
+"""The paper's budget: I = 24000 iterations of W = 16 workers x T = 128 steps (Sec. IV-A)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Config
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class PPOConfig:
+    """Every training constant, with its source (paper Sec. IV-A where it gives one)."""
+
+    mode: str = "joint"
+    """PPO variant: joint (paper, one ratio per team-step), mappo or ippo (see module doc)."""
+    seed: int = 1
+    """Seed of torch (init, sampling, minibatches) and of the world; same seed -> same run."""
+    total_steps: int = PAPER_TEAM_STEPS
+    """Budget in team-steps (one step of one team); default = paper I*W*T = 49,152,000."""
+    time_budget: float = 0.0
+    """Budget in wall-clock seconds of training (summed over resumes); 0 = no time limit."""
+    num_envs: int = 16
+    """W, workers = batched worlds stepped together (paper Sec. IV-A)."""
+    num_steps: int = 128
+    """T, rollout steps per worker per iteration (paper Sec. IV-A; not the episode length)."""
+    horizon: int = 256
+    """Episode length in steps before TIMEOUT (128 s at dt = 0.5 s; architecture contract)."""
+    update_epochs: int = 4
+    """E, epochs over each rollout (paper Sec. IV-A)."""
+    num_minibatches: int = 4
+    """Minibatches per epoch (paper silent; CleanRL ppo_continuous_action default)."""
+    learning_rate: float = 2.5e-4
+    """Adam step size for the first part of training (paper Sec. IV-A, lr_theta = lr_phi)."""
+    learning_rate_late: float = 5e-5
+    """Adam step size for the rest of training (paper Sec. IV-A: the second half)."""
+    lr_switch: float = 0.5
+    """Fraction of the budget (steps or time, whichever is further) at which lr drops (paper)."""
+    adam_eps: float = 1e-5
+    """Adam epsilon (CleanRL; Engstrom et al. 2020, "Implementation matters in deep RL")."""
+    gamma: float = 0.99
+    """Discount factor (paper silent; common default, Schulman et al. 2017)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (paper silent; Schulman et al. 2016 GAE, common default)."""
+    clip_coef: float = 0.2
+    """PPO clipping epsilon (Schulman et al. 2017)."""
+    ent_coef: float = 0.0
+    """Entropy bonus weight (paper silent; 0 as in CleanRL's continuous-action PPO)."""
+    vf_coef: float = 0.5
+    """Value loss weight (CleanRL default); the value has its own parameters, see max_grad_norm."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clip, applied to policy and value parameters separately (CleanRL value).
+
+    Algorithm 1 of the paper updates theta on L_pi and phi on L_V separately; with disjoint
+    parameters one Adam over both is the same thing, and clipping each network's gradient on
+    its own keeps a large value loss from shrinking the policy step.
+    """
+    norm_adv: bool = True
+    """Normalize advantages per minibatch to zero mean, unit std (CleanRL; Schulman baselines)."""
+    init_std: float = 0.5
+    """Initial action sigma as a fraction of v_max (ours; paper: sigma is learned)."""
+    torch_threads: int = 2
+    """torch.set_num_threads for rollout inference and learning (the machines have 2 cores)."""
+    checkpoint_every: int = 50
+    """Checkpoint every this many iterations and at the end (resume loses at most this many)."""
+    export_at_end: bool = True
+    """Export the policy to <run_dir>/policy.onnx (+ policy.json) when training ends."""
+    tensorboard: bool = True
+    """Write TensorBoard scalars under <run_dir>/tb (progress.csv is always written)."""
+    progress_bar: bool = True
+    """Show a tqdm progress bar with steps/s and the recent success rate."""
+
+    def __post_init__(self) -> None:
+        """Reject invalid values with a message naming the field."""
+        checks = {
+            "mode": self.mode in MODES,
+            "total_steps": self.total_steps >= 1,
+            "time_budget": math.isfinite(self.time_budget) and self.time_budget >= 0,
+            "num_envs": self.num_envs >= 1,
+            "num_steps": self.num_steps >= 1,
+            "horizon": self.horizon >= 1,
+            "update_epochs": self.update_epochs >= 1,
+            "num_minibatches": 1 <= self.num_minibatches <= self.num_envs * self.num_steps,
+            "learning_rate": self.learning_rate > 0,
+            "learning_rate_late": self.learning_rate_late > 0,
+            "lr_switch": 0 <= self.lr_switch <= 1,
+            "adam_eps": self.adam_eps > 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "gae_lambda": 0 <= self.gae_lambda <= 1,
+            "clip_coef": self.clip_coef > 0,
+            "ent_coef": self.ent_coef >= 0,
+            "vf_coef": self.vf_coef >= 0,
+            "max_grad_norm": self.max_grad_norm > 0,
+            "init_std": self.init_std > 0,
+            "torch_threads": self.torch_threads >= 1,
+            "checkpoint_every": self.checkpoint_every >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                extra = f" (one of {list(MODES)})" if name == "mode" else ""
+                raise ConfigError(f"train config: invalid value {name}={getattr(self, name)!r}"
+                                  f"{extra}")
+
+    # Derived sizes, computed once and named (CleanRL).
+    @property
+    def batch_size(self) -> int:
+        """Team-steps per iteration, W * T."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def minibatch_size(self) -> int:
+        """Team-steps per minibatch (torch.tensor_split: sizes differ by at most one)."""
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def num_iterations(self) -> int:
+        """Iterations needed for ``total_steps`` (rounded up)."""
+        return -(-self.total_steps // self.batch_size)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of all fields."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "PPOConfig":
+        """Build a config from a mapping; unknown keys and wrong types raise ConfigError."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: train config must be a mapping")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(fields))
+        if unknown:
+            raise ConfigError(f"{source}: unknown train config key(s) {unknown}; "
+                              f"known keys: {sorted(fields)}")
+        kwargs = {k: _coerce(v, type(fields[k].default), f"{source}: field {k!r}")
+                  for k, v in data.items()}
+        try:
+            return cls(**kwargs)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, **overrides: Any) -> "PPOConfig":
+        """Load ``config/train.yaml`` (or ``path``; key ``train:``), then apply overrides."""
+        if path is None:
+            from mrnav_ros.resources import config_path
+
+            path = config_path("train.yaml")
+        data = load_yaml_mapping(path)
+        unknown_top = sorted(set(data) - {"train"})
+        if "train" not in data or unknown_top:
+            raise ConfigError(f"{path}: expected a single top-level key 'train', "
+                              f"got {sorted(data)}")
+        merged = dict(data["train"] or {})
+        merged.update(overrides)
+        return cls.from_dict(merged, source=str(path))
+
+
+def config_field_docs() -> dict[str, str]:
+    """First line of the docstring under each PPOConfig field (for --help and the tests)."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(PPOConfig))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    out: dict[str, str] = {}
+    for prev, node in zip(body, body[1:], strict=False):
+        if isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) and \
+                isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            out[prev.target.id] = str(node.value.value).strip().split("\n")[0]
+    return out
+
+
+def _coerce(value: Any, kind: type, where: str) -> Any:
+    """Convert a YAML/CLI scalar to a field's type or raise ConfigError naming the field."""
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{where} must be true/false, got {value!r}")
+    if kind is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if kind is str and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# GAE and the clipped losses
+# --------------------------------------------------------------------------------------------
+def compute_gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    dones: torch.Tensor,
+    truncated: torch.Tensor,
+    terminal_values: torch.Tensor,
+    last_value: torch.Tensor,
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalized advantage estimation (Schulman et al. 2016) with episode ends.
+
+    Args:
+        rewards: ``(T, W)`` team reward r_t of the transition o_t -> o_{t+1}.
+        values: ``(T, W)`` V(o_t), or ``(T, W, N)`` per-robot values (IPPO).
+        dones: ``(T, W)`` the episode ended at step t (any reason); o_{t+1} is then the
+            first observation of the next episode.
+        truncated: ``(T, W)`` the episode ended by TIMEOUT at step t.
+        terminal_values: same shape as ``values``: V(terminal_obs_t), read where truncated.
+        last_value: ``(W)`` or ``(W, N)``: V(o_T) after the last step.
+
+    Returns ``(advantages, returns)`` shaped like ``values``; returns = advantages + values.
+    The one-step target is ``r_t + gamma * V(o_{t+1})`` while running,
+    ``r_t + gamma * V(terminal_obs_t)`` on TIMEOUT and ``r_t`` on SUCCESS/COLLISION; the
+    lambda-recursion never crosses an episode end.
+    """
+    extra = values.dim() - rewards.dim()
+    if extra not in (0, 1) or values.shape[:2] != rewards.shape:
+        raise ValueError(f"values {tuple(values.shape)} must be rewards' shape "
+                         f"{tuple(rewards.shape)} (+ a robot axis)")
+    if truncated.shape != dones.shape or dones.shape != rewards.shape:
+        raise ValueError("rewards, dones and truncated must have the same shape")
+    if bool((truncated.bool() & ~dones.bool()).any()):
+        raise ValueError("truncated must imply done")
+
+    def per_value(x: torch.Tensor) -> torch.Tensor:
+        x = x.to(values.dtype)
+        return x.unsqueeze(-1) if extra else x
+
+    r, d, tr = per_value(rewards), per_value(dones), per_value(truncated)
+    n_steps = rewards.shape[0]
+    advantages = torch.zeros_like(values)
+    last_gae = torch.zeros_like(last_value, dtype=values.dtype)
+    for t in reversed(range(n_steps)):
+        next_value = last_value if t == n_steps - 1 else values[t + 1]
+        # Where done: bootstrap from the terminal observation only on TIMEOUT.
+        next_value = torch.where(d[t] > 0, tr[t] * terminal_values[t], next_value)
+        delta = r[t] + gamma * next_value - values[t]
+        last_gae = delta + gamma * gae_lambda * (1.0 - d[t]) * last_gae
+        advantages[t] = last_gae
+    return advantages, advantages + values
+
+
+class LossTerms(NamedTuple):
+    """The PPO loss of one minibatch and its diagnostics (all scalar tensors)."""
+
+    loss: torch.Tensor
+    pg_loss: torch.Tensor
+    v_loss: torch.Tensor
+    entropy: torch.Tensor
+    approx_kl: torch.Tensor
+    clipfrac: torch.Tensor
+
+
+def ppo_loss(
+    mode: str,
+    new_logprob: torch.Tensor,
+    old_logprob: torch.Tensor,
+    advantages: torch.Tensor,
+    new_value: torch.Tensor,
+    returns: torch.Tensor,
+    entropy: torch.Tensor,
+    clip_coef: float,
+    vf_coef: float,
+    ent_coef: float,
+    norm_adv: bool,
+) -> LossTerms:
+    """Clipped surrogate + value loss for one minibatch of M team-steps of N robots.
+
+    Args:
+        mode: ``joint``, ``mappo`` or ``ippo``.
+        new_logprob, old_logprob: ``(M, N)`` per-robot log pi(a_i|o_i).
+        advantages: ``(M,)`` team advantages (joint, mappo) or ``(M, N)`` (ippo).
+        new_value, returns: ``(M,)`` (joint, mappo) or ``(M, N)`` (ippo).
+        entropy: scalar mean per-robot policy entropy (the bonus weight is ``ent_coef``).
+
+    joint: ``ratio (M,) = exp(sum_i logratio_i)``; mappo/ippo: ``ratio (M, N)`` with the
+    advantage broadcast over robots (mappo) or per robot (ippo); in all modes
+    ``pg_loss = mean(max(-A * ratio, -A * clip(ratio, 1 - eps, 1 + eps)))``,
+    ``v_loss = 0.5 * mean((V - R)^2)``, ``loss = pg - ent_coef * H + vf_coef * v_loss``.
+    approx_kl is the k3 estimator ``mean((ratio - 1) - log ratio)`` of the ratio the mode clips.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if new_logprob.dim() != 2 or new_logprob.shape != old_logprob.shape:
+        raise ValueError("log-probs must be (M, N) and equal in shape")
+    want = new_logprob.shape if mode == "ippo" else new_logprob.shape[:1]
+    for name, x in (("advantages", advantages), ("new_value", new_value), ("returns", returns)):
+        if x.shape != want:
+            raise ValueError(f"{mode}: {name} must have shape {tuple(want)}, got {tuple(x.shape)}")
+    if norm_adv and advantages.numel() > 1:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    logratio = new_logprob - old_logprob
+    if mode == "joint":
+        logratio = logratio.sum(dim=-1)
+    elif mode == "mappo":
+        advantages = advantages.unsqueeze(-1)
+    ratio = torch.exp(logratio)
+    clipped = torch.clamp(ratio, 1.0 - clip_coef, 1.0 + clip_coef)
+    pg_loss = torch.max(-advantages * ratio, -advantages * clipped).mean()
+    v_loss = 0.5 * ((new_value - returns) ** 2).mean()
+    loss = pg_loss - ent_coef * entropy + vf_coef * v_loss
+    with torch.no_grad():
+        approx_kl = ((ratio - 1.0) - logratio).mean()
+        clipfrac = ((ratio - 1.0).abs() > clip_coef).float().mean()
+    return LossTerms(loss, pg_loss, v_loss, entropy.detach(), approx_kl, clipfrac)
+
+
+def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
+    """1 - Var(target - predicted) / Var(target); NaN when the target has no variance."""
+    var = float(np.var(target))
+    return float("nan") if var == 0 else 1.0 - float(np.var(target - predicted)) / var
+
+
+# --------------------------------------------------------------------------------------------
+# Rollout buffer
+# --------------------------------------------------------------------------------------------
+class RolloutBuffer:
+    """One iteration's data, (T, W, ...) torch tensors; values are filled in after collection."""
+
+    def __init__(self, cfg: PPOConfig, spec: TeamSpec) -> None:
+        """Preallocate for T = num_steps, W = num_envs, N robots."""
+        t, w, n, d = cfg.num_steps, cfg.num_envs, spec.n_robots, spec.obs_dim
+        self.obs = torch.zeros(t, w, n, d)
+        self.actions = torch.zeros(t, w, n, 2)
+        self.logprobs = torch.zeros(t, w, n)
+        self.rewards = torch.zeros(t, w)
+        self.dones = torch.zeros(t, w, dtype=torch.bool)
+        self.truncated = torch.zeros(t, w, dtype=torch.bool)
+        self.terminal_obs = torch.zeros(t, w, n, d)
+        """Pre-reset observations, stored only where truncated (for the TIMEOUT bootstrap)."""
+        self.last_obs = torch.zeros(w, n, d)
+
+
+# --------------------------------------------------------------------------------------------
+# Training loop
+# --------------------------------------------------------------------------------------------
+WorldFactory = Callable[[TeamSpec, int, int, int], Any]
+"""``make_world(spec, n_envs, horizon, seed)`` -> an object with the BatchedWorld interface."""
+
+
+def default_world(spec: TeamSpec, n_envs: int, horizon: int, seed: int) -> Any:
+    """The batched simulator ``mrnav_ros.sim.world.BatchedWorld`` with random scenes."""
+    from mrnav_ros.sim.world import BatchedWorld
+
+    return BatchedWorld(spec, n_envs, horizon=horizon, seed=seed)
+
+
+def resume_world_seed(seed: int, iteration: int) -> int:
+    """Seed of the fresh world reset on resume when the world cannot save its state."""
+    return (int(seed) * 1_000_003 + int(iteration) * 7919) % (2**31 - 1)
+
+
+def git_revision() -> str:
+    """``git rev-parse HEAD`` of this source tree, or ``"unknown"``."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5, check=True)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+LOG_KEYS = (
+    "iteration", "global_step", "time/elapsed", "charts/learning_rate",
+    "charts/episodes", "charts/episode_return", "charts/episode_length",
+    "charts/success_rate", "charts/collision_rate", "charts/timeout_rate",
+    "charts/connectivity", "charts/efficiency",
+    *(f"reward/{k}" for k in REWARD_TERMS),
+    "losses/pg_loss", "losses/v_loss", "losses/entropy", "losses/approx_kl",
+    "losses/clipfrac", "losses/explained_variance", "charts/action_std",
+    "time/sps", "time/env_sps", "time/env_s", "time/learn_s",
+)
+"""Columns of progress.csv, which are also the TensorBoard tags (x-axis: global_step)."""
+
+
+class RunLogger:
+    """progress.csv (appended across resumes) and TensorBoard scalars for one run directory."""
+
+    def __init__(self, run_dir: Path, tensorboard: bool, resume_iteration: int | None) -> None:
+        """Open the logs; on resume drop CSV rows and TB events after ``resume_iteration``."""
+        self.csv_path = run_dir / "progress.csv"
+        self._purge_step: int | None = None
+        if resume_iteration is not None and self.csv_path.exists():
+            self._truncate_csv(resume_iteration)
+        new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
+        self._file = self.csv_path.open("a", newline="")
+        self._csv = csv.DictWriter(self._file, fieldnames=LOG_KEYS)
+        if new:
+            self._csv.writeheader()
+        self._tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=self._purge_step)
+
+    def _truncate_csv(self, iteration: int) -> None:
+        """Keep the header and the rows up to ``iteration`` (rows logged after the checkpoint)."""
+        with self.csv_path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        kept = [r for r in rows if int(r["iteration"]) <= iteration]
+        self._purge_step = int(kept[-1]["global_step"]) + 1 if kept else 0
+        tmp = self.csv_path.with_suffix(".csv.tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=LOG_KEYS)
+            writer.writeheader()
+            writer.writerows(kept)
+        os.replace(tmp, self.csv_path)
+
+    def write(self, row: Mapping[str, float]) -> None:
+        """Append one iteration's row and its scalars."""
+        self._csv.writerow({k: row.get(k, float("nan")) for k in LOG_KEYS})
+        self._file.flush()
+        if self._tb is not None:
+            step = int(row["global_step"])
+            for key in LOG_KEYS[2:]:
+                value = row.get(key, float("nan"))
+                if math.isfinite(value):
+                    self._tb.add_scalar(key, value, step)
+
+    def close(self) -> None:
+        """Flush and close both logs."""
+        self._file.close()
+        if self._tb is not None:
+            self._tb.close()
+
+
+class TrainSummary(NamedTuple):
+    """What a finished (or budget-stopped) run reports."""
+
+    run_dir: Path
+    iterations: int
+    iterations_run: int
+    global_step: int
+    elapsed: float
+    env_time: float
+    learn_time: float
+    onnx_path: Path | None
+
+
+class PPOTrainer:
+    """The training loop of Algorithm 1: W worlds x T steps -> E epochs of PPO updates."""
+
+    def __init__(
+        self,
+        cfg: PPOConfig,
+        spec: TeamSpec,
+        run_dir: str | Path,
+        make_world: WorldFactory | None = None,
+        command: list[str] | None = None,
+    ) -> None:
+        """Build networks, optimizer and world for a new run in ``run_dir``."""
+        self.cfg, self.spec = cfg, spec
+        self.run_dir = Path(run_dir)
+        self.make_world = make_world or default_world
+        self.command = list(command) if command is not None else list(sys.argv)
+        self.git_revision = git_revision()
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.policy = RobotPolicy(spec, init_std=cfg.init_std)
+        self.value = TeamValue(spec, centralized=cfg.mode != "ippo")
+        self.optimizer = torch.optim.Adam(
+            [*self.policy.parameters(), *self.value.parameters()],
+            lr=cfg.learning_rate, eps=cfg.adam_eps,
+        )
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        """Generator for action noise and minibatch permutations (saved in checkpoints)."""
+        self.world = self.make_world(spec, cfg.num_envs, cfg.horizon, cfg.seed)
+        self.next_obs = numpy_obs(self.world.reset(seed=cfg.seed)).clone()
+        self.iteration = 0
+        self.global_step = 0
+        self.elapsed = 0.0
+        self.episode_return = np.zeros(cfg.num_envs)
+        self.episode_length = np.zeros(cfg.num_envs, dtype=np.int64)
+        self.recent_success: deque[float] = deque(maxlen=100)
+        self.buffer = RolloutBuffer(cfg, spec)
+        self._resumed_at: int | None = None
+
+    # --- checkpoints -------------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        """``<run_dir>/checkpoint.pt``."""
+        return self.run_dir / CHECKPOINT_NAME
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue this run."""
+        get_state = getattr(self.world, "get_state", None)
+        return {
+            "format": "mrnav_ros.train.checkpoint", "format_version": 1,
+            "config": self.cfg.to_dict(), "team_spec": self.spec.to_dict(),
+            "command": self.command, "git_revision": self.git_revision,
+            "iteration": self.iteration, "global_step": self.global_step,
+            "elapsed": self.elapsed,
+            "policy": self.policy.state_dict(), "value": self.value.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "torch_rng": torch.get_rng_state(), "generator": self.gen.get_state(),
+            "world_state": get_state() if callable(get_state) else None,
+            "next_obs": self.next_obs.clone(),
+            "episode_return": self.episode_return.copy(),
+            "episode_length": self.episode_length.copy(),
+            "recent_success": list(self.recent_success),
+        }
+
+    def save_checkpoint(self) -> Path:
+        """Write the checkpoint atomically (temporary file + os.replace)."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.checkpoint_path.with_suffix(".pt.tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, self.checkpoint_path)
+        return self.checkpoint_path
+
+    @classmethod
+    def resume(
+        cls,
+        path: str | Path,
+        make_world: WorldFactory | None = None,
+        command: list[str] | None = None,
+        **overrides: Any,
+    ) -> "PPOTrainer":
+        """Continue the run whose directory (or checkpoint file) is ``path``.
+
+        ``overrides`` may change budget and logging fields (e.g. ``total_steps``); fields that
+        change the learning problem are refused.
+        """
+        path = Path(path)
+        ckpt_path = path / CHECKPOINT_NAME if path.is_dir() else path
+        if not ckpt_path.is_file():
+            raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from")
+        state = load_checkpoint(ckpt_path)
+        allowed = {"total_steps", "time_budget", "checkpoint_every", "export_at_end",
+                   "tensorboard", "progress_bar", "torch_threads"}
+        refused = sorted(k for k, v in overrides.items()
+                         if k not in allowed and v != state["config"].get(k))
+        if refused:
+            raise ConfigError(f"{ckpt_path}: cannot change {refused} when resuming "
+                              f"(allowed: {sorted(allowed)})")
+        cfg = PPOConfig.from_dict({**state["config"], **overrides}, source=str(ckpt_path))
+        spec = TeamSpec.from_dict(state["team_spec"], source=str(ckpt_path))
+        self = cls(cfg, spec, ckpt_path.parent, make_world=make_world,
+                   command=command if command is not None else state["command"])
+        self.git_revision = state["git_revision"]
+        self.policy.load_state_dict(state["policy"])
+        self.value.load_state_dict(state["value"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        self.gen.set_state(state["generator"])
+        self.iteration, self.global_step = state["iteration"], state["global_step"]
+        self.elapsed = state["elapsed"]
+        set_state = getattr(self.world, "set_state", None)
+        if state["world_state"] is not None and callable(set_state):
+            set_state(state["world_state"])
+            self.next_obs = state["next_obs"].clone()
+            self.episode_return = state["episode_return"].copy()
+            self.episode_length = state["episode_length"].copy()
+        else:
+            seed = resume_world_seed(cfg.seed, self.iteration)
+            self.next_obs = numpy_obs(self.world.reset(seed=seed)).clone()
+        self.recent_success.extend(state["recent_success"])
+        self._resumed_at = self.iteration
+        return self
+
+    # --- one iteration -----------------------------------------------------------------------
+    def learning_rate(self) -> float:
+        """Paper schedule: learning_rate until lr_switch of the budget, then learning_rate_late."""
+        progress = self.iteration / self.cfg.num_iterations
+        if self.cfg.time_budget > 0:
+            progress = max(progress, self.elapsed / self.cfg.time_budget)
+        return self.cfg.learning_rate if progress < self.cfg.lr_switch else \
+            self.cfg.learning_rate_late
+
+    def collect_rollout(self) -> dict[str, float]:
+        """Step the W worlds T times with the shared policy (all robots in one batch)."""
+        cfg, buf = self.cfg, self.buffer
+        term_sums = dict.fromkeys(REWARD_TERMS, 0.0)
+        ended: list[tuple[float, int, int]] = []
+        quality: dict[str, list[float]] = {"connectivity": [], "efficiency": []}
+        log_std = self.policy.log_std.detach()
+        std = torch.exp(log_std)
+        for t in range(cfg.num_steps):
+            obs = self.next_obs
+            with torch.no_grad():
+                mean = self.policy(obs)
+                action = mean + std * torch.randn(mean.shape, generator=self.gen)
+                logprob = gaussian_log_prob(mean, log_std, action)
+            out = self.world.step(action.numpy())
+            reward = np.asarray(out.reward, dtype=np.float64)
+            done = np.asarray(out.done, dtype=bool)
+            truncated = np.asarray(out.truncated, dtype=bool) & done
+            buf.obs[t] = obs
+            buf.actions[t] = action
+            buf.logprobs[t] = logprob
+            buf.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
+            buf.dones[t] = torch.as_tensor(done)
+            buf.truncated[t] = torch.as_tensor(truncated)
+            if truncated.any():
+                buf.terminal_obs[t, truncated] = numpy_obs(np.asarray(out.terminal_obs)[truncated])
+            for key in REWARD_TERMS:
+                if key in out.terms:
+                    term_sums[key] += float(np.sum(out.terms[key]))
+            self.episode_return += reward
+            self.episode_length += 1
+            if done.any():
+                status = np.asarray(out.status)
+                for w in np.flatnonzero(done):
+                    ended.append((self.episode_return[w], self.episode_length[w], int(status[w])))
+                    if int(status[w]) == EpisodeStatus.SUCCESS:
+                        for key in quality:
+                            if hasattr(out, key):
+                                quality[key].append(float(np.asarray(getattr(out, key))[w]))
+                self.episode_return[done] = 0.0
+                self.episode_length[done] = 0
+            self.next_obs = numpy_obs(out.obs).clone()
+        buf.last_obs.copy_(self.next_obs)
+        self.global_step += cfg.batch_size
+        n = cfg.batch_size
+        stats = {f"reward/{k}": (v / n if k in out.terms else float("nan"))
+                 for k, v in term_sums.items()}
+        stats["charts/episodes"] = float(len(ended))
+        nan = float("nan")
+        if ended:
+            returns, lengths, statuses = zip(*ended, strict=True)
+            statuses = np.array(statuses)
+            stats["charts/episode_return"] = float(np.mean(returns))
+            stats["charts/episode_length"] = float(np.mean(lengths))
+            for name, code in (("success", EpisodeStatus.SUCCESS),
+                               ("collision", EpisodeStatus.COLLISION),
+                               ("timeout", EpisodeStatus.TIMEOUT)):
+                stats[f"charts/{name}_rate"] = float(np.mean(statuses == code))
+            self.recent_success.extend((statuses == EpisodeStatus.SUCCESS).astype(float))
+        for key, values in quality.items():
+            stats[f"charts/{key}"] = float(np.mean(values)) if values else nan
+        return stats
+
+    def compute_advantages(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Values of the whole rollout in one batch, then GAE -> (values, advantages, returns)."""
+        buf, cfg = self.buffer, self.cfg
+        with torch.no_grad():
+            values = self.value(buf.obs)
+            last_value = self.value(buf.last_obs)
+            terminal_values = torch.zeros_like(values)
+            if bool(buf.truncated.any()):
+                terminal_values[buf.truncated] = self.value(buf.terminal_obs[buf.truncated])
+        advantages, returns = compute_gae(buf.rewards, values, buf.dones, buf.truncated,
+                                          terminal_values, last_value, cfg.gamma, cfg.gae_lambda)
+        return values, advantages, returns
+
+    def update(self, values: torch.Tensor, advantages: torch.Tensor, returns: torch.Tensor,
+               lr: float) -> dict[str, float]:
+        """E epochs of minibatch PPO on the flattened rollout (B = T*W team-steps)."""
+        cfg, buf = self.cfg, self.buffer
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        n, d = self.spec.n_robots, self.spec.obs_dim
+        b_obs = buf.obs.reshape(-1, n, d)
+        b_actions = buf.actions.reshape(-1, n, 2)
+        b_logprobs = buf.logprobs.reshape(-1, n)
+        value_shape = (-1, n) if cfg.mode == "ippo" else (-1,)
+        b_adv, b_ret = advantages.reshape(value_shape), returns.reshape(value_shape)
+        sums = dict.fromkeys(("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac"), 0.0)
+        count = 0
+        policy_params = list(self.policy.parameters())
+        value_params = list(self.value.parameters())
+        for _epoch in range(cfg.update_epochs):
+            perm = torch.randperm(cfg.batch_size, generator=self.gen)
+            for mb in torch.tensor_split(perm, cfg.num_minibatches):
+                mean = self.policy(b_obs[mb])
+                new_logprob = gaussian_log_prob(mean, self.policy.log_std, b_actions[mb])
+                terms = ppo_loss(cfg.mode, new_logprob, b_logprobs[mb], b_adv[mb],
+                                 self.value(b_obs[mb]), b_ret[mb],
+                                 gaussian_entropy(self.policy.log_std), cfg.clip_coef,
+                                 cfg.vf_coef, cfg.ent_coef, cfg.norm_adv)
+                self.optimizer.zero_grad(set_to_none=True)
+                terms.loss.backward()
+                torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(value_params, cfg.max_grad_norm)
+                self.optimizer.step()
+                for key in sums:
+                    sums[key] += float(getattr(terms, key))
+                count += 1
+        stats = {f"losses/{k}": v / count for k, v in sums.items()}
+        stats["losses/explained_variance"] = explained_variance(
+            values.flatten().numpy(), returns.flatten().numpy())
+        stats["charts/action_std"] = float(torch.exp(self.policy.log_std).mean())
+        return stats
+
+    def done(self) -> bool:
+        """Whether the step or time budget is spent."""
+        if self.iteration >= self.cfg.num_iterations:
+            return True
+        return self.cfg.time_budget > 0 and self.elapsed >= self.cfg.time_budget
+
+    def train(self, max_iterations: int | None = None) -> TrainSummary:
+        """Run iterations until the budget (or ``max_iterations`` more) is spent; checkpoint."""
+        cfg = self.cfg
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        logger = RunLogger(self.run_dir, cfg.tensorboard, self._resumed_at)
+        bar = None
+        if cfg.progress_bar:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.num_iterations * cfg.batch_size, initial=self.global_step,
+                       unit="step", unit_scale=True, dynamic_ncols=True)
+        env_total = learn_total = 0.0
+        start_iteration = self.iteration
+        try:
+            while not self.done():
+                if max_iterations is not None and self.iteration - start_iteration >= \
+                        max_iterations:
+                    break
+                lr = self.learning_rate()
+                t0 = time.perf_counter()
+                stats = self.collect_rollout()
+                t1 = time.perf_counter()
+                values, advantages, returns = self.compute_advantages()
+                stats.update(self.update(values, advantages, returns, lr))
+                t2 = time.perf_counter()
+                self.iteration += 1
+                env_s, learn_s = t1 - t0, t2 - t1
+                env_total += env_s
+                learn_total += learn_s
+                self.elapsed += t2 - t0
+                stats.update({
+                    "iteration": self.iteration, "global_step": self.global_step,
+                    "time/elapsed": self.elapsed, "charts/learning_rate": lr,
+                    "time/sps": cfg.batch_size / (t2 - t0),
+                    "time/env_sps": cfg.batch_size / max(env_s, 1e-9),
+                    "time/env_s": env_s, "time/learn_s": learn_s,
+                })
+                logger.write(stats)
+                if bar is not None:
+                    recent = np.mean(self.recent_success) if self.recent_success else float("nan")
+                    bar.update(cfg.batch_size)
+                    bar.set_postfix(it=self.iteration, sps=f"{stats['time/sps']:.0f}",
+                                    success=f"{recent:.2f}")
+                if self.iteration % cfg.checkpoint_every == 0:
+                    self.save_checkpoint()
+            self.save_checkpoint()
+        finally:
+            logger.close()
+            if bar is not None:
+                bar.close()
+        onnx_path = None
+        if cfg.export_at_end and self.done():
+            from mrnav_ros.train.export import export_checkpoint
+
+            onnx_path = export_checkpoint(self.checkpoint_path, self.run_dir / "policy.onnx")
+        return TrainSummary(self.run_dir, self.iteration, self.iteration - start_iteration,
+                            self.global_step, self.elapsed, env_total, learn_total, onnx_path)
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read a checkpoint written by :meth:`PPOTrainer.save_checkpoint` (our own files only)."""
+    state = torch.load(Path(path), map_location="cpu", weights_only=False)
+    if not isinstance(state, dict) or state.get("format") != "mrnav_ros.train.checkpoint":
+        raise ConfigError(f"{path}: not an mrnav_ros training checkpoint")
+    return state
