@@ -21,9 +21,11 @@ random_scenes:
     cross: 1.0              # concave plus sign, arm thickness 0.25-0.45 of the size
     star: 1.0               # concave gear-like star, 5-8 points, inner radius 0.45-0.7
   min_goal_distance: 5.0    # [m] smallest start-centroid-to-goal distance
-  blocker_offset: 0.5       # [m] the first obstacle is centred within this distance of the
-                            #     start-goal segment (30-70 % of the way)
-  blocker_distance: 0.5     # [m] some obstacle must come this close to the start-goal segment
+  blocker_offset: 0.5       # [m] the blocking obstacle (placed first) is centred within this
+                            #     distance of the start-goal segment, 30-70 % of the way
+  blocker_distance: 0.5     # [m] some obstacle of size >= blocker_size_min must come this
+                            #     close to the start-goal segment
+  blocker_size_min: 1.0     # [m] smallest size of that blocker (a robot diameter)
   obstacle_gap: 0.2         # [m] smallest distance between two obstacles
   wall_gap: 0.1             # [m] smallest distance between an obstacle and the arena border
   start_clearance: 0.2      # [m] smallest gap between a start robot disc and obstacles/walls

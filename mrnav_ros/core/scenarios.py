@@ -476,7 +476,10 @@ class RandomSceneParams:
     blocker_offset: float = 0.5
     """The blocking obstacle's centre lies within this distance of the start-goal segment [m]."""
     blocker_distance: float = 0.5
-    """Some obstacle must come within this distance of the start-goal segment [m]."""
+    """Some obstacle of size >= blocker_size_min must come this close to the start-goal
+    segment [m]."""
+    blocker_size_min: float = 1.0
+    """Smallest size of that blocking obstacle [m] (default: a robot diameter, not a pebble)."""
     obstacle_gap: float = 0.2
     """Smallest distance between two obstacles [m]."""
     wall_gap: float = 0.1
@@ -519,6 +522,7 @@ class RandomSceneParams:
             "min_goal_distance": self.min_goal_distance >= 0,
             "blocker_offset": self.blocker_offset >= 0,
             "blocker_distance": self.blocker_distance >= 0,
+            "blocker_size_min": self.size_min <= self.blocker_size_min <= self.size_max,
             "obstacle_gap": self.obstacle_gap >= 0,
             "wall_gap": self.wall_gap >= 0,
             "start_clearance": self.start_clearance >= 0,
@@ -844,25 +848,42 @@ def _sample_team(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
 
 def _sample_shapes(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
                    ) -> list[tuple[str, np.ndarray]]:
-    """Kinds and unit polygons scaled to sizes in range with total coverage in range."""
-    n = int(rng.integers(p.n_obstacles_min, p.n_obstacles_max + 1))
-    if n == 0:
-        return []
-    kinds = list(p.shape_weights)
-    weights = np.array([p.shape_weights[k] for k in kinds])
-    chosen = rng.choice(len(kinds), size=n, p=weights / weights.sum())
-    shapes = [(kinds[c], *_unit_shape(kinds[c], rng)) for c in chosen]
-    sizes = rng.uniform(p.size_min, p.size_max, n)
-    areas = np.array([a for _, _, a in shapes])
+    """Kinds and polygons with sizes in range whose total area hits a drawn coverage target.
+
+    The coverage target is drawn first (uniform in range); the count and the shapes are
+    redrawn until the target is reachable with sizes in range (so scenes with few obstacles
+    have lower coverage). With unit-diameter areas a_i and random u_i in [0, 1], sizes are
+    ``s_i^2 = min(size_max^2, size_min^2 + lam * u_i * (size_max^2 - size_min^2))`` with the
+    ``lam`` (bisection) that makes ``sum a_i s_i^2`` equal the target.
+    """
     arena = spec.arena_size ** 2
     target = rng.uniform(p.coverage_min, p.coverage_max) * arena
-    scale = math.sqrt(target / float(np.sum(areas * sizes ** 2)))
-    scale = min(max(scale, p.size_min / sizes.min()), p.size_max / sizes.max())
-    sizes = sizes * scale
-    coverage = float(np.sum(areas * sizes ** 2)) / arena
-    if not p.coverage_min <= coverage <= p.coverage_max:
-        raise _Attempt
-    return [(kind, poly * s) for (kind, poly, _), s in zip(shapes, sizes)]
+    kinds = list(p.shape_weights)
+    weights = np.array([p.shape_weights[k] for k in kinds])
+    lo2, hi2 = p.size_min ** 2, p.size_max ** 2
+    for _ in range(50):
+        n = int(rng.integers(p.n_obstacles_min, p.n_obstacles_max + 1))
+        if n == 0:
+            if p.coverage_min == 0.0:
+                return []
+            continue
+        chosen = rng.choice(len(kinds), size=n, p=weights / weights.sum())
+        shapes = [(kinds[c], *_unit_shape(kinds[c], rng)) for c in chosen]
+        areas = np.array([a for _, _, a in shapes])
+        if not lo2 * areas.sum() <= target <= hi2 * areas.sum():
+            continue
+        u = rng.uniform(0.05, 1.0, n)
+
+        def covered(lam: float) -> float:
+            return float(np.dot(areas, np.minimum(hi2, lo2 + lam * u * (hi2 - lo2))))
+
+        lam_lo, lam_hi = 0.0, 1.0 / float(u.min())
+        for _ in range(40):
+            mid = 0.5 * (lam_lo + lam_hi)
+            lam_lo, lam_hi = (mid, lam_hi) if covered(mid) < target else (lam_lo, mid)
+        sizes = np.sqrt(np.minimum(hi2, lo2 + lam_hi * u * (hi2 - lo2)))
+        return [(kind, poly * size) for (kind, poly, _), size in zip(shapes, sizes)]
+    raise _Attempt
 
 
 def _place(poly: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
@@ -870,28 +891,44 @@ def _place(poly: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
     return np.round(_rotate(poly, angle) + centre, _ROUND_DECIMALS)
 
 
-def _fits(poly: np.ndarray, placed: list[np.ndarray], starts: np.ndarray, goal: np.ndarray,
-          spec: TeamSpec, p: RandomSceneParams) -> bool:
-    """Whether a placed polygon keeps all clearances (border, starts, goal, other obstacles)."""
+def _bounding_circle(poly: np.ndarray) -> tuple[np.ndarray, float]:
+    """Vertex mean and the largest vertex distance from it."""
+    centre = poly.mean(axis=0)
+    return centre, float(np.max(np.linalg.norm(poly - centre, axis=1)))
+
+
+def _fits(poly: np.ndarray, placed: list[tuple[np.ndarray, np.ndarray, float]],
+          starts: np.ndarray, goal: np.ndarray, spec: TeamSpec, p: RandomSceneParams) -> bool:
+    """Whether a placed polygon keeps all clearances (border, starts, goal, other obstacles).
+
+    ``placed`` holds (polygon, centre, reach) of the obstacles already placed.
+    """
     size = spec.arena_size
     if poly.min() < p.wall_gap or poly.max() > size - p.wall_gap:
         return False
-    centre = poly.mean(axis=0)
-    reach = float(np.max(np.linalg.norm(poly - centre, axis=1)))
+    centre, reach = _bounding_circle(poly)
     points = np.vstack([starts, goal[None]])
     need = np.append(np.full(len(starts), spec.radius + p.start_clearance),
                      spec.radius + p.goal_clearance)
     near = np.linalg.norm(points - centre, axis=1) < reach + need
     if near.any() and np.any(_point_polygon_distance(points[near], poly) < need[near]):
         return False
-    for other in placed:
-        o_centre = other.mean(axis=0)
-        o_reach = float(np.max(np.linalg.norm(other - o_centre, axis=1)))
-        if np.linalg.norm(centre - o_centre) >= reach + o_reach + p.obstacle_gap:
-            continue
-        if _polygon_gap(poly, other) < p.obstacle_gap:
+    close = [q for q, q_centre, q_reach in placed
+             if math.dist(q_centre, centre) < reach + q_reach + p.obstacle_gap]
+    if not close:
+        return True
+    edges = np.concatenate([_edges(q) for q in close])
+    lo, hi = poly.min(axis=0) - p.obstacle_gap, poly.max(axis=0) + p.obstacle_gap
+    keep = ((np.maximum(edges[:, 0], edges[:, 2]) >= lo[0])
+            & (np.minimum(edges[:, 0], edges[:, 2]) <= hi[0])
+            & (np.maximum(edges[:, 1], edges[:, 3]) >= lo[1])
+            & (np.minimum(edges[:, 1], edges[:, 3]) <= hi[1]))
+    if keep.any():
+        gaps = geometry.segment_segment_distance(poly, np.roll(poly, -1, axis=0), edges[keep])
+        if float(np.min(gaps)) < p.obstacle_gap:
             return False
-    return True
+    # No edge comes close, so each polygon lies wholly inside or outside the other.
+    return not any(_inside(poly[:1], q)[0] or _inside(q[:1], poly)[0] for q in close)
 
 
 def _segment_polygon_distance(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> float:
@@ -903,18 +940,32 @@ def _segment_polygon_distance(a: np.ndarray, b: np.ndarray, poly: np.ndarray) ->
 
 def _attempt(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
              ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """One rejection-sampling attempt: obstacles, starts, goal (raises _Attempt)."""
+    """One rejection-sampling attempt: obstacles, starts, goal (raises _Attempt).
+
+    A random obstacle of size >= blocker_size_min is placed first, across the straight
+    start-goal line; the others follow largest first, uniformly in the arena.
+    """
     starts, goal = _sample_team(rng, spec, p)
     centroid = starts.mean(axis=0)
     shapes = _sample_shapes(rng, spec, p)
-    placed: list[np.ndarray] = []
+    sizes = np.array([polygon_diameter(poly) for _, poly in shapes])
+    order = list(np.argsort(-sizes, kind="stable"))
+    if shapes:
+        big = np.flatnonzero(sizes >= p.blocker_size_min)
+        if big.size == 0:
+            raise _Attempt
+        blocker = int(rng.choice(big))
+        order.remove(blocker)
+        order.insert(0, blocker)
+    placed: list[tuple[np.ndarray, np.ndarray, float]] = []
     direction = goal - centroid
     normal = np.array([-direction[1], direction[0]]) / max(np.linalg.norm(direction), 1e-12)
     size = spec.arena_size
-    for index, (_, poly) in enumerate(shapes):
+    for rank, index in enumerate(order):
+        poly = shapes[index][1]
         reach = float(np.max(np.linalg.norm(poly, axis=1)))
         for _ in range(p.placement_tries):
-            if index == 0:  # the blocker, across the straight start-goal line
+            if rank == 0:  # the blocker, across the straight start-goal line
                 centre = centroid + rng.uniform(0.3, 0.7) * direction
                 centre = centre + rng.uniform(-p.blocker_offset, p.blocker_offset) * normal
             else:
@@ -924,14 +975,16 @@ def _attempt(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
                 centre = rng.uniform(lo, hi, 2)
             candidate = _place(poly, centre, rng.uniform(0, 2 * math.pi))
             if _fits(candidate, placed, starts, goal, spec, p):
-                placed.append(candidate)
+                placed.append((candidate, *_bounding_circle(candidate)))
                 break
         else:
             raise _Attempt
-    if placed and min(_segment_polygon_distance(centroid, goal, q)
-                      for q in placed) > p.blocker_distance:
+    polygons = [q for q, _, _ in placed]
+    if polygons and not any(polygon_diameter(q) >= p.blocker_size_min - 1e-3
+                            and _segment_polygon_distance(centroid, goal, q)
+                            <= p.blocker_distance for q in polygons):
         raise _Attempt
-    return placed, starts, goal
+    return polygons, starts, goal
 
 
 def random_scenario(seed: int, spec: TeamSpec,
