@@ -1,0 +1,486 @@
+r"""The per-robot policy node: RPLIDAR scan + odometry + mocap poses + team goal -> cmd_vel.
+
+Run one per robot, in the robot's namespace::
+
+    python -m mrnav_ros.nodes.policy_node --ros-args -r __ns:=/robot1 --params-file \
+        config/policy_node.yaml
+
+Each control tick (``control_rate``, default 2 Hz = the trained dt) it
+
+1. resamples the latest ``scan`` (sensor_msgs/LaserScan, as Jazzy's ``rplidar_ros`` publishes
+   it) to the policy's beams, using the lidar's mounting yaw in ``base_link``;
+2. builds the observation with :func:`mrnav_ros.core.observation.observe_robot` from the own
+   and teammates' mocap poses (geometry_msgs/PoseStamped, ``vrpn_mocap`` topic names by
+   default), the velocity from ``odom`` (nav_msgs/Odometry, twist in ``base_link``) and the
+   team goal (PointStamped or PoseStamped, reliable + transient-local);
+3. runs the ONNX policy (:class:`mrnav_ros.runtime.policy.OnnxPolicy`);
+4. publishes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``):
+   holonomic ``linear.x``/``linear.y`` in ``base_link``, ``angular.z = 0``, norm <= v_max.
+
+Safety (decided by :mod:`mrnav_ros.nodes.watchdog`, checked also between ticks at
+``watchdog_rate``): an input that is older than its timeout or invalid (NaN, ...) makes the
+node publish zero at once and at every tick, with a throttled warning naming the input, until
+it is fresh again. Zero as well while waiting for the first inputs, once the team centroid is
+in the goal zone, and on shutdown (SIGINT or SIGTERM). A missing, corrupt or mismatched model
+stops the node at start-up with a clear message (exit code 2).
+
+``status`` (diagnostic_msgs/DiagnosticArray) reports the state every tick with the inference
+and processing latencies. Runtime imports: rclpy, message packages, numpy, onnxruntime (via
+the runtime module) and the numpy-only core; never torch or numba.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import LaserScan
+
+from mrnav_ros.core.observation import body_to_world, clip_action, observe_robot
+from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.nodes.qos import COMMAND_QOS, GOAL_QOS, SENSOR_QOS, STATUS_QOS
+from mrnav_ros.nodes.watchdog import (
+    Decision,
+    GoalLatch,
+    InputProblem,
+    InputWatchdog,
+    LatencyWindow,
+    PolicyState,
+    Throttle,
+    beams_from_scan,
+    decide,
+    planar_pose,
+    safe_command,
+    scan_problem,
+)
+from mrnav_ros.resources import ResourceNotFound, model_path
+
+__all__ = ["PolicyNode", "StartupError", "main"]
+
+NODE_NAME = "mrnav_policy"
+
+
+class StartupError(RuntimeError):
+    """The node cannot start (model missing/corrupt/mismatched, bad parameter)."""
+
+
+def _default_robot_name(namespace: str) -> str:
+    """The robot's name from its namespace (``/robot1`` -> ``robot1``); ``robot1`` at root."""
+    last = namespace.rstrip("/").rsplit("/", 1)[-1]
+    return last or "robot1"
+
+
+class PolicyNode(Node):
+    """One robot's learned navigation policy as a ROS 2 node (see the module docstring).
+
+    Args:
+        policy: an already loaded policy (tests, benchmark); default: load ``model_path``.
+        **kwargs: passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
+            ``cli_args``, ``namespace``).
+
+    Raises:
+        StartupError: bad parameters, or the model cannot be used with the team spec.
+    """
+
+    def __init__(self, policy: Any = None, **kwargs: Any) -> None:
+        """Declare parameters, load spec and model, create subscriptions, publishers, timers."""
+        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        try:
+            self._setup(policy)
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    def _setup(self, policy: Any) -> None:
+        p = self._declare_parameters()
+        self.spec = self._load_spec(p["team_config"])
+        self.robot_name = p["robot_name"] or _default_robot_name(self.get_namespace())
+        team = list(p["team"])
+        if len(team) != self.spec.n_robots or len(set(team)) != len(team):
+            raise StartupError(f"parameter team must list {self.spec.n_robots} distinct robot "
+                               f"names (team spec n_robots), got {team}")
+        if self.robot_name not in team:
+            raise StartupError(f"robot_name {self.robot_name!r} is not in team {team}")
+        self.team = team
+        self.teammates = [name for name in team if name != self.robot_name]
+        self.control_period = 1.0 / self._positive(p, "control_rate")
+        self.v_max = p["v_max"] if p["v_max"] > 0 else self.spec.v_max
+        if not (math.isfinite(self.v_max) and self.v_max <= self.spec.v_max + 1e-9):
+            raise StartupError(f"v_max {self.v_max} must be <= the team spec's v_max "
+                               f"{self.spec.v_max} (the policy was trained with that limit)")
+        self.mount_yaw = float(p["lidar_mount_yaw"])
+        self.min_coverage = float(p["min_scan_coverage"])
+        self.allow_nan = bool(p["allow_nan_ranges"])
+        self.velocity_source = p["velocity_source"]
+        if self.velocity_source not in ("odom", "command"):
+            raise StartupError("velocity_source must be 'odom' or 'command', got "
+                               f"{self.velocity_source!r}")
+        goal_type = p["goal_type"]
+        if goal_type not in ("point", "pose"):
+            raise StartupError(f"goal_type must be 'point' or 'pose', got {goal_type!r}")
+        self.stamped = bool(p["cmd_vel_stamped"])
+        self.base_frame = p["base_frame"]
+        self.tick_on_scan = bool(p["tick_on_scan"])
+
+        self.policy = policy if policy is not None else self._load_policy(p["model_path"])
+        self.model_name = str(getattr(self.policy, "path", p["model_path"]))
+
+        # Inputs: watchdog names, latest values.
+        timeout = self._positive(p, "input_timeout")
+        timeouts = {"scan": timeout, "pose " + self.robot_name: timeout}
+        timeouts.update({"pose " + name: timeout for name in self.teammates})
+        timeouts["goal"] = float(p["goal_timeout"])
+        if self.velocity_source == "odom":
+            timeouts["odom"] = timeout
+        self.watchdog = InputWatchdog(timeouts)
+        self._poses: dict[str, tuple[float, float, float]] = {}
+        self._goal: np.ndarray | None = None
+        self._scan: LaserScan | None = None
+        self.last_beams: np.ndarray | None = None
+        self._odom_vel = np.zeros(2)
+        self._last_command = (0.0, 0.0)
+        self.goal_latch = GoalLatch(self.spec.goal_eps)
+        self.decision = Decision(PolicyState.WAITING)
+        self.ticks = 0
+        self.inference = LatencyWindow()
+        self.processing = LatencyWindow()
+        self._warn = Throttle(float(p["warn_period"]))
+        self._last_tick = -math.inf
+
+        # Publishers.
+        cmd_type = TwistStamped if self.stamped else Twist
+        self.cmd_pub = self.create_publisher(cmd_type, p["cmd_vel_topic"], COMMAND_QOS)
+        self.status_pub = self.create_publisher(DiagnosticArray, p["status_topic"], STATUS_QOS)
+
+        # Subscriptions: sensor streams with sensor-data QoS (matches reliable and best effort).
+        self.create_subscription(LaserScan, p["scan_topic"], self._on_scan, SENSOR_QOS)
+        if self.velocity_source == "odom":
+            self.create_subscription(Odometry, p["odom_topic"], self._on_odom, SENSOR_QOS)
+        fmt = p["pose_topic_format"]
+        self.pose_topics = {}
+        for name in team:
+            try:
+                topic = fmt.format(name=name)
+            except (KeyError, IndexError, ValueError):
+                topic = fmt
+            if topic == fmt:
+                raise StartupError(f"pose_topic_format {fmt!r} must contain {{name}} and "
+                                   "nothing else in braces, e.g. /vrpn_mocap/{name}/pose")
+            self.pose_topics[name] = topic
+            self.create_subscription(PoseStamped, topic,
+                                     lambda msg, name=name: self._on_pose(name, msg), SENSOR_QOS)
+        goal_msg = PointStamped if goal_type == "point" else PoseStamped
+        self.create_subscription(goal_msg, p["goal_topic"], self._on_goal, GOAL_QOS)
+
+        self.control_timer = None
+        if not self.tick_on_scan:
+            self.control_timer = self.create_timer(self.control_period, self.tick)
+        self.watchdog_timer = self.create_timer(
+            1.0 / self._positive(p, "watchdog_rate"), self.check_inputs)
+        self.get_logger().info(
+            f"{self.robot_name}: model {self.model_name}, team {team}, control "
+            f"{1.0 / self.control_period:g} Hz, input timeout {timeout:g} s, v_max "
+            f"{self.v_max:g} m/s, cmd_vel {'TwistStamped' if self.stamped else 'Twist'}")
+
+    # ----------------------------------------------------------------------------- setup
+    def _declare_parameters(self) -> dict[str, Any]:
+        """Declare every parameter with its default; return their values."""
+        defaults: dict[str, Any] = {
+            "robot_name": "",
+            "team": ["robot1", "robot2", "robot3"],
+            "pose_topic_format": "/vrpn_mocap/{name}/pose",
+            "scan_topic": "scan",
+            "odom_topic": "odom",
+            "cmd_vel_topic": "cmd_vel",
+            "status_topic": "status",
+            "goal_topic": "/team/goal",
+            "goal_type": "point",
+            "model_path": "mrnav_policy.onnx",
+            "team_config": "",
+            "control_rate": 2.0,
+            "watchdog_rate": 20.0,
+            "input_timeout": 0.5,
+            "goal_timeout": 0.5,
+            "velocity_source": "odom",
+            "v_max": 0.0,
+            "lidar_mount_yaw": 0.0,
+            "min_scan_coverage": 1.0,
+            "allow_nan_ranges": False,
+            "cmd_vel_stamped": False,
+            "base_frame": "base_link",
+            "tick_on_scan": False,
+            "warn_period": 2.0,
+        }
+        return {name: self.declare_parameter(name, value).value
+                for name, value in defaults.items()}
+
+    @staticmethod
+    def _positive(p: dict[str, Any], name: str) -> float:
+        value = float(p[name])
+        if not (math.isfinite(value) and value > 0):
+            raise StartupError(f"parameter {name} must be positive, got {p[name]!r}")
+        return value
+
+    @staticmethod
+    def _load_spec(team_config: str) -> TeamSpec:
+        try:
+            return TeamSpec.load(team_config or None)
+        except (ConfigError, ResourceNotFound) as exc:
+            raise StartupError(f"team spec: {exc}") from None
+
+    def _load_policy(self, name: str) -> Any:
+        from mrnav_ros.runtime.policy import ModelError, OnnxPolicy
+
+        try:
+            path = model_path(name)
+        except ResourceNotFound as exc:
+            raise StartupError(f"model not found: {exc}. Train and export one "
+                               "(models/mrnav_policy.onnx) or set model_path.") from None
+        try:
+            return OnnxPolicy.load(Path(path), self.spec)
+        except ModelError as exc:
+            raise StartupError(f"model {path} cannot be used: {exc}") from None
+
+    # ------------------------------------------------------------------------- callbacks
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        now = self._now()
+        ranges = np.asarray(msg.ranges, dtype=np.float32)
+        problem = scan_problem(ranges, msg.angle_min, msg.angle_increment, self.allow_nan)
+        self._scan = msg
+        self.watchdog.mark("scan", now, not problem, problem)
+        if self.tick_on_scan and now - self._last_tick >= self.control_period * 0.999:
+            self.tick()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        v = msg.twist.twist.linear
+        ok = math.isfinite(v.x) and math.isfinite(v.y)
+        if ok:
+            self._odom_vel = np.array([v.x, v.y])
+        self.watchdog.mark("odom", self._now(), ok, "" if ok else "twist contains NaN or inf")
+
+    def _on_pose(self, name: str, msg: PoseStamped) -> None:
+        pos, q = msg.pose.position, msg.pose.orientation
+        pose = planar_pose(pos.x, pos.y, q.x, q.y, q.z, q.w)
+        if isinstance(pose, str):
+            self.watchdog.mark("pose " + name, self._now(), False, pose)
+            return
+        self._poses[name] = pose
+        self.watchdog.mark("pose " + name, self._now())
+
+    def _on_goal(self, msg: PointStamped | PoseStamped) -> None:
+        point = msg.point if isinstance(msg, PointStamped) else msg.pose.position
+        ok = math.isfinite(point.x) and math.isfinite(point.y)
+        if ok:
+            self._goal = np.array([point.x, point.y])
+        self.watchdog.mark("goal", self._now(), ok, "" if ok else "contains NaN or inf")
+
+    # ---------------------------------------------------------------------------- control
+    def _decide(self, now: float) -> Decision:
+        """The watchdog's verdict at ``now`` including the goal check."""
+        problems = self.watchdog.problems(now)
+        reached = False
+        if not problems:
+            positions = np.array([self._poses[name][:2] for name in self.team])
+            reached = self.goal_latch.update(positions, self._goal)
+        return decide(problems, reached)
+
+    def _compute_action(self) -> tuple[np.ndarray | None, InputProblem | None]:
+        """Resample, observe, infer. Returns ``(action, None)`` or ``(None, problem)``."""
+        scan = self._scan
+        beams, why = beams_from_scan(
+            np.asarray(scan.ranges, dtype=np.float32), scan.angle_min, scan.angle_increment,
+            scan.range_min, scan.range_max, self.spec, self.mount_yaw, self.min_coverage)
+        self.last_beams = beams
+        if beams is None:
+            return None, InputProblem("scan", "invalid", None, why)
+        x, y, heading = self._poses[self.robot_name]
+        if self.velocity_source == "odom":
+            vel_world = body_to_world(self._odom_vel, heading)
+        else:
+            vel_world = body_to_world(np.asarray(self._last_command), heading)
+        mates = np.array([self._poses[name][:2] for name in self.teammates]).reshape(-1, 2)
+        try:
+            obs = observe_robot(np.array([x, y]), heading, vel_world, mates, self._goal, beams,
+                                spec=self.spec, require_finite=True)
+        except ValueError as exc:
+            return None, InputProblem("observation", "invalid", None, str(exc))
+        start = time.perf_counter()
+        action = self.policy.act(obs)
+        self.inference.add(time.perf_counter() - start)
+        if np.any(getattr(self.policy, "last_nonfinite", False)) or \
+                not np.isfinite(action).all():
+            return None, InputProblem("policy", "invalid", None, "non-finite action")
+        return clip_action(np.asarray(action, dtype=np.float64).reshape(2), self.v_max), None
+
+    def tick(self) -> None:
+        """One control step: decide, compute the action if driving, publish command + status."""
+        start = time.perf_counter()
+        now = self._now()
+        self._last_tick = now
+        self.ticks += 1
+        decision = self._decide(now)
+        action = None
+        if decision.drive:
+            action, problem = self._compute_action()
+            if problem is not None:
+                decision = Decision(PolicyState.STALE, (problem,))
+        self._set_decision(decision, now)
+        self.publish_command(safe_command(action, self.v_max, decision.drive))
+        if decision.drive:
+            self.processing.add(time.perf_counter() - start)
+        self.publish_status()
+
+    def check_inputs(self) -> None:
+        """Between ticks: stop at once when an input goes stale (zero within the timeout)."""
+        if self.decision.state is not PolicyState.DRIVING:
+            return
+        decision = self._decide(self._now())
+        if not decision.drive:
+            self._set_decision(decision, self._now())
+            self.publish_command((0.0, 0.0))
+            self.publish_status()
+
+    def _set_decision(self, decision: Decision, now: float) -> None:
+        """Log state changes; a throttled warning while not driving for a bad input."""
+        previous = self.decision
+        self.decision = decision
+        changed = (decision.state is not previous.state
+                   or {p.name for p in decision.problems} != {p.name for p in previous.problems})
+        log = self.get_logger()
+        if decision.state is PolicyState.STALE:
+            if changed:
+                self._warn.reset()
+            if self._warn.ready(now):
+                log.warning(f"{self.robot_name}: commanding zero velocity: {decision.describe()}")
+        elif changed:
+            if decision.state is PolicyState.WAITING:
+                log.info(f"{self.robot_name}: {decision.describe()}")
+            else:
+                log.info(f"{self.robot_name}: {decision.state.value}")
+
+    def publish_command(self, command: tuple[float, float]) -> None:
+        """Publish a body-frame velocity (already guarded by :func:`safe_command`)."""
+        vx, vy = safe_command(command, self.v_max)
+        self._last_command = (vx, vy)
+        twist = Twist()
+        twist.linear.x = vx
+        twist.linear.y = vy
+        if self.stamped:
+            msg = TwistStamped()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = self.base_frame
+            msg.twist = twist
+            self.cmd_pub.publish(msg)
+        else:
+            self.cmd_pub.publish(twist)
+
+    def publish_status(self) -> None:
+        """Publish the DiagnosticArray describing the current state and latencies."""
+        d = self.decision
+        status = DiagnosticStatus()
+        status.level = (DiagnosticStatus.OK if d.state in (PolicyState.DRIVING,
+                                                           PolicyState.GOAL_REACHED)
+                        else DiagnosticStatus.WARN)
+        status.name = f"{self.get_fully_qualified_name()}: policy"
+        status.message = d.describe()
+        status.hardware_id = self.robot_name
+        ms = 1e3
+        values = {
+            "state": d.state.value,
+            "problems": "; ".join(p.describe() for p in d.problems),
+            "command_x": f"{self._last_command[0]:.4f}",
+            "command_y": f"{self._last_command[1]:.4f}",
+            "ticks": str(self.ticks),
+            "inference_ms_last": f"{self.inference.last * ms:.3f}",
+            "inference_ms_median": f"{self.inference.median * ms:.3f}",
+            "inference_ms_p99": f"{self.inference.p99 * ms:.3f}",
+            "processing_ms_median": f"{self.processing.median * ms:.3f}",
+            "processing_ms_p99": f"{self.processing.p99 * ms:.3f}",
+            "model": self.model_name,
+        }
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self.status_pub.publish(msg)
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """Publish zero velocity and wait (up to ``timeout`` s) until subscribers have it."""
+        self.decision = Decision(PolicyState.WAITING)
+        try:
+            self.publish_command((0.0, 0.0))
+            self.cmd_pub.wait_for_all_acked(Duration(seconds=timeout))
+        except Exception as exc:  # noqa: BLE001 - shutting down: report, never raise
+            print(f"{NODE_NAME}: could not publish the final zero velocity: {exc}",
+                  file=sys.stderr)
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM handler that asks the spin loop to end (so zero can still be sent)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.requested = True
+
+
+def spin_until_signal(node: Node, on_stop: Any = None) -> None:
+    """Spin ``node`` until SIGINT/SIGTERM or context shutdown, then call ``on_stop()``.
+
+    rclpy must have been initialised with ``SignalHandlerOptions.NO``: rclpy's own handlers
+    shut the context down before any callback could publish a final zero command.
+    """
+    stop = _StopRequest()
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not stop.requested and node.context.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if on_stop is not None and node.context.ok():
+            on_stop()
+        executor.shutdown(timeout_sec=0.5)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console entry point; returns 2 when the node cannot start."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        try:
+            node = PolicyNode()
+        except StartupError as exc:
+            print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
+            return 2
+        try:
+            spin_until_signal(node, node.stop)
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
