@@ -741,7 +741,7 @@ class PPOTrainer:
                 torch.nn.utils.clip_grad_norm_(value_params, cfg.max_grad_norm)
                 self.optimizer.step()
                 for key in sums:
-                    sums[key] += float(getattr(terms, key))
+                    sums[key] += float(getattr(terms, key).detach())
                 count += 1
         stats = {f"losses/{k}": v / count for k, v in sums.items()}
         stats["losses/explained_variance"] = explained_variance(

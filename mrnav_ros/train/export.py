@@ -1,0 +1,160 @@
+"""Export the robot-level policy to ONNX plus a JSON sidecar (console script ``mrnav-export``).
+
+The graph is the policy's *deterministic mean* (the Gaussian's mu, no sampling), including the
+fixed input scaling, so the robot feeds its raw SI observation:
+input ``"obs"`` ``(B, obs_dim)`` float32 -> output ``"action"`` ``(B, 2)`` float32, body frame
+[m/s], opset 17, dynamic batch. The output is *not* clipped: the runtime
+(:mod:`mrnav_ros.runtime.policy`) clips it to ``v_max`` by norm with
+``core.observation.clip_action``, exactly as the simulator did during training.
+
+The sidecar ``<name>.json`` (read and checked by ``OnnxPolicy.load``) records: format and
+version, the .onnx file's sha256, the observation spec (obs_dim, layout slices, units, beam
+angles, beam half width), the action scaling, the full team spec, and the training run's
+command line, git revision, mode, seed, iterations and team-steps.
+
+Usage::
+
+    mrnav-export runs/joint_s1                 # -> runs/joint_s1/policy.onnx + policy.json
+    mrnav-export runs/joint_s1/checkpoint.pt --out models/policy.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from mrnav_ros.core.observation import obs_slices
+from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.runtime.policy import (
+    FORMAT_VERSION,
+    INPUT_NAME,
+    OUTPUT_NAME,
+    SIDECAR_FORMAT,
+    file_sha256,
+    sidecar_path,
+)
+from mrnav_ros.train.networks import RobotPolicy
+from mrnav_ros.train.ppo import CHECKPOINT_NAME, load_checkpoint
+
+OPSET = 17
+"""ONNX opset of the exported graph."""
+
+
+class _DeterministicPolicy(nn.Module):
+    """The exported graph: raw observation -> Gaussian mean [m/s] (unclipped)."""
+
+    def __init__(self, policy: RobotPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.policy(obs)
+
+
+def obs_spec(spec: TeamSpec) -> dict[str, Any]:
+    """The observation description stored in the sidecar."""
+    layout = obs_slices(spec)
+    return {
+        "obs_dim": spec.obs_dim,
+        "dtype": "float32",
+        "frame": "body (world rotated by the robot's fixed heading, REP-103)",
+        "layout": {name: [s.start, s.stop] for name, s in layout.items()},
+        "units": {"vel": "m/s (last applied command)", "goal": "m (goal - robot)",
+                  "mates": "m (teammate - robot, increasing teammate index)",
+                  "lidar": "m (sector minimum, capped at lidar_range)"},
+        "beam_angles_rad": [float(a) for a in spec.beam_angles()],
+        "beam_half_width_rad": float(spec.beam_half_width),
+        "beam_half_width_deg": float(spec.beam_half_width_deg),
+        "lidar_range": float(spec.lidar_range),
+    }
+
+
+def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
+                  training: dict[str, Any]) -> Path:
+    """Write ``onnx_path`` and its sidecar (each atomically); returns ``onnx_path``."""
+    onnx_path = Path(onnx_path)
+    onnx_path.parent.mkdir(parents=True, exist_ok=True)
+    model = _DeterministicPolicy(policy).eval()
+    tmp = onnx_path.with_name(onnx_path.name + ".tmp")
+    # The legacy TorchScript exporter (dynamo=False) writes opset 17 directly, in under a second;
+    # the torch.export-based one took ~8 s here and had to down-convert from a newer opset.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            model, (torch.zeros(2, spec.obs_dim),), str(tmp),
+            input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
+            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            opset_version=OPSET, dynamo=False,
+        )
+    os.replace(tmp, onnx_path)
+    sidecar = {
+        "format": SIDECAR_FORMAT,
+        "format_version": FORMAT_VERSION,
+        "onnx_file": onnx_path.name,
+        "onnx_sha256": file_sha256(onnx_path),
+        "onnx_opset": OPSET,
+        "input": INPUT_NAME,
+        "output": OUTPUT_NAME,
+        "obs": obs_spec(spec),
+        "action": {
+            "frame": "body", "units": "m/s", "shape": [2], "v_max": float(spec.v_max),
+            "meaning": "deterministic Gaussian mean of the robot-level policy, unclipped",
+            "clip": "the runtime norm-clips to v_max (core.observation.clip_action)",
+        },
+        "team_spec": spec.to_dict(),
+        "training": training,
+    }
+    side = sidecar_path(onnx_path)
+    tmp_side = side.with_name(side.name + ".tmp")
+    tmp_side.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp_side, side)
+    return onnx_path
+
+
+def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None) -> Path:
+    """Export the policy stored in a training checkpoint (file or run directory)."""
+    checkpoint = Path(checkpoint)
+    if checkpoint.is_dir():
+        checkpoint = checkpoint / CHECKPOINT_NAME
+    state = load_checkpoint(checkpoint)
+    spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
+    cfg = state["config"]
+    policy = RobotPolicy(spec, init_std=cfg["init_std"])
+    policy.load_state_dict(state["policy"])
+    training = {
+        "command": state["command"],
+        "git_revision": state["git_revision"],
+        "mode": cfg["mode"],
+        "seed": cfg["seed"],
+        "iterations": state["iteration"],
+        "team_steps": state["global_step"],
+        "wall_time_s": state["elapsed"],
+        "config": cfg,
+        "action_std": torch.exp(policy.log_std.detach()).tolist(),
+    }
+    out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
+    return export_policy(policy, spec, out, training)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``mrnav-export CHECKPOINT_OR_RUN_DIR [--out PATH]``."""
+    parser = argparse.ArgumentParser(prog="mrnav-export", description=__doc__.split("\n")[0])
+    parser.add_argument("checkpoint", help="checkpoint.pt or a run directory holding one")
+    parser.add_argument("--out", default=None,
+                        help="output .onnx path (default: <run dir>/policy.onnx); the sidecar "
+                             "is written next to it with a .json suffix")
+    args = parser.parse_args(argv)
+    path = export_checkpoint(args.checkpoint, args.out)
+    print(f"exported {path} and {sidecar_path(path)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,196 @@
+"""ONNX export + robot-side loader: parity with torch, clipping, NaN safety, refusals, imports."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from mrnav_ros.core.observation import clip_action, obs_slices
+from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.runtime.policy import (
+    FORMAT_VERSION,
+    ModelError,
+    OnnxPolicy,
+    file_sha256,
+    sidecar_path,
+)
+from mrnav_ros.train.export import export_policy
+from mrnav_ros.train.networks import RobotPolicy
+
+SPEC = TeamSpec()
+
+
+def make_policy(spec=SPEC, seed=0, gain=300.0):
+    torch.manual_seed(seed)
+    policy = RobotPolicy(spec)
+    with torch.no_grad():  # large outputs, so that clipping to v_max is exercised
+        policy.mean_head.weight.mul_(gain)
+    return policy.eval()
+
+
+def random_obs(n, spec=SPEC, seed=1):
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(scale=3.0, size=(n, spec.obs_dim)).astype(np.float32)
+    obs[:, obs_slices(spec).lidar] = rng.uniform(0.3, spec.lidar_range,
+                                                 size=(n, spec.n_beams))
+    return obs
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model") / "policy.onnx"
+    policy = make_policy()
+    export_policy(policy, SPEC, path, {"command": ["mrnav-train", "--mode", "joint"],
+                                       "git_revision": "abc", "team_steps": 7})
+    return policy, path
+
+
+def copy_model(src, dst_dir):
+    dst = dst_dir / "policy.onnx"
+    dst.write_bytes(src.read_bytes())
+    sidecar_path(dst).write_text(sidecar_path(src).read_text())
+    return dst
+
+
+def test_parity_with_torch(exported):
+    policy, path = exported
+    loaded = OnnxPolicy.load(path, SPEC)
+    obs = random_obs(64)
+    with torch.no_grad():
+        ref = policy(torch.as_tensor(obs)).numpy()
+    raw = loaded._session.run(["action"], {"obs": obs})[0]
+    assert np.abs(raw - ref).max() <= 1e-5 * max(1.0, np.abs(ref).max())
+    assert (np.linalg.norm(ref, axis=1) > SPEC.v_max).mean() > 0.2  # clipping is exercised
+    act = loaded.act(obs)
+    assert act.dtype == np.float32 and act.shape == (64, 2)
+    assert np.abs(act - clip_action(ref, SPEC.v_max)).max() <= 1e-5
+    assert (np.linalg.norm(act, axis=1) <= SPEC.v_max * (1 + 1e-6)).all()
+    single = loaded.act(obs[3])
+    assert single.shape == (2,) and np.allclose(single, act[3], atol=1e-6)
+    assert not loaded.last_nonfinite.any()
+
+
+def test_nonfinite_output_becomes_zero_and_is_flagged(exported):
+    loaded = OnnxPolicy.load(exported[1], SPEC)
+    obs = random_obs(4)
+    obs[1, 0] = np.nan
+    obs[2, obs_slices(SPEC).goal.start] = np.inf
+    act = loaded.act(obs)
+    assert np.isfinite(act).all()
+    assert loaded.last_nonfinite.tolist() == [False, True, True, False]
+    assert (act[1:3] == 0).all()
+    assert np.allclose(act[[0, 3]], loaded.act(obs[[0, 3]]), atol=1e-6)
+
+
+def test_act_rejects_bad_shapes(exported):
+    loaded = OnnxPolicy.load(exported[1], SPEC)
+    for bad in (np.zeros(SPEC.obs_dim - 1), np.zeros((2, 3, SPEC.obs_dim)),
+                np.array(["a"] * SPEC.obs_dim)):
+        with pytest.raises(ValueError, match="obs must be"):
+            loaded.act(bad)
+    assert loaded.act(np.zeros((0, SPEC.obs_dim))).shape == (0, 2)
+
+
+def test_sidecar_contents(exported):
+    _, path = exported
+    side = json.loads(sidecar_path(path).read_text())
+    assert side["format_version"] == FORMAT_VERSION
+    assert side["onnx_sha256"] == file_sha256(path)
+    assert side["onnx_opset"] == 17
+    assert side["obs"]["obs_dim"] == SPEC.obs_dim == 38
+    assert side["obs"]["layout"] == {"vel": [0, 2], "goal": [2, 4], "mates": [4, 8],
+                                     "lidar": [8, 38]}
+    assert np.allclose(side["obs"]["beam_angles_rad"], SPEC.beam_angles())
+    assert side["obs"]["beam_half_width_deg"] == 6.0
+    assert side["action"]["v_max"] == SPEC.v_max and side["action"]["units"] == "m/s"
+    assert side["team_spec"] == SPEC.to_dict()
+    assert side["training"]["command"][0] == "mrnav-train"
+    import onnx
+
+    model = onnx.load(str(path))
+    assert model.opset_import[0].version == 17
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    assert dims[0].dim_param and dims[1].dim_value == SPEC.obs_dim
+
+
+def test_corrupt_models_are_refused(exported, tmp_path):
+    _, src = exported
+    (tmp_path / "a").mkdir()
+    flipped = copy_model(src, tmp_path / "a")
+    data = bytearray(flipped.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    flipped.write_bytes(bytes(data))
+    with pytest.raises(ModelError, match="sha256"):
+        OnnxPolicy.load(flipped, SPEC)
+
+    (tmp_path / "b").mkdir()
+    garbage = copy_model(src, tmp_path / "b")
+    garbage.write_bytes(b"not an onnx model" * 10)
+    with pytest.raises(ModelError, match="sha256"):
+        OnnxPolicy.load(garbage, SPEC)
+    side = json.loads(sidecar_path(garbage).read_text())
+    side["onnx_sha256"] = file_sha256(garbage)  # a consistent but broken pair
+    sidecar_path(garbage).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="onnxruntime cannot load"):
+        OnnxPolicy.load(garbage, SPEC)
+
+    (tmp_path / "c").mkdir()
+    lonely = copy_model(src, tmp_path / "c")
+    sidecar_path(lonely).unlink()
+    with pytest.raises(ModelError, match="sidecar policy.json not found"):
+        OnnxPolicy.load(lonely, SPEC)
+    sidecar_path(lonely).write_text("{not json")
+    with pytest.raises(ModelError, match="not a readable JSON sidecar"):
+        OnnxPolicy.load(lonely, SPEC)
+    with pytest.raises(ModelError, match="not found"):
+        OnnxPolicy.load(tmp_path / "missing.onnx", SPEC)
+
+    (tmp_path / "d").mkdir()
+    future = copy_model(src, tmp_path / "d")
+    side = json.loads(sidecar_path(future).read_text())
+    side["format_version"] = FORMAT_VERSION + 1
+    sidecar_path(future).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="format_version"):
+        OnnxPolicy.load(future, SPEC)
+
+
+def test_mismatched_spec_is_refused_with_what_differs(exported):
+    _, path = exported
+    with pytest.raises(ModelError, match=r"n_beams: model=30, robot=24"):
+        OnnxPolicy.load(path, SPEC.replace(n_beams=24))
+    with pytest.raises(ModelError, match=r"v_max: model=0.7, robot=1.0.*radius"):
+        OnnxPolicy.load(path, SPEC.replace(v_max=1.0, radius=0.3))
+    with pytest.raises(ModelError, match="n_robots"):
+        OnnxPolicy.load(path, SPEC.replace(n_robots=4))
+    # Fields that only shaped training are reported, not refused.
+    loaded = OnnxPolicy.load(path, SPEC.replace(dt=0.25, w_c=2.0))
+    assert loaded.spec_differences_ignored == ["dt: model=0.5, robot=0.25",
+                                               "w_c: model=1.0, robot=2.0"]
+
+
+def test_onnx_input_width_must_match_obs_dim(tmp_path):
+    """A sidecar that claims the right spec for a graph of another width is refused."""
+    small = SPEC.replace(n_beams=24)
+    path = tmp_path / "policy.onnx"
+    export_policy(make_policy(small), small, path, {})
+    side = json.loads(sidecar_path(path).read_text())
+    side["team_spec"] = SPEC.to_dict()
+    side["obs"]["obs_dim"] = SPEC.obs_dim
+    sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match=r"ONNX input shape \['batch', 32\], expected"):
+        OnnxPolicy.load(path, SPEC)
+    side["obs"]["obs_dim"] = 32
+    sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="obs_dim 32, robot spec gives 38"):
+        OnnxPolicy.load(path, SPEC)
+
+
+def test_runtime_imports_neither_torch_nor_numba():
+    code = ("import sys, mrnav_ros.runtime.policy; "
+            "print(sorted(m for m in ('torch', 'numba') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=60)
+    assert out.stdout.strip() == "[]"

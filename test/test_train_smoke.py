@@ -1,0 +1,262 @@
+"""End-to-end: tiny training runs (W=2, T=8) that checkpoint, resume, export and load.
+
+The runs use the real ``mrnav_ros.sim.world.BatchedWorld`` when it is importable, otherwise
+``StandInWorld`` below (a point-robot world with the contract's interface, test-only). The exact
+resume test always uses the stand-in, whose ``get_state``/``set_state`` make a resumed run
+bit-identical to an uninterrupted one.
+"""
+
+import csv
+import shutil
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from mrnav_ros.core.metrics import EpisodeStatus
+from mrnav_ros.core.observation import body_to_world, clip_action, observe_team
+from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.runtime.policy import OnnxPolicy
+from mrnav_ros.train import cli
+from mrnav_ros.train.ppo import CHECKPOINT_NAME, PPOConfig, PPOTrainer, load_checkpoint
+
+SPEC = TeamSpec()
+
+
+class StandInWorld:
+    """Test-only batched world with the BatchedWorld interface: no obstacles, constant lidar."""
+
+    def __init__(self, spec, n_envs, horizon=256, seed=0):
+        self.spec, self.n, self.horizon = spec, n_envs, horizon
+        self.rng = np.random.default_rng(seed)
+        n = spec.n_robots
+        self.positions = np.zeros((n_envs, n, 2), np.float32)
+        self.headings = np.zeros((n_envs, n), np.float32)
+        self.velocities = np.zeros((n_envs, n, 2), np.float32)
+        self.goal = np.zeros((n_envs, 2), np.float32)
+        self.t = np.zeros(n_envs, np.int64)
+
+    def _obs(self):
+        ranges = np.full((self.n, self.spec.n_robots, self.spec.n_beams), self.spec.lidar_range,
+                         np.float32)
+        return observe_team(self.positions, self.headings, self.velocities, self.goal, ranges)
+
+    def reset_envs(self, mask):
+        k = int(mask.sum())
+        n = self.spec.n_robots
+        centre = self.rng.uniform(3.0, 7.0, size=(k, 1, 2))
+        offsets = np.array([[1.2 * np.cos(a), 1.2 * np.sin(a)]
+                            for a in np.arange(n) * 2 * np.pi / n])
+        self.positions[mask] = centre + offsets
+        self.headings[mask] = self.rng.uniform(-np.pi, np.pi, size=(k, n))
+        self.velocities[mask] = 0.0
+        self.goal[mask] = centre[:, 0] + self.rng.uniform(-2.0, 2.0, size=(k, 2))
+        self.t[mask] = 0
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.reset_envs(np.ones(self.n, bool))
+        return self._obs()
+
+    def step(self, actions):
+        spec = self.spec
+        vel = body_to_world(clip_action(np.asarray(actions, np.float32), spec.v_max),
+                            self.headings)
+        c0 = self.positions.mean(axis=1)
+        self.positions = (self.positions + spec.dt * vel).astype(np.float32)
+        self.velocities = vel.astype(np.float32)
+        self.t += 1
+        c1 = self.positions.mean(axis=1)
+        d0, d1 = np.linalg.norm(c0 - self.goal, axis=1), np.linalg.norm(c1 - self.goal, axis=1)
+        gaps = np.linalg.norm(self.positions[:, :, None] - self.positions[:, None], axis=-1)
+        gaps += np.eye(spec.n_robots) * 1e9
+        collided = (gaps.min(axis=(1, 2)) < 2 * spec.radius) | \
+            ((self.positions < 0) | (self.positions > spec.arena_size)).any(axis=(1, 2))
+        success = d1 <= 0.5
+        status = np.where(collided, EpisodeStatus.COLLISION,
+                          np.where(success, EpisodeStatus.SUCCESS,
+                                   np.where(self.t >= self.horizon, EpisodeStatus.TIMEOUT,
+                                            EpisodeStatus.RUNNING))).astype(np.int8)
+        terms = {"efficiency": np.full(self.n, spec.r_e),
+                 "goal": spec.w_g * np.where(success, spec.r_goal, d0 - d1),
+                 "collision": spec.w_c * np.where(collided, spec.r_collision, 0.0),
+                 "connectivity": np.zeros(self.n), "smoothness": np.zeros(self.n)}
+        terms["total"] = sum(terms.values())
+        done = status != EpisodeStatus.RUNNING
+        terminal_obs = self._obs()
+        if done.any():
+            self.reset_envs(done)
+        return SimpleNamespace(obs=self._obs(), reward=terms["total"].astype(np.float32),
+                               terms=terms, status=status, done=done, terminal_obs=terminal_obs,
+                               truncated=status == EpisodeStatus.TIMEOUT,
+                               connectivity=np.zeros(self.n), efficiency=np.ones(self.n))
+
+    def get_state(self):
+        return {"rng": self.rng.bit_generator.state, "positions": self.positions.copy(),
+                "headings": self.headings.copy(), "velocities": self.velocities.copy(),
+                "goal": self.goal.copy(), "t": self.t.copy()}
+
+    def set_state(self, state):
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = state["rng"]
+        for key in ("positions", "headings", "velocities", "goal", "t"):
+            setattr(self, key, state[key].copy())
+
+
+def stand_in(spec, n_envs, horizon, seed):
+    return StandInWorld(spec, n_envs, horizon, seed)
+
+
+def real_or_stand_in():
+    """The real BatchedWorld once it exists (so the smoke run never skips)."""
+    try:
+        from mrnav_ros.sim.world import BatchedWorld  # noqa: F401
+    except ImportError:
+        return stand_in
+    from mrnav_ros.train.ppo import default_world
+
+    return default_world
+
+
+TINY = ["--num-envs", "2", "--num-steps", "8", "--horizon", "6", "--num-minibatches", "2",
+        "--update-epochs", "2", "--no-progress-bar", "--torch-threads", "1"]
+
+
+def tiny_cfg(**changes):
+    base = dict(num_envs=2, num_steps=8, horizon=6, num_minibatches=2, update_epochs=2,
+                total_steps=32, progress_bar=False, tensorboard=False, export_at_end=False,
+                torch_threads=1)
+    return PPOConfig(**{**base, **changes})
+
+
+def read_rows(run_dir):
+    with (run_dir / "progress.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def params(trainer):
+    return torch.cat([p.detach().flatten() for p in
+                      [*trainer.policy.parameters(), *trainer.value.parameters()]])
+
+
+@pytest.mark.slow
+def test_cli_train_resume_export_load(tmp_path):
+    world = real_or_stand_in()
+    run = tmp_path / "run"
+    argv = [*TINY, "--mode", "joint", "--total-steps", "32", "--checkpoint-every", "1",
+            "--run-dir", str(run), "--seed", "3"]
+    assert cli.main(argv, make_world=world) == 0
+    rows = read_rows(run)
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    assert [int(r["global_step"]) for r in rows] == [16, 32]
+    for key in ("losses/approx_kl", "losses/clipfrac", "losses/explained_variance",
+                "reward/goal", "time/env_s", "time/learn_s", "time/sps"):
+        assert rows[-1][key] != ""
+    assert any(p.name.startswith("events.out.tfevents") for p in (run / "tb").iterdir())
+    state = load_checkpoint(run / CHECKPOINT_NAME)
+    assert (state["iteration"], state["global_step"]) == (2, 32)
+    assert state["command"][:1] == ["mrnav-train"]
+    policy = OnnxPolicy.load(run / "policy.onnx", SPEC)
+    assert policy.sidecar["training"]["team_steps"] == 32
+    assert policy.sidecar["training"]["command"] == ["mrnav-train", *argv]
+    act = policy.act(np.zeros(SPEC.obs_dim, np.float32))
+    assert act.shape == (2,) and np.isfinite(act).all()
+
+    # Extend the run: resume appends to the same CSV and TB directory.
+    assert cli.main(["--resume", str(run), "--total-steps", "48", "--no-progress-bar"],
+                    make_world=world) == 0
+    rows = read_rows(run)
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
+    assert load_checkpoint(run / CHECKPOINT_NAME)["global_step"] == 48
+    assert OnnxPolicy.load(run / "policy.onnx", SPEC).sidecar["training"]["iterations"] == 3
+
+    # Refusals: the run directory already holds a run; resume may not change the problem.
+    assert cli.main([*TINY, "--run-dir", str(run)], make_world=world) == 2
+    assert cli.main(["--resume", str(run), "--mode", "ippo"], make_world=world) == 2
+    assert cli.main(["--resume", str(tmp_path / "nothing")], make_world=world) == 2
+
+
+@pytest.mark.parametrize("mode", ["joint", "mappo", "ippo"])
+def test_same_seed_same_run(tmp_path, mode):
+    world = real_or_stand_in()
+    a = PPOTrainer(tiny_cfg(mode=mode, seed=5), SPEC, tmp_path / "a", make_world=world)
+    b = PPOTrainer(tiny_cfg(mode=mode, seed=5), SPEC, tmp_path / "b", make_world=world)
+    start = params(a).clone()
+    a.train()
+    b.train()
+    assert a.iteration == b.iteration == 2
+    assert torch.equal(params(a), params(b))
+    assert not torch.equal(params(a), start)  # it learned something
+    c = PPOTrainer(tiny_cfg(mode=mode, seed=6), SPEC, tmp_path / "c", make_world=world)
+    c.train()
+    assert not torch.equal(params(a), params(c))
+
+
+def test_resume_is_exact_with_world_state(tmp_path):
+    """2 iterations straight == 1 iteration, checkpoint, new process state, 1 more."""
+    cfg = tiny_cfg(mode="joint", seed=9, horizon=5)  # horizon 5: TIMEOUTs inside a rollout
+    straight = PPOTrainer(cfg, SPEC, tmp_path / "straight", make_world=stand_in)
+    straight.train()
+    part = PPOTrainer(cfg, SPEC, tmp_path / "part", make_world=stand_in)
+    part.train(max_iterations=1)
+    torch.manual_seed(1234)  # disturb the global RNG: the checkpoint must restore everything
+    resumed = PPOTrainer.resume(tmp_path / "part", make_world=stand_in)
+    assert resumed.iteration == 1
+    resumed.train()
+    assert resumed.iteration == 2
+    assert torch.equal(params(straight), params(resumed))
+    assert [int(r["iteration"]) for r in read_rows(tmp_path / "part")] == [1, 2]
+
+
+def test_resume_after_kill_drops_rows_logged_after_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    trainer = PPOTrainer(tiny_cfg(total_steps=64, checkpoint_every=2), SPEC, run,
+                         make_world=stand_in)
+    trainer.train(max_iterations=2)
+    saved = tmp_path / "at2.pt"
+    shutil.copy(run / CHECKPOINT_NAME, saved)
+    PPOTrainer.resume(run, make_world=stand_in).train(max_iterations=1)
+    assert [int(r["iteration"]) for r in read_rows(run)] == [1, 2, 3]
+    shutil.copy(saved, run / CHECKPOINT_NAME)  # as if killed after logging iteration 3
+    resumed = PPOTrainer.resume(run, make_world=stand_in)
+    assert resumed.iteration == 2
+    resumed.train()
+    assert [int(r["iteration"]) for r in read_rows(run)] == [1, 2, 3, 4]
+
+
+def test_resume_without_world_state_reseeds_deterministically(tmp_path):
+    class NoState(StandInWorld):
+        get_state = None
+        set_state = None
+
+    def make(spec, n_envs, horizon, seed):
+        return NoState(spec, n_envs, horizon, seed)
+
+    cfg = tiny_cfg(total_steps=48)
+    PPOTrainer(cfg, SPEC, tmp_path / "r", make_world=make).train(max_iterations=1)
+    shutil.copy(tmp_path / "r" / CHECKPOINT_NAME, tmp_path / "c.pt")
+    assert load_checkpoint(tmp_path / "c.pt")["world_state"] is None
+    first = PPOTrainer.resume(tmp_path / "r", make_world=make)
+    first.train()
+    shutil.copy(tmp_path / "c.pt", tmp_path / "r" / CHECKPOINT_NAME)
+    second = PPOTrainer.resume(tmp_path / "r", make_world=make)
+    second.train()
+    assert torch.equal(params(first), params(second))
+
+
+def test_time_budget_stops_training(tmp_path):
+    trainer = PPOTrainer(tiny_cfg(total_steps=10_000, time_budget=1e-6), SPEC, tmp_path,
+                         make_world=stand_in)
+    summary = trainer.train()
+    assert summary.iterations == 1 and summary.global_step == 16
+    assert (tmp_path / CHECKPOINT_NAME).is_file()
+
+
+def test_resume_refuses_problem_changes(tmp_path):
+    PPOTrainer(tiny_cfg(total_steps=16), SPEC, tmp_path, make_world=stand_in).train()
+    with pytest.raises(ConfigError, match="gamma"):
+        PPOTrainer.resume(tmp_path, make_world=stand_in, gamma=0.9)
+    trainer = PPOTrainer.resume(tmp_path, make_world=stand_in, total_steps=32)
+    assert trainer.cfg.total_steps == 32 and trainer.iteration == 1
