@@ -27,9 +27,6 @@ class ResourceNotFound(FileNotFoundError):
 
 def _candidates() -> list[Path]:
     roots: list[Path] = []
-    override = os.environ.get("MRNAV_ROS_SHARE")
-    if override:
-        roots.append(Path(override))
     source_root = Path(__file__).resolve().parent.parent
     if (source_root / "package.xml").is_file() and (source_root / PACKAGE).is_dir():
         roots.append(source_root)
@@ -43,6 +40,11 @@ def _candidates() -> list[Path]:
 
 def share_dir() -> Path:
     """The first directory that holds this package's ``config/`` folder."""
+    override = os.environ.get("MRNAV_ROS_SHARE")
+    if override:
+        if not (Path(override) / "config").is_dir():
+            raise ResourceNotFound(f"MRNAV_ROS_SHARE={override}: no config/ directory there")
+        return Path(override)
     tried = _candidates()
     for root in tried:
         if (root / "config").is_dir():
@@ -54,9 +56,14 @@ def share_dir() -> Path:
     )
 
 
-def _find(sub: str, name: str) -> Path:
+def _find(sub: str, name: str | os.PathLike) -> Path:
+    """Resolve ``name``: a path (absolute or with a directory part) as given, else a resource.
+
+    A bare file name is never taken from the working directory, so a stray ``./team.yaml``
+    cannot silently replace the package's configuration.
+    """
     path = Path(name)
-    if path.is_absolute() or path.exists():
+    if path.is_absolute() or len(path.parts) > 1:
         if path.exists():
             return path
         raise ResourceNotFound(f"{name}: no such file")

@@ -138,7 +138,18 @@ class TeamSpec:
             path = config_path("team.yaml")
         path = Path(path)
         data = load_yaml_mapping(path)
-        data = dict(data.get("team", data))
+        if "team" in data:
+            extra = sorted(set(data) - {"team"})
+            if extra:
+                raise ConfigError(f"{path}: unknown top-level key(s) {extra} beside 'team'")
+            data = data["team"]
+            if data is None:
+                data = {}
+            if not isinstance(data, Mapping):
+                raise ConfigError(
+                    f"{path}: field 'team' must be a mapping, got {type(data).__name__}"
+                )
+        data = dict(data)
         data.update(overrides)
         return cls.from_dict(data, source=str(path))
 
