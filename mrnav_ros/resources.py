@@ -63,7 +63,7 @@ def _find(sub: str, name: str | os.PathLike) -> Path:
     cannot silently replace the package's configuration.
     """
     path = Path(name)
-    if path.is_absolute() or len(path.parts) > 1:
+    if path.is_absolute() or os.sep in os.fspath(name):
         if path.exists():
             return path
         raise ResourceNotFound(f"{name}: no such file")
