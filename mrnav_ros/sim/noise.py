@@ -1,0 +1,115 @@
+"""Sim-to-real knobs of the batched world (:class:`SimNoise`), all off by default.
+
+Each knob models one way the real robots differ from the ideal simulator (paper Sec. IV-D:
+"both the observations and actions in real world are fairly noisy and imperfect"):
+
+- ``lidar_noise_std``: Gaussian noise on every beam reading [m]; the noisy reading is clipped to
+  ``[0, lidar_range]``.
+- ``beam_dropout``: probability that a beam returns nothing; a dropped beam reads
+  ``lidar_range`` (the contract's "no return", as an RPLIDAR ``inf`` is read).
+- ``action_noise_std``: Gaussian noise on the executed world velocity [m/s], per robot and axis.
+  The robot moves with ``v_cmd + noise``; its observation ``o_v`` and the smoothness reward keep
+  the commanded (clipped) velocity, which is what the real robot knows.
+- ``mocap_noise_std``: Gaussian noise on the positions the robots observe [m] (motion capture
+  error): each robot's measured position is perturbed once per step and used for its own
+  ``o_g`` and for every teammate's ``o_m``. Collisions, rewards and termination use the true
+  positions.
+- ``obs_latency``: the observation returned after a step is the one from ``k`` steps earlier
+  (a FIFO of observations, filled with the reset observation at every reset).
+
+All noise is drawn from the world's seeded generator, so a run stays deterministic per seed.
+The values load from ``config/sim.yaml`` (section ``noise``); unknown keys are rejected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+from mrnav_ros.core.spec import ConfigError, load_yaml_mapping
+
+__all__ = ["SimNoise", "load_sim_config"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SimNoise:
+    """Sim-to-real perturbations of the batched world; the defaults switch every one off."""
+
+    lidar_noise_std: float = 0.0
+    """Standard deviation of Gaussian noise on each beam reading [m]."""
+    beam_dropout: float = 0.0
+    """Probability that a beam returns nothing and reads ``lidar_range``."""
+    action_noise_std: float = 0.0
+    """Standard deviation of Gaussian noise on the executed velocity, per axis [m/s]."""
+    mocap_noise_std: float = 0.0
+    """Standard deviation of Gaussian noise on observed positions, per axis [m]."""
+    obs_latency: int = 0
+    """Observation delay k [steps]: the policy sees the observation from k steps ago."""
+
+    def __post_init__(self) -> None:
+        """Reject negative, non-finite or out-of-range values, naming the field."""
+        for name in ("lidar_noise_std", "action_noise_std", "mocap_noise_std"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"sim noise: {name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"sim noise: {name} must be finite and >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        drop = self.beam_dropout
+        if isinstance(drop, bool) or not isinstance(drop, (int, float)) or not 0 <= drop <= 1:
+            raise ConfigError(f"sim noise: beam_dropout must be a probability in [0, 1], "
+                              f"got {drop!r}")
+        object.__setattr__(self, "beam_dropout", float(drop))
+        lat = self.obs_latency
+        if isinstance(lat, bool) or not isinstance(lat, int) or lat < 0:
+            raise ConfigError(f"sim noise: obs_latency must be an integer >= 0, got {lat!r}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any knob is on."""
+        return self != SimNoise()
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "SimNoise":
+        """Build from a mapping; unknown keys and bad values raise ConfigError naming source."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: noise must be a mapping, got {type(data).__name__}")
+        known = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(str(k) for k in data if k not in known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown noise key(s) {unknown}; known keys: {known}")
+        try:
+            return cls(**dict(data))
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "SimNoise":
+        """Load the ``noise`` section of ``config/sim.yaml`` (or of ``path``)."""
+        config, source = load_sim_config(path)
+        return cls.from_dict(config.get("noise") or {}, source=f"{source}: noise")
+
+
+_SECTIONS = ("world", "noise")
+
+
+def load_sim_config(path: str | Path | None = None) -> tuple[dict[str, Any], str]:
+    """Read ``config/sim.yaml`` (or ``path``): its ``sim`` mapping and the file name.
+
+    The mapping may hold the sections ``world`` and ``noise``; anything else is rejected.
+    """
+    if path is None:
+        from mrnav_ros.resources import config_path
+
+        path = config_path("sim.yaml")
+    path = Path(path)
+    data = load_yaml_mapping(path)
+    sim = data.get("sim", data)
+    if not isinstance(sim, dict):
+        raise ConfigError(f"{path}: 'sim' must be a mapping, got {type(sim).__name__}")
+    unknown = sorted(str(k) for k in sim if k not in _SECTIONS)
+    if unknown:
+        raise ConfigError(f"{path}: unknown sim section(s) {unknown}; known: {list(_SECTIONS)}")
+    return dict(sim), str(path)
