@@ -28,10 +28,12 @@ start centroid is not already in the goal zone. Errors are :class:`ScenarioError
 
 The random generator (:func:`random_scenario`) draws scenes like the paper's Fig. "Random
 scenarios" from :class:`RandomSceneParams` (``config/random_scenes.yaml`` documents every
-default): 4-10 convex and concave obstacles, 0.5-2.5 m across, covering 8-20 % of the arena, at
-least one of them across the straight line from the start centroid to a goal >= 5 m away, and a
-solvability check on a clearance grid (see :func:`team_can_reach_goal`). It is deterministic per
-seed (``np.random.default_rng(seed)``) and pure numpy.
+default): 4-10 convex and concave obstacles, 0.5-2.5 m across (size = diameter), covering
+8-20 % of the arena (a target drawn first, met exactly), at least one of them (>= 1 m across)
+on the straight line from the start centroid to a goal >= 5 m away, and a solvability check on
+a clearance grid (see :func:`team_can_reach_goal`). It is rejection sampling, deterministic per
+seed (``np.random.default_rng(seed)``) and pure numpy; about 30-50 ms CPU per scene here, about
+a third of the laid-out scenes being rejected as unsolvable.
 
 :func:`evaluation_suite` defines the fixed benchmark suites: ``"random100"`` (the paper's 100
 random scenes, seeds 10000..10099 with the code defaults of :class:`RandomSceneParams`, so
@@ -54,6 +56,7 @@ from mrnav_ros.core import geometry
 from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
 
 __all__ = [
+    "CONCAVE_KINDS",
     "NAMED_SCENARIOS",
     "RANDOM100_SEEDS",
     "SHAPE_KINDS",
@@ -100,6 +103,7 @@ SHAPE_KINDS: tuple[str, ...] = (
 """Obstacle shapes of the random generator; the last four are concave."""
 
 CONCAVE_KINDS: frozenset[str] = frozenset({"l_shape", "groove", "cross", "star"})
+"""The concave members of SHAPE_KINDS."""
 
 _SCENARIO_KEYS = ("name", "obstacles", "starts", "goal", "headings")
 _OBSTACLE_KEYS = ("vertices",)
