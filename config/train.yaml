@@ -9,7 +9,7 @@ train:
   time_budget: 0.0          # seconds of training; 0 = no limit
   num_envs: 16              # W (paper)
   num_steps: 128            # T, rollout length per worker (paper)
-  horizon: 256              # episode length [steps] (contract; 128 s)
+  sim_config: ""            # simulator YAML (scenes, horizon, noise); "" = config/sim.yaml
   update_epochs: 4          # E (paper)
   num_minibatches: 4        # CleanRL default (paper silent)
   learning_rate: 2.5e-4     # first half (paper)

@@ -13,7 +13,8 @@ from mrnav_ros.train.networks import (
     RobotEncoder,
     RobotPolicy,
     TeamValue,
-    _circular_pad,
+    circular_conv1d,
+    circular_windows,
     count_parameters,
     gaussian_entropy,
     gaussian_log_prob,
@@ -113,21 +114,34 @@ def test_value_rejects_wrong_team_size():
         value(torch.zeros(SPEC.obs_dim))
 
 
+@pytest.mark.parametrize("length,kernel,c_in", [(30, 5, 1), (15, 3, 32), (12, 5, 4)])
+def test_circular_conv_matches_torch_conv1d(length, kernel, c_in):
+    """Oracle: F.pad(mode="circular") + nn.Conv1d, on channels-first data."""
+    torch.manual_seed(length)
+    conv = torch.nn.Conv1d(c_in, 8, kernel, stride=2)
+    x = torch.randn(6, c_in, length)
+    ref = conv(torch.nn.functional.pad(x, (kernel // 2, kernel // 2), mode="circular"))
+    got = circular_conv1d(x.transpose(1, 2), conv, circular_windows(length, kernel, 2))
+    assert got.shape == (6, ref.shape[-1], 8)
+    assert torch.allclose(got, ref.transpose(1, 2), atol=1e-5)
+
+
 def test_lidar_convolution_is_circular():
     """Rotating the scan by 2 beams rotates conv1's output by 1 position (stride 2, wrap)."""
     torch.manual_seed(4)
     enc = RobotEncoder(SPEC)
-    scan = torch.rand(3, 1, SPEC.n_beams)
+    scan = torch.rand(3, SPEC.n_beams, 1)
 
     def conv1(x):
-        return enc.conv1(_circular_pad(x, 2))
+        return circular_conv1d(x, enc.conv1, enc.windows1)
 
     out = conv1(scan)
-    assert out.shape == (3, 32, 15)
-    assert torch.allclose(conv1(torch.roll(scan, 2, dims=-1)), torch.roll(out, 1, dims=-1),
+    assert out.shape == (3, 15, 32)
+    assert torch.allclose(conv1(torch.roll(scan, 2, dims=1)), torch.roll(out, 1, dims=1),
                           atol=1e-6)
-    padded = _circular_pad(torch.arange(5.0), 2)
-    assert padded.tolist() == [3.0, 4.0, 0.0, 1.0, 2.0, 3.0, 4.0, 0.0, 1.0]
+    assert circular_windows(5, 3, 1).tolist() == [[4, 0, 1], [0, 1, 2], [1, 2, 3], [2, 3, 4],
+                                                  [3, 4, 0]]
+    assert enc.windows2.shape == (8, 3)
 
 
 def test_fixed_input_scaling_follows_spec():

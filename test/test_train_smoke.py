@@ -7,6 +7,7 @@ bit-identical to an uninterrupted one.
 """
 
 import csv
+import functools
 import shutil
 from types import SimpleNamespace
 
@@ -105,27 +106,30 @@ class StandInWorld:
             setattr(self, key, state[key].copy())
 
 
-def stand_in(spec, n_envs, horizon, seed):
+def stand_in(spec, n_envs, seed, horizon=6):
     return StandInWorld(spec, n_envs, horizon, seed)
 
 
 def real_or_stand_in():
-    """The real BatchedWorld once it exists (so the smoke run never skips)."""
+    """The real BatchedWorld (8 uncached pool scenes, short episodes) once it exists."""
     try:
-        from mrnav_ros.sim.world import BatchedWorld  # noqa: F401
+        from mrnav_ros.sim.world import BatchedWorld, SceneSource
     except ImportError:
         return stand_in
-    from mrnav_ros.train.ppo import default_world
 
-    return default_world
+    def real(spec, n_envs, seed):
+        return BatchedWorld(spec, n_envs, scenes=SceneSource.pool(size=8, cache=False),
+                            horizon=6, seed=seed)
+
+    return real
 
 
-TINY = ["--num-envs", "2", "--num-steps", "8", "--horizon", "6", "--num-minibatches", "2",
+TINY = ["--num-envs", "2", "--num-steps", "8", "--num-minibatches", "2",
         "--update-epochs", "2", "--no-progress-bar", "--torch-threads", "1"]
 
 
 def tiny_cfg(**changes):
-    base = dict(num_envs=2, num_steps=8, horizon=6, num_minibatches=2, update_epochs=2,
+    base = dict(num_envs=2, num_steps=8, num_minibatches=2, update_epochs=2,
                 total_steps=32, progress_bar=False, tensorboard=False, export_at_end=False,
                 torch_threads=1)
     return PPOConfig(**{**base, **changes})
@@ -196,13 +200,14 @@ def test_same_seed_same_run(tmp_path, mode):
 
 def test_resume_is_exact_with_world_state(tmp_path):
     """2 iterations straight == 1 iteration, checkpoint, new process state, 1 more."""
-    cfg = tiny_cfg(mode="joint", seed=9, horizon=5)  # horizon 5: TIMEOUTs inside a rollout
-    straight = PPOTrainer(cfg, SPEC, tmp_path / "straight", make_world=stand_in)
+    cfg = tiny_cfg(mode="joint", seed=9)
+    world = functools.partial(stand_in, horizon=5)  # TIMEOUTs inside a rollout
+    straight = PPOTrainer(cfg, SPEC, tmp_path / "straight", make_world=world)
     straight.train()
-    part = PPOTrainer(cfg, SPEC, tmp_path / "part", make_world=stand_in)
+    part = PPOTrainer(cfg, SPEC, tmp_path / "part", make_world=world)
     part.train(max_iterations=1)
     torch.manual_seed(1234)  # disturb the global RNG: the checkpoint must restore everything
-    resumed = PPOTrainer.resume(tmp_path / "part", make_world=stand_in)
+    resumed = PPOTrainer.resume(tmp_path / "part", make_world=world)
     assert resumed.iteration == 1
     resumed.train()
     assert resumed.iteration == 2
@@ -231,8 +236,8 @@ def test_resume_without_world_state_reseeds_deterministically(tmp_path):
         get_state = None
         set_state = None
 
-    def make(spec, n_envs, horizon, seed):
-        return NoState(spec, n_envs, horizon, seed)
+    def make(spec, n_envs, seed):
+        return NoState(spec, n_envs, 6, seed)
 
     cfg = tiny_cfg(total_steps=48)
     PPOTrainer(cfg, SPEC, tmp_path / "r", make_world=make).train(max_iterations=1)

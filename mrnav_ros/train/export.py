@@ -137,6 +137,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         "team_steps": state["global_step"],
         "wall_time_s": state["elapsed"],
         "config": cfg,
+        "sim_config": state.get("sim_config"),
         "action_std": torch.exp(policy.log_std.detach()).tolist(),
     }
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"

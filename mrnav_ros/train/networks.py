@@ -104,17 +104,28 @@ def layer_init(layer: nn.Module, std: float = math.sqrt(2.0), bias: float = 0.0)
     return layer
 
 
-def _conv_out(length: int, kernel: int, stride: int) -> int:
-    """Output length of a circularly padded (pad = kernel // 2) strided convolution."""
+def circular_windows(length: int, kernel: int, stride: int) -> torch.Tensor:
+    """Index table ``(L_out, kernel)`` of a circularly padded (pad = kernel // 2) convolution.
+
+    Row j lists the input positions under output j: ``(j * stride + k - kernel // 2) mod
+    length``, so the window wraps around (beam n-1 neighbours beam 0).
+    """
     pad = kernel // 2
-    return (length + 2 * pad - kernel) // stride + 1
+    n_out = (length + 2 * pad - kernel) // stride + 1
+    return (torch.arange(n_out)[:, None] * stride + torch.arange(kernel)[None, :] - pad) % length
 
 
-def _circular_pad(x: torch.Tensor, pad: int) -> torch.Tensor:
-    """Pad the last axis by wrapping around (beam n-1 neighbours beam 0); exports to ONNX."""
-    if pad == 0:
-        return x
-    return torch.cat([x[..., -pad:], x, x[..., :pad]], dim=-1)
+def circular_conv1d(x: torch.Tensor, conv: nn.Conv1d, windows: torch.Tensor) -> torch.Tensor:
+    """``conv``, circularly padded, on channels-last ``(B, L, C_in)`` -> ``(B, L', C_out)``.
+
+    The same function as ``nn.Conv1d(padding=kernel // 2, padding_mode="circular")``, computed
+    as a gather of the windows and one matrix product: on a CPU this is several times faster
+    than the generic convolution for these tiny 1-D kernels, and it exports to ONNX as
+    Gather + MatMul.
+    """
+    patches = x[:, windows, :].flatten(2)  # (B, L', K * C_in), kernel-major
+    weight = conv.weight.permute(0, 2, 1).flatten(1)  # (C_out, K * C_in), same order
+    return patches @ weight.t() + conv.bias
 
 
 class RobotEncoder(nn.Module):
@@ -131,8 +142,11 @@ class RobotEncoder(nn.Module):
         (c1, c2), (k1, k2) = LIDAR_CHANNELS, LIDAR_KERNELS
         self.conv1 = layer_init(nn.Conv1d(1, c1, k1, stride=LIDAR_STRIDE))
         self.conv2 = layer_init(nn.Conv1d(c1, c2, k2, stride=LIDAR_STRIDE))
-        n_out = _conv_out(_conv_out(spec.n_beams, k1, LIDAR_STRIDE), k2, LIDAR_STRIDE)
-        self.lidar_fc = layer_init(nn.Linear(c2 * n_out, LIDAR_FC))
+        win1 = circular_windows(spec.n_beams, k1, LIDAR_STRIDE)
+        win2 = circular_windows(len(win1), k2, LIDAR_STRIDE)
+        self.register_buffer("windows1", win1, persistent=False)
+        self.register_buffer("windows2", win2, persistent=False)
+        self.lidar_fc = layer_init(nn.Linear(c2 * len(win2), LIDAR_FC))
         self.mate_fc = layer_init(nn.Linear(2, MATE_FC))
         self.fc = layer_init(nn.Linear(LIDAR_FC + MATE_FC + GOAL_FEATURES + 2, FEATURES))
 
@@ -141,11 +155,11 @@ class RobotEncoder(nn.Module):
         lead = obs.shape[:-1]
         x = obs.reshape(-1, self.layout.obs_dim) if obs.dim() != 2 else obs
         relu = torch.relu
-        # Lidar: (B, 1, n_beams) -> two circular strided convolutions -> FC.
-        scan = (x[:, self.layout.lidar] * self.lidar_scale).unsqueeze(1)
-        scan = relu(self.conv1(_circular_pad(scan, self.conv1.kernel_size[0] // 2)))
-        scan = relu(self.conv2(_circular_pad(scan, self.conv2.kernel_size[0] // 2)))
-        scan = relu(self.lidar_fc(scan.flatten(1)))
+        # Lidar: (B, n_beams, 1) channels-last -> two circular strided convolutions -> FC.
+        scan = (x[:, self.layout.lidar] * self.lidar_scale).unsqueeze(-1)
+        scan = relu(circular_conv1d(scan, self.conv1, self.windows1))
+        scan = relu(circular_conv1d(scan, self.conv2, self.windows2))
+        scan = relu(self.lidar_fc(scan.flatten(1)))  # (B, L2 * 32), position-major
         # Teammates: one shared FC+ReLU per relative position, averaged (order-insensitive).
         if self.layout.n_mates > 0:
             mates = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import math
 import os
 import subprocess
@@ -84,8 +85,12 @@ class PPOConfig:
     """W, workers = batched worlds stepped together (paper Sec. IV-A)."""
     num_steps: int = 128
     """T, rollout steps per worker per iteration (paper Sec. IV-A; not the episode length)."""
-    horizon: int = 256
-    """Episode length in steps before TIMEOUT (128 s at dt = 0.5 s; architecture contract)."""
+    sim_config: str = ""
+    """Simulator YAML (world: scenes, episode horizon, noise; see mrnav_ros.sim.world).
+
+    "" = the package's config/sim.yaml, or BatchedWorld's defaults (pool of random scenes,
+    horizon 256 steps = 128 s) where there is none. The world's seed is always ``seed``.
+    """
     update_epochs: int = 4
     """E, epochs over each rollout (paper Sec. IV-A)."""
     num_minibatches: int = 4
@@ -120,7 +125,11 @@ class PPOConfig:
     init_std: float = 0.5
     """Initial action sigma as a fraction of v_max (ours; paper: sigma is learned)."""
     torch_threads: int = 2
-    """torch.set_num_threads for rollout inference and learning (the machines have 2 cores)."""
+    """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
+
+    Use 1 on a machine shared with other jobs: with the 2 cores oversubscribed (load average
+    about 5), one iteration's 16 minibatch updates took 1.0 s at 1 thread and 16.6 s at 2.
+    """
     checkpoint_every: int = 50
     """Checkpoint every this many iterations and at the end (resume loses at most this many)."""
     export_at_end: bool = True
@@ -138,7 +147,6 @@ class PPOConfig:
             "time_budget": math.isfinite(self.time_budget) and self.time_budget >= 0,
             "num_envs": self.num_envs >= 1,
             "num_steps": self.num_steps >= 1,
-            "horizon": self.horizon >= 1,
             "update_epochs": self.update_epochs >= 1,
             "num_minibatches": 1 <= self.num_minibatches <= self.num_envs * self.num_steps,
             "learning_rate": self.learning_rate > 0,
@@ -401,15 +409,30 @@ class RolloutBuffer:
 # --------------------------------------------------------------------------------------------
 # Training loop
 # --------------------------------------------------------------------------------------------
-WorldFactory = Callable[[TeamSpec, int, int, int], Any]
-"""``make_world(spec, n_envs, horizon, seed)`` -> an object with the BatchedWorld interface."""
+WorldFactory = Callable[[TeamSpec, int, int], Any]
+"""``make_world(spec, n_envs, seed)`` -> an object with the BatchedWorld interface."""
 
 
-def default_world(spec: TeamSpec, n_envs: int, horizon: int, seed: int) -> Any:
-    """The batched simulator ``mrnav_ros.sim.world.BatchedWorld`` with random scenes."""
+def sim_config_path(sim_config: str) -> Path | None:
+    """The simulator YAML to use: ``sim_config``, else config/sim.yaml, else None (defaults)."""
+    if sim_config:
+        return Path(sim_config)
+    from mrnav_ros.resources import ResourceNotFound, config_path
+
+    try:
+        return config_path("sim.yaml")
+    except ResourceNotFound:
+        return None
+
+
+def default_world(spec: TeamSpec, n_envs: int, seed: int, sim_config: str = "") -> Any:
+    """``mrnav_ros.sim.world.BatchedWorld`` built from the simulator YAML, seeded with ``seed``."""
     from mrnav_ros.sim.world import BatchedWorld
 
-    return BatchedWorld(spec, n_envs, horizon=horizon, seed=seed)
+    path = sim_config_path(sim_config)
+    if path is None:
+        return BatchedWorld(spec, n_envs, seed=seed)
+    return BatchedWorld.from_config(spec, n_envs, path, seed=seed)
 
 
 def resume_world_seed(seed: int, iteration: int) -> int:
@@ -518,7 +541,13 @@ class PPOTrainer:
         """Build networks, optimizer and world for a new run in ``run_dir``."""
         self.cfg, self.spec = cfg, spec
         self.run_dir = Path(run_dir)
-        self.make_world = make_world or default_world
+        self.sim_config: dict[str, Any] | None = None
+        """The simulator YAML's contents when the default world is used (for provenance)."""
+        if make_world is None:
+            path = sim_config_path(cfg.sim_config)
+            self.sim_config = load_yaml_mapping(path) if path is not None else {}
+            make_world = functools.partial(default_world, sim_config=cfg.sim_config)
+        self.make_world = make_world
         self.command = list(command) if command is not None else list(sys.argv)
         self.git_revision = git_revision()
         torch.set_num_threads(cfg.torch_threads)
@@ -531,7 +560,7 @@ class PPOTrainer:
         )
         self.gen = torch.Generator().manual_seed(cfg.seed)
         """Generator for action noise and minibatch permutations (saved in checkpoints)."""
-        self.world = self.make_world(spec, cfg.num_envs, cfg.horizon, cfg.seed)
+        self.world = self.make_world(spec, cfg.num_envs, cfg.seed)
         self.next_obs = numpy_obs(self.world.reset(seed=cfg.seed)).clone()
         self.iteration = 0
         self.global_step = 0
@@ -555,6 +584,7 @@ class PPOTrainer:
             "format": "mrnav_ros.train.checkpoint", "format_version": 1,
             "config": self.cfg.to_dict(), "team_spec": self.spec.to_dict(),
             "command": self.command, "git_revision": self.git_revision,
+            "sim_config": self.sim_config,
             "iteration": self.iteration, "global_step": self.global_step,
             "elapsed": self.elapsed,
             "policy": self.policy.state_dict(), "value": self.value.state_dict(),
@@ -746,7 +776,7 @@ class PPOTrainer:
         stats = {f"losses/{k}": v / count for k, v in sums.items()}
         stats["losses/explained_variance"] = explained_variance(
             values.flatten().numpy(), returns.flatten().numpy())
-        stats["charts/action_std"] = float(torch.exp(self.policy.log_std).mean())
+        stats["charts/action_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
         return stats
 
     def done(self) -> bool:
