@@ -161,6 +161,38 @@ def goal_seeking_weight(spec: TeamSpec, gain: float = 1.0) -> np.ndarray:
     return w
 
 
+def centroid_seeking_weight(spec: TeamSpec, gain: float = 1.0) -> np.ndarray:
+    """``(obs_dim, 2)`` weights making ``action = gain * (goal - team centroid)``.
+
+    ``goal - centroid = o_g - mean over teammates of o_m * (N-1)/N``, linear in the
+    observation: every robot commands the same world velocity, so the formation translates
+    rigidly toward the goal. A plumbing test policy for obstacle-free scenes, not a navigator.
+    """
+    from mrnav_ros.core.observation import obs_slices
+
+    s = obs_slices(spec)
+    w = np.zeros((spec.obs_dim, 2))
+    w[s.goal.start, 0] = w[s.goal.start + 1, 1] = gain
+    n = spec.n_robots
+    for k in range(s.mates.start, s.mates.stop, 2):
+        w[k, 0] = w[k + 1, 1] = -gain / n
+    return w
+
+
+def write_scenario(path: Path, obstacles: Sequence[Sequence[Sequence[float]]] = (),
+                   starts: Sequence[Sequence[float]] = ((2.0, 5.0), (1.2, 5.8), (1.2, 4.2)),
+                   goal: Sequence[float] = (6.0, 5.0), name: str | None = None) -> Path:
+    """Write a scenario YAML (the ``core.scenarios`` schema) and return its path."""
+    import yaml
+
+    data = {"name": name or path.stem,
+            "obstacles": [{"vertices": [list(map(float, v)) for v in poly]} for poly in obstacles],
+            "starts": [list(map(float, p)) for p in starts], "goal": list(map(float, goal))}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def lidar_sum_weight(spec: TeamSpec, gain: float = 1.0) -> np.ndarray:
     """``(obs_dim, 2)`` weights making ``action = gain * (sum of beams, 0)``.
 

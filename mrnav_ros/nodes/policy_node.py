@@ -68,13 +68,46 @@ from mrnav_ros.nodes.watchdog import (
 )
 from mrnav_ros.resources import ResourceNotFound, model_path
 
-__all__ = ["PolicyNode", "StartupError", "main"]
+__all__ = ["PolicyNode", "StartupError", "declare_parameters", "main", "spin_until_signal"]
 
 NODE_NAME = "mrnav_policy"
 
 
 class StartupError(RuntimeError):
     """The node cannot start (model missing/corrupt/mismatched, bad parameter)."""
+
+
+def declare_parameters(node: Node, defaults: dict[str, Any]) -> dict[str, Any]:
+    """Declare ``defaults`` on ``node`` and return the values, coerced to the defaults' types.
+
+    Declared with dynamic typing so that ``-p rate:=4`` (an integer) sets a float parameter;
+    a value of the wrong kind (a string for a number, ...) raises :class:`StartupError`.
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    out: dict[str, Any] = {}
+    for name, default in defaults.items():
+        value = node.declare_parameter(
+            name, default, ParameterDescriptor(dynamic_typing=True)).value
+        kind = type(default)
+        ok = True
+        if kind is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            value = float(value) if ok else value
+        elif kind is int:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif kind is bool:
+            ok = isinstance(value, bool)
+        elif kind is str:
+            ok = isinstance(value, str)
+        elif kind is list:
+            ok = isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
+            value = list(value) if ok else value
+        if not ok:
+            raise StartupError(f"parameter {name} must be a {kind.__name__} like {default!r}, "
+                               f"got {value!r}")
+        out[name] = value
+    return out
 
 
 def _default_robot_name(namespace: str) -> str:
@@ -224,8 +257,7 @@ class PolicyNode(Node):
             "tick_on_scan": False,
             "warn_period": 2.0,
         }
-        return {name: self.declare_parameter(name, value).value
-                for name, value in defaults.items()}
+        return declare_parameters(self, defaults)
 
     @staticmethod
     def _positive(p: dict[str, Any], name: str) -> float:
@@ -441,8 +473,8 @@ class _StopRequest:
         self.requested = True
 
 
-def spin_until_signal(node: Node, on_stop: Any = None) -> None:
-    """Spin ``node`` until SIGINT/SIGTERM or context shutdown, then call ``on_stop()``.
+def spin_until_signal(node: Node, on_stop: Any = None, until: Any = None) -> None:
+    """Spin ``node`` until SIGINT/SIGTERM, ``until()`` or context shutdown; then ``on_stop()``.
 
     rclpy must have been initialised with ``SignalHandlerOptions.NO``: rclpy's own handlers
     shut the context down before any callback could publish a final zero command.
@@ -454,6 +486,8 @@ def spin_until_signal(node: Node, on_stop: Any = None) -> None:
     try:
         while not stop.requested and node.context.ok():
             executor.spin_once(timeout_sec=0.1)
+            if until is not None and until():
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

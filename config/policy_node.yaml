@@ -1,0 +1,37 @@
+# Parameters of the per-robot policy node (mrnav_ros.nodes.policy_node), one node per robot:
+#   python -m mrnav_ros.nodes.policy_node --ros-args -r __ns:=/robot1 \
+#       --params-file config/policy_node.yaml
+# "/**/mrnav_policy" matches the node in any namespace (/robot1/mrnav_policy, ...).
+/**/mrnav_policy:
+  ros__parameters:
+    # Who am I: default = the last part of the namespace (/robot1 -> robot1).
+    robot_name: ""
+    # The team in index order (teammates enter the observation in this order).
+    team: [robot1, robot2, robot3]
+    # Mocap poses (geometry_msgs/PoseStamped), one topic per robot; vrpn_mocap's naming.
+    pose_topic_format: /vrpn_mocap/{name}/pose
+    # Relative topics resolve in the robot's namespace (/robot1/scan, ...).
+    scan_topic: scan              # sensor_msgs/LaserScan from rplidar_ros
+    odom_topic: odom              # nav_msgs/Odometry, twist in base_link
+    cmd_vel_topic: cmd_vel
+    status_topic: status          # diagnostic_msgs/DiagnosticArray
+    goal_topic: /team/goal        # reliable + transient-local
+    goal_type: point              # point (PointStamped) or pose (PoseStamped)
+    # The exported policy: a name under models/ or a path; its .json sidecar must sit next to it.
+    model_path: mrnav_policy.onnx
+    team_config: ""               # "" = config/team.yaml
+    control_rate: 2.0             # [Hz] = 1 / trained dt
+    watchdog_rate: 20.0           # [Hz] input freshness checks between ticks
+    input_timeout: 0.5            # [s] scan, poses, odom older than this -> zero velocity
+    goal_timeout: 0.5             # [s] goal older than this -> zero; 0 = a latched goal never expires
+    velocity_source: odom         # odom (twist of odom) or command (last published command)
+    v_max: 0.0                    # [m/s] 0 = the team spec's v_max (never above it)
+    # Yaw of the laser frame in base_link [rad]. rplidar_ros' laser frame is the device frame
+    # turned 180 deg: an A2 mounted with its cable side facing backwards has yaw pi.
+    lidar_mount_yaw: 0.0
+    min_scan_coverage: 1.0        # fraction of policy beams that must contain a dense beam
+    allow_nan_ranges: false       # true: NaN ranges are ignored (REP-117 "invalid"), not refused
+    cmd_vel_stamped: false        # true: geometry_msgs/TwistStamped instead of Twist
+    base_frame: base_link         # frame_id of TwistStamped
+    tick_on_scan: false           # true: run a control step on a scan arrival (rate-limited)
+    warn_period: 2.0              # [s] between repeated stale-input warnings

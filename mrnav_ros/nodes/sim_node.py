@@ -1,0 +1,550 @@
+"""Sim-in-the-loop fake robots: the batched world (B = 1) behind the real robots' ROS interfaces.
+
+One process emulates the team of holonomic UGVs in any scenario file and owns simulated time::
+
+    python -m mrnav_ros.nodes.sim_node --ros-args --params-file config/sim_node.yaml \
+        -p scenario:=narrow_passageway -p real_time_factor:=4.0
+
+Every ``physics_dt`` of simulated time (``real_time_factor`` times faster than the wall clock)
+it steps :class:`mrnav_ros.sim.world.BatchedWorld` with each robot's latest ``cmd_vel`` (body
+frame ``linear.x/linear.y``; a command older than ``cmd_timeout`` counts as zero) and
+publishes ``/clock``, so every node started with ``use_sim_time:=true`` follows it. Per robot
+(``team`` names, e.g. ``robot1``):
+
+- ``/<name>/scan``: sensor_msgs/LaserScan shaped like Jazzy's ``rplidar_ros`` with an A2
+  (full circle, ``scan_count`` beams from ``scan_angle_min`` to +pi, +inf = no return,
+  range_min 0.15, range_max 12, frame ``laser``, reliable, ``scan_rate`` Hz, optional noise),
+  rendered by :func:`mrnav_ros.core.scan.emulate_rplidar_scan` with the teammates as discs;
+- ``/<name>/odom``: nav_msgs/Odometry (``odom`` -> ``base_link``, twist in ``base_link``);
+- ``/vrpn_mocap/<name>/pose``: geometry_msgs/PoseStamped in ``world``, best effort (as
+  ``vrpn_mocap``), ``mocap_rate`` Hz, optional noise.
+
+Team-wide: ``/team/goal`` (PointStamped, reliable + transient-local, republished at
+``goal_rate`` so the robots' watchdogs see it alive), ``/sim/ground_truth`` (PoseArray, every
+step), ``/sim/markers`` (visualization_msgs/MarkerArray: obstacles, walls, goal, robots,
+trajectories) and ``/sim/status`` (DiagnosticArray: state, collisions, achieved real-time
+factor). On a collision the team freezes where it was before the colliding step and the
+status names the robots.
+
+The world's own episode rules are not used here (the team monitor judges the episode): the
+world gets the scenario with its goal moved out of the arena and an unreachable horizon, so it
+never resets itself; the published goal is the scenario's.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import (
+    Point,
+    PointStamped,
+    Pose,
+    PoseArray,
+    PoseStamped,
+    Twist,
+    TwistStamped,
+)
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import LaserScan
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mrnav_ros.core.geometry import (
+    ObstacleSet,
+    swept_circle_hits_obstacles,
+    swept_robots_collide,
+)
+from mrnav_ros.core.observation import body_to_world, clip_action
+from mrnav_ros.core.scan import emulate_rplidar_scan
+from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
+from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.nodes.policy_node import StartupError, declare_parameters, spin_until_signal
+from mrnav_ros.nodes.qos import (
+    COMMAND_QOS,
+    GOAL_QOS,
+    LATCHED_QOS,
+    MOCAP_PUBLISHER_QOS,
+    scan_publisher_qos,
+)
+from mrnav_ros.resources import ResourceNotFound
+
+__all__ = ["Schedule", "SimNode", "main", "time_msg"]
+
+NODE_NAME = "mrnav_sim"
+UNREACHABLE_HORIZON = 2**31 - 1
+MAX_CATCH_UP = 4
+"""Physics steps one timer callback may run to catch up with the real-time factor."""
+
+
+def time_msg(t: float) -> Any:
+    """builtin_interfaces/Time of ``t`` seconds (t >= 0)."""
+    from builtin_interfaces.msg import Time
+
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class Schedule:
+    """ROS-free: which periodic outputs are due at a simulated time (no float drift)."""
+
+    def __init__(self, step: float, rates: dict[str, float]) -> None:
+        """``step``: physics step [s]; ``rates``: output name -> rate [Hz] (<= 0: never)."""
+        self.step = float(step)
+        self.every: dict[str, int] = {}
+        for name, rate in rates.items():
+            if rate > 0:
+                self.every[name] = max(1, int(round(1.0 / (rate * self.step))))
+
+    def due(self, step_index: int) -> set[str]:
+        """The outputs due at physics step ``step_index`` (0 = the start: everything)."""
+        return {name for name, k in self.every.items() if step_index % k == 0}
+
+
+def _quaternion_z(yaw: float) -> tuple[float, float]:
+    return math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+class SimNode(Node):
+    """The simulator node (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare parameters, build the world, publishers, subscriptions and the loop timer."""
+        super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        defaults: dict[str, Any] = {
+            "scenario": "narrow_passageway",
+            "team_config": "",
+            "team": ["robot1", "robot2", "robot3"],
+            "seed": 0,
+            "real_time_factor": 1.0,
+            "physics_dt": 0.05,
+            "cmd_timeout": 1.0,
+            "cmd_vel_stamped": False,
+            "scan_rate": 10.0,
+            "scan_count": 720,
+            "scan_angle_min": -math.pi,
+            "scan_range_min": 0.15,
+            "scan_range_max": 12.0,
+            "scan_noise_std": 0.0,
+            "scan_reliability": "reliable",
+            "lidar_mount_yaw": 0.0,
+            "laser_frame": "laser",
+            "mocap_rate": 20.0,
+            "mocap_noise_std": 0.0,
+            "odom_rate": 20.0,
+            "goal_rate": 5.0,
+            "marker_rate": 2.0,
+            "status_rate": 1.0,
+            "action_noise_std": 0.0,
+            "wait_for_robots": True,
+            "wait_for_monitor": False,
+            "start_delay": 1.0,
+            "publish_clock": True,
+            "world_frame": "world",
+            "cmd_vel_topic_format": "/{name}/cmd_vel",
+            "scan_topic_format": "/{name}/scan",
+            "odom_topic_format": "/{name}/odom",
+            "pose_topic_format": "/vrpn_mocap/{name}/pose",
+            "goal_topic": "/team/goal",
+        }
+        p = declare_parameters(self, defaults)
+        self.params = p
+        try:
+            self.spec = TeamSpec.load(p["team_config"] or None)
+            self.scenario = load_scenario(p["scenario"], self.spec)
+        except (ConfigError, ResourceNotFound, ScenarioError) as exc:
+            raise StartupError(str(exc)) from None
+        self.team = list(p["team"])
+        if len(self.team) != self.spec.n_robots or len(set(self.team)) != len(self.team):
+            raise StartupError(f"team must list {self.spec.n_robots} distinct names, "
+                                  f"got {self.team}")
+        for name in ("real_time_factor", "physics_dt", "cmd_timeout"):
+            if not (math.isfinite(p[name]) and p[name] > 0):
+                raise StartupError(f"parameter {name} must be positive, got {p[name]!r}")
+        if int(p["scan_count"]) < 2:
+            raise StartupError(f"scan_count must be >= 2, got {p['scan_count']}")
+        self.dt = float(p["physics_dt"])
+        self.rng = np.random.default_rng(int(p["seed"]))
+        self.world = self._make_world(p)
+        self.world.reset(seed=int(p["seed"]))
+        self.obstacles = ObstacleSet.from_polygons(list(self.scenario.obstacles), self.spec)
+        self.positions = self.world.positions[0].astype(np.float64)
+        self.headings = self.world.headings[0].astype(np.float64)
+        self.velocities = np.zeros((self.spec.n_robots, 2))
+        self.starts = self.positions.copy()
+        self.start_headings = self.headings.copy()
+        self.sim_time = 0.0
+        self.steps = 0
+        self.running = False
+        self.frozen = False
+        self.collided: list[str] = []
+        self.collision_time = math.nan
+        self.collision_detail = ""
+        self._ready_since: float | None = None
+        self._wall_start = time.monotonic()
+        self._wall_idle_publish = 0.0
+        self.trails: list[list[tuple[float, float]]] = [[] for _ in self.team]
+        self.schedule = Schedule(self.dt, {
+            "scan": p["scan_rate"], "mocap": p["mocap_rate"], "odom": p["odom_rate"],
+            "goal": p["goal_rate"], "markers": p["marker_rate"], "status": p["status_rate"]})
+
+        self.commands = np.zeros((self.spec.n_robots, 2))
+        self.command_time = np.full(self.spec.n_robots, -math.inf)
+        cmd_type = TwistStamped if p["cmd_vel_stamped"] else Twist
+        self.cmd_subs = []
+        self.scan_pubs, self.odom_pubs, self.pose_pubs = [], [], []
+        scan_qos = scan_publisher_qos(p["scan_reliability"])
+        for i, name in enumerate(self.team):
+            self.cmd_subs.append(self.create_subscription(
+                cmd_type, p["cmd_vel_topic_format"].format(name=name),
+                lambda msg, i=i: self._on_cmd(i, msg), COMMAND_QOS))
+            self.scan_pubs.append(self.create_publisher(
+                LaserScan, p["scan_topic_format"].format(name=name), scan_qos))
+            self.odom_pubs.append(self.create_publisher(
+                Odometry, p["odom_topic_format"].format(name=name), COMMAND_QOS))
+            self.pose_pubs.append(self.create_publisher(
+                PoseStamped, p["pose_topic_format"].format(name=name), MOCAP_PUBLISHER_QOS))
+        self.clock_pub = self.create_publisher(Clock, "/clock", COMMAND_QOS)
+        self.goal_pub = self.create_publisher(PointStamped, p["goal_topic"], GOAL_QOS)
+        self.truth_pub = self.create_publisher(PoseArray, "/sim/ground_truth", COMMAND_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, "/sim/markers", LATCHED_QOS)
+        self.status_pub = self.create_publisher(DiagnosticArray, "/sim/status", LATCHED_QOS)
+        self.timer = self.create_timer(self.dt / float(p["real_time_factor"]), self._loop)
+        self.get_logger().info(
+            f"scenario {self.scenario.name} ({self.scenario.source}), team {self.team}, "
+            f"physics {self.dt:g} s, real-time factor {p['real_time_factor']:g}, "
+            f"{int(p['scan_count'])}-beam scans at {p['scan_rate']:g} Hz")
+
+    def _make_world(self, p: dict[str, Any]) -> Any:
+        """The batched world (B = 1) on this scenario, stepping ``physics_dt``."""
+        from mrnav_ros.sim.noise import SimNoise
+        from mrnav_ros.sim.world import BatchedWorld
+
+        s = self.scenario
+        far = -1e6 * np.ones(2)  # out of the arena: the world never declares success
+        world_scene = Scenario(name=s.name, obstacles=s.obstacles, starts=s.starts, goal=far,
+                               headings=s.headings, source=s.source)
+        try:
+            noise = SimNoise(action_noise_std=float(p["action_noise_std"]))
+        except ConfigError as exc:
+            raise StartupError(str(exc)) from None
+        return BatchedWorld(self.spec.replace(dt=self.dt), 1, [world_scene],
+                            horizon=UNREACHABLE_HORIZON, noise=noise, lidar=False,
+                            seed=int(p["seed"]))
+
+    # ------------------------------------------------------------------ inputs
+    def _on_cmd(self, i: int, msg: Twist | TwistStamped) -> None:
+        twist = msg.twist if isinstance(msg, TwistStamped) else msg
+        self.commands[i] = (twist.linear.x, twist.linear.y)
+        self.command_time[i] = self.sim_time
+
+    def active_commands(self) -> np.ndarray:
+        """Body-frame commands ``(N, 2)``: the latest, or zero when older than cmd_timeout."""
+        fresh = (self.sim_time - self.command_time) <= self.params["cmd_timeout"] + 1e-9
+        return np.where(fresh[:, None], self.commands, 0.0)
+
+    # ------------------------------------------------------------------ loop
+    def _ready(self) -> bool:
+        """Whether every robot (and the monitor, if asked) is connected."""
+        p = self.params
+        if p["wait_for_robots"]:
+            if any(s.get_publisher_count() < 1 for s in self.cmd_subs):
+                return False
+            if any(pub.get_subscription_count() < 1 for pub in self.scan_pubs):
+                return False
+        if p["wait_for_monitor"] and self.truth_pub.get_subscription_count() < 1:
+            return False
+        return True
+
+    def _loop(self) -> None:
+        if not self.running:
+            now = time.monotonic()
+            if self._ready():
+                if self._ready_since is None:
+                    self._ready_since = now
+                    self.get_logger().info("robots connected; starting in "
+                                           f"{self.params['start_delay']:g} s")
+                if now - self._ready_since >= self.params["start_delay"]:
+                    self.running = True
+                    self._wall_start = now
+                    self._wall_idle_publish = 0.0
+                    self._publish({"clock", "truth"})  # p_0 at t = 0 for the monitor
+                    self.get_logger().info("simulation running")
+            else:
+                self._ready_since = None
+            if not self.running:
+                # Waiting: time stands still, but everyone gets the current world (~10 Hz).
+                if now - self._wall_idle_publish >= 0.1:
+                    self._wall_idle_publish = now
+                    self._publish(set(self.schedule.every) | {"clock", "truth"})
+                return
+        # Keep up with real_time_factor when a timer callback came late (at most 4 steps).
+        behind = (time.monotonic() - self._wall_start) * self.params["real_time_factor"]
+        for _ in range(MAX_CATCH_UP):
+            self.step()
+            if self.sim_time >= behind - 1e-9:
+                break
+
+    def step(self) -> None:
+        """One physics step: move the team, advance time, publish what is due."""
+        if not self.frozen:
+            p0 = self.positions.copy()
+            commands = self.active_commands()
+            out = self.world.step(commands[None].astype(np.float32))
+            if bool(out.collided[0]):
+                # The world has already reset itself; name the culprits from the motion.
+                self._collision(p0, commands)
+            else:
+                self.positions = self.world.positions[0].astype(np.float64)
+                self.velocities = self.world.velocities[0].astype(np.float64)
+        self.sim_time = round(self.sim_time + self.dt, 9)
+        self.steps += 1
+        self._publish(self.schedule.due(self.steps) | {"clock", "truth"})
+
+    def _collision(self, p0: np.ndarray, commands: np.ndarray) -> None:
+        """Report a collision of the step from ``p0`` and freeze the team there.
+
+        Who collided is recomputed for the report with the core's swept checks along the
+        commanded motion (the core's clip and frame change; action noise is not replayed).
+        """
+        r = self.spec.radius
+        v = body_to_world(clip_action(commands, self.spec.v_max), self.headings)
+        p1 = p0 + self.dt * v
+        names: list[str] = []
+        details: list[str] = []
+        hit = swept_circle_hits_obstacles(p0, p1, r, self.obstacles)
+        for i, name in enumerate(self.team):
+            if hit[i]:
+                names.append(name)
+                details.append(f"{name} hit an obstacle or wall")
+        for i in range(len(self.team)):
+            for j in range(i + 1, len(self.team)):
+                pair = [i, j]
+                if bool(swept_robots_collide(p0[pair], p1[pair], r)):
+                    names += [self.team[i], self.team[j]]
+                    details.append(f"{self.team[i]} and {self.team[j]} touched")
+        if not names:
+            names = list(self.team)
+            details.append("contact during the step")
+        self.collided = sorted(set(self.collided) | set(names))
+        self.collision_time = round(self.sim_time + self.dt, 9)
+        self.collision_detail = "; ".join(details)
+        self.get_logger().error(f"collision at t={self.collision_time:.2f} s: "
+                                f"{self.collision_detail}")
+        self.velocities = np.zeros_like(self.velocities)
+        self.frozen = True  # the episode is over (paper rules); the team stays where it was
+        self._publish({"status"})
+
+    # ------------------------------------------------------------------ outputs
+    def _publish(self, what: set[str]) -> None:
+        stamp = time_msg(self.sim_time)
+        if "clock" in what and self.params["publish_clock"]:
+            self.clock_pub.publish(Clock(clock=stamp))
+        if "truth" in what:
+            self.truth_pub.publish(self.ground_truth(stamp))
+        for i in range(len(self.team)):
+            if "scan" in what:
+                self.scan_pubs[i].publish(self.scan(i, stamp))
+            if "mocap" in what:
+                self.pose_pubs[i].publish(self.mocap_pose(i, stamp))
+            if "odom" in what:
+                self.odom_pubs[i].publish(self.odometry(i, stamp))
+        if "goal" in what:
+            goal = PointStamped()
+            goal.header.stamp = stamp
+            goal.header.frame_id = self.params["world_frame"]
+            goal.point.x, goal.point.y = (float(v) for v in self.scenario.goal)
+            self.goal_pub.publish(goal)
+        if "markers" in what:
+            for i, trail in enumerate(self.trails):
+                trail.append((float(self.positions[i, 0]), float(self.positions[i, 1])))
+                del trail[:-2000]
+            self.marker_pub.publish(self.markers(stamp))
+        if "status" in what:
+            self.status_pub.publish(self.status(stamp))
+
+    def ground_truth(self, stamp: Any) -> PoseArray:
+        """The true poses of the team (frame world), in team order."""
+        msg = PoseArray()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.params["world_frame"]
+        for i in range(len(self.team)):
+            msg.poses.append(self._pose(self.positions[i], self.headings[i]))
+        return msg
+
+    @staticmethod
+    def _pose(xy: np.ndarray, yaw: float) -> Pose:
+        pose = Pose()
+        pose.position.x, pose.position.y = float(xy[0]), float(xy[1])
+        pose.orientation.z, pose.orientation.w = _quaternion_z(float(yaw))
+        return pose
+
+    def scan(self, i: int, stamp: Any) -> LaserScan:
+        """Robot i's RPLIDAR-A2-like scan (teammates as discs of radius R)."""
+        p = self.params
+        others = [j for j in range(len(self.team)) if j != i]
+        circles = np.column_stack([self.positions[others],
+                                   np.full(len(others), self.spec.radius)])
+        fields = emulate_rplidar_scan(
+            self.positions[i], float(self.headings[i]), self.obstacles, circles=circles,
+            n=int(p["scan_count"]), angle_min=float(p["scan_angle_min"]),
+            mount_yaw=float(p["lidar_mount_yaw"]), range_min=float(p["scan_range_min"]),
+            range_max=float(p["scan_range_max"]))
+        ranges = fields["ranges"]
+        if p["scan_noise_std"] > 0:
+            finite = np.isfinite(ranges)
+            noisy = ranges[finite] + self.rng.normal(0.0, p["scan_noise_std"], finite.sum())
+            ranges[finite] = np.clip(noisy, fields["range_min"], fields["range_max"])
+        msg = LaserScan()
+        msg.header.stamp = stamp
+        msg.header.frame_id = p["laser_frame"]
+        msg.angle_min = float(fields["angle_min"])
+        msg.angle_max = float(fields["angle_max"])
+        msg.angle_increment = float(fields["angle_increment"])
+        msg.scan_time = 1.0 / float(p["scan_rate"])
+        msg.time_increment = msg.scan_time / len(ranges)
+        msg.range_min = float(fields["range_min"])
+        msg.range_max = float(fields["range_max"])
+        msg.ranges = ranges.astype(np.float32).tolist()
+        return msg
+
+    def mocap_pose(self, i: int, stamp: Any) -> PoseStamped:
+        """Robot i's motion-capture pose (frame world), with optional position noise."""
+        xy = self.positions[i]
+        std = self.params["mocap_noise_std"]
+        if std > 0:
+            xy = xy + self.rng.normal(0.0, std, 2)
+        msg = PoseStamped()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.params["world_frame"]
+        msg.pose = self._pose(xy, self.headings[i])
+        return msg
+
+    def odometry(self, i: int, stamp: Any) -> Odometry:
+        """Robot i's odometry: pose from its start pose, twist in base_link (body frame)."""
+        h0 = self.start_headings[i]
+        c, s = math.cos(h0), math.sin(h0)
+        d = self.positions[i] - self.starts[i]
+        msg = Odometry()
+        msg.header.stamp = stamp
+        msg.header.frame_id = "odom"
+        msg.child_frame_id = "base_link"
+        msg.pose.pose = self._pose(np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]]),
+                                   self.headings[i] - h0)
+        h = self.headings[i]
+        c, s = math.cos(h), math.sin(h)
+        v = self.velocities[i]
+        msg.twist.twist.linear.x = float(c * v[0] + s * v[1])
+        msg.twist.twist.linear.y = float(-s * v[0] + c * v[1])
+        return msg
+
+    def markers(self, stamp: Any) -> MarkerArray:
+        """Obstacles, arena walls, goal zone, robots and their trajectories."""
+        frame = self.params["world_frame"]
+        out = MarkerArray()
+
+        def marker(ns: str, mid: int, kind: int, rgba: tuple[float, ...]) -> Marker:
+            m = Marker()
+            m.header.stamp = stamp
+            m.header.frame_id = frame
+            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.color.r, m.color.g, m.color.b, m.color.a = rgba
+            return m
+
+        for k, poly in enumerate(self.scenario.obstacles):
+            m = marker("obstacles", k, Marker.LINE_STRIP, (0.6, 0.6, 0.6, 1.0))
+            m.scale.x = 0.05
+            m.points = [Point(x=float(x), y=float(y)) for x, y in [*poly, poly[0]]]
+            out.markers.append(m)
+        if self.spec.arena_walls:
+            a = float(self.spec.arena_size)
+            m = marker("walls", 0, Marker.LINE_STRIP, (0.3, 0.3, 0.3, 1.0))
+            m.scale.x = 0.05
+            m.points = [Point(x=x, y=y) for x, y in [(0, 0), (a, 0), (a, a), (0, a), (0, 0)]]
+            out.markers.append(m)
+        g = marker("goal", 0, Marker.CYLINDER, (0.55, 0.0, 0.0, 0.8))
+        g.pose.position.x, g.pose.position.y = (float(v) for v in self.scenario.goal)
+        g.scale.x = g.scale.y = 2 * self.spec.goal_eps
+        g.scale.z = 0.05
+        out.markers.append(g)
+        colors = [(0.94, 0.43, 0.67, 0.9), (0.55, 0.35, 0.17, 0.9), (0.23, 0.44, 0.85, 0.9)]
+        for i in range(len(self.team)):
+            rgba = colors[i % len(colors)]
+            if self.collided and self.team[i] in self.collided:
+                rgba = (1.0, 0.0, 0.0, 1.0)
+            r = marker("robots", i, Marker.CYLINDER, rgba)
+            r.pose.position.x, r.pose.position.y = (float(v) for v in self.positions[i])
+            r.scale.x = r.scale.y = 2 * self.spec.radius
+            r.scale.z = 0.2
+            out.markers.append(r)
+            t = marker("trajectories", i, Marker.LINE_STRIP, rgba)
+            t.scale.x = 0.03
+            t.points = [Point(x=x, y=y) for x, y in self.trails[i]]
+            if len(t.points) >= 2:
+                out.markers.append(t)
+        return out
+
+    def status(self, stamp: Any) -> DiagnosticArray:
+        """The simulator's state; ``collided`` lists robots that collided (empty: none)."""
+        wall = max(time.monotonic() - self._wall_start, 1e-9)
+        st = DiagnosticStatus()
+        st.name = f"{NODE_NAME}: simulator"
+        st.hardware_id = self.scenario.name
+        if self.collided:
+            st.level = DiagnosticStatus.ERROR
+            st.message = f"collision: {self.collision_detail}"
+        else:
+            st.level = DiagnosticStatus.OK
+            st.message = "running" if self.running else "waiting for robots"
+        values = {
+            "scenario": self.scenario.name,
+            "fingerprint": self.scenario.fingerprint(),
+            "sim_time": f"{self.sim_time:.3f}",
+            "steps": str(self.steps),
+            "real_time_factor": f"{self.sim_time / wall:.2f}" if self.running else "0",
+            "frozen": str(self.frozen).lower(),
+            "collided": ",".join(self.collided),
+            "collision_time": f"{self.collision_time:.3f}",
+        }
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = stamp
+        msg.status = [st]
+        return msg
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console entry point; runs until SIGINT/SIGTERM (exit code 2 if it cannot start)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        try:
+            node = SimNode()
+        except StartupError as exc:
+            print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
+            return 2
+        try:
+            spin_until_signal(node)
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
