@@ -1,0 +1,173 @@
+#!/usr/bin/env bash
+# The sim-in-the-loop demo (no ros2 launch): the simulator node, one policy node per robot and
+# the team monitor, on a private ROS domain, faster than real time on simulated time.
+#
+#   bash scripts/sim_demo.sh [--scenario NAME|PATH] [--model PATH] [--rtf X] [--out DIR]
+#                            [--wall-timeout S] [--domain ID]
+#
+# Defaults: narrow_passageway, models/mrnav_policy.onnx, real-time factor 4, out/sim_demo,
+# 300 s. Prints progress; on success prints the paths of the result JSON and trajectory PNG.
+# Exit codes: 0 success; 1 collision or timeout; 2 bad arguments / no model; 3 the simulator
+# never delivered ground truth; 4 a node died; 124 wall-clock timeout; 130/143 interrupted.
+# Ctrl-C (or SIGTERM) stops every node it started. Node logs: <out>/logs/.
+#
+# Runs in the current Python environment (`python`, or $MRNAV_PY): scripts/demo.sh sets up
+# .venv first. The domain is leased with a lock file (shared with the test suite), so two
+# demos or test runs on one machine never see each other; discovery stays on localhost.
+set -uo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.." || exit 2
+
+PY="${MRNAV_PY:-python}"
+scenario="narrow_passageway"
+model="models/mrnav_policy.onnx"
+rtf="4.0"
+out="out/sim_demo"
+wall_timeout="300"
+domain=""
+
+usage() { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+say() { printf '[demo] %s\n' "$*"; }
+
+while [[ $# -gt 0 ]]; do
+    case "$1" in
+        --scenario) scenario="${2:?--scenario needs a value}"; shift 2 ;;
+        --model) model="${2:?--model needs a value}"; shift 2 ;;
+        --rtf) rtf="${2:?--rtf needs a value}"; shift 2 ;;
+        --out) out="${2:?--out needs a value}"; shift 2 ;;
+        --wall-timeout) wall_timeout="${2:?--wall-timeout needs a value}"; shift 2 ;;
+        --domain) domain="${2:?--domain needs a value}"; shift 2 ;;
+        -h|--help) usage; exit 0 ;;
+        *) say "unknown argument: $1"; usage >&2; exit 2 ;;
+    esac
+done
+
+if [[ ! -f "$model" ]]; then
+    say "no trained policy at $model (and its .json sidecar next to it)."
+    say "Train and export one (mrnav-train, then mrnav-export into models/), or pass --model."
+    exit 2
+fi
+if [[ ! -f "${model%.onnx}.json" ]]; then
+    say "the model $model has no sidecar ${model%.onnx}.json next to it (export with mrnav-export)"
+    exit 2
+fi
+
+# A private ROS domain: an exclusive lock in the lock folder the tests use too.
+lockdir="${TMPDIR:-/tmp}/mrnav_ros_domains"
+mkdir -p "$lockdir"
+if [[ -z "$domain" ]]; then
+    start=$(( $$ % 100 ))
+    for k in $(seq 0 99); do
+        d=$(( (start + k) % 100 + 1 ))
+        [[ "$d" == "${ROS_DOMAIN_ID:-}" ]] && continue
+        exec {lockfd}>"$lockdir/$d.lock" || continue
+        if flock -n "$lockfd"; then domain="$d"; break; fi
+        exec {lockfd}>&-
+    done
+    if [[ -z "$domain" ]]; then say "no free ROS domain id in 1..100"; exit 2; fi
+fi
+export ROS_DOMAIN_ID="$domain"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+unset ROS_STATIC_PEERS
+mkdir -p "$out/logs" || exit 2
+export ROS_LOG_DIR="${ROS_LOG_DIR:-$out/logs/ros}"
+mkdir -p "$ROS_LOG_DIR"
+export PYTHONUNBUFFERED=1
+
+pids=()
+names=()
+cleanup() {
+    local pid i alive
+    trap - INT TERM EXIT
+    for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null; done
+    for i in $(seq 1 100); do  # up to 10 s for the nodes to send zero and exit
+        alive=0
+        for pid in "${pids[@]}"; do kill -0 "$pid" 2>/dev/null && alive=1; done
+        [[ $alive -eq 0 ]] && break
+        sleep 0.1
+    done
+    for pid in "${pids[@]}"; do kill -KILL "$pid" 2>/dev/null; done
+    wait 2>/dev/null
+}
+interrupted() {
+    say "interrupted: stopping every node"
+    cleanup
+    exit "$1"
+}
+trap 'interrupted 130' INT
+trap 'interrupted 143' TERM
+trap cleanup EXIT
+
+# start <name> <module> <args...>: a node in the background, stdout+stderr in its log.
+start() {
+    local name="$1" module="$2"
+    shift 2
+    "$PY" -m "$module" "$@" >"$out/logs/$name.log" 2>&1 &
+    pids+=("$!")
+    names+=("$name")
+}
+
+say "scenario $scenario, model $model, real-time factor $rtf, ROS_DOMAIN_ID=$domain"
+say "logs in $out/logs/"
+start sim mrnav_ros.nodes.sim_node --ros-args --params-file config/sim_node.yaml \
+    -p "scenario:=$scenario" -p "real_time_factor:=$rtf" -p wait_for_monitor:=true
+for i in 1 2 3; do
+    start "robot$i" mrnav_ros.nodes.policy_node --ros-args -r "__ns:=/robot$i" \
+        --params-file config/policy_node.yaml -p "robot_name:=robot$i" \
+        -p "model_path:=$model" -p use_sim_time:=true
+done
+result_name="$(basename "${scenario%.yaml}")"
+# The monitor's progress lines (stdout) go to the terminal, its ROS log to its log file.
+"$PY" -m mrnav_ros.nodes.team_monitor --ros-args --params-file config/monitor.yaml \
+    -p "scenario:=$scenario" -p "result_dir:=$out" -p "result_name:=$result_name" \
+    -p use_sim_time:=true \
+    -p "wall_timeout:=$wall_timeout" 2>"$out/logs/monitor.log" &
+monitor=$!
+pids+=("$monitor")
+names+=("monitor")
+say "started sim, robot1..3 and the monitor; waiting for the episode to end"
+
+rc=""
+t0=$SECONDS
+while kill -0 "$monitor" 2>/dev/null; do
+    for k in "${!pids[@]}"; do
+        pid="${pids[$k]}"
+        [[ "$pid" == "$monitor" ]] && continue
+        if ! kill -0 "$pid" 2>/dev/null; then
+            wait "$pid"
+            code=$?
+            say "${names[$k]} exited early (code $code); last lines of $out/logs/${names[$k]}.log:"
+            tail -n 15 "$out/logs/${names[$k]}.log" | sed 's/^/    /'
+            rc=4
+            break 2
+        fi
+    done
+    if (( SECONDS - t0 > wall_timeout )); then
+        say "no result after $wall_timeout s of wall time"
+        rc=124
+        break
+    fi
+    sleep 0.2
+done
+if [[ -z "$rc" ]]; then
+    wait "$monitor"
+    case "$?" in  # the monitor's codes (mrnav_ros.nodes.team_monitor.EXIT_CODES)
+        0) rc=0 ;;
+        10|11) rc=1 ;;
+        12) rc=3 ;;
+        *) rc=4; say "the monitor failed; last lines of $out/logs/monitor.log:"
+           tail -n 15 "$out/logs/monitor.log" | sed 's/^/    /' ;;
+    esac
+fi
+cleanup
+
+json="$out/$result_name.json"
+png="${json%.json}.png"
+case "$rc" in
+    0) say "SUCCESS: the team centroid reached the goal"
+       say "result: $json"
+       say "figure: $png" ;;
+    1) say "FAILED (collision or timeout): see $json and $png" ;;
+    3) say "the simulator delivered no ground truth; see $out/logs/sim.log" ;;
+    *) say "FAILED (exit code $rc); see $out/logs/" ;;
+esac
+exit "$rc"
