@@ -69,12 +69,14 @@ def domain_lease(first: int = 1, last: int = 100) -> Iterator[int]:
 
 
 @contextlib.contextmanager
-def private_context() -> Iterator[Any]:
-    """An initialised rclpy Context on a leased private domain, shut down afterwards."""
+def private_context(domain: int | None = None) -> Iterator[Any]:
+    """An initialised rclpy Context on ``domain`` (default: a leased private one)."""
     import rclpy
     from rclpy.context import Context
 
-    with domain_lease() as domain:
+    with contextlib.ExitStack() as stack:
+        if domain is None:
+            domain = stack.enter_context(domain_lease())
         context = Context()
         rclpy.init(context=context, domain_id=domain)
         try:
@@ -295,15 +297,19 @@ class WorldHarness:
 
         self.node = Node("world_harness", context=context)
         self.robot = robot
-        self.clock_pub = self.node.create_publisher(Clock, "/clock", 10)
-        self.scan_pub = self.node.create_publisher(
-            LaserScan, f"/{robot}/scan",
-            qos.SCAN_PUBLISHER_QOS if scan_reliable else qos.MOCAP_PUBLISHER_QOS)
-        self.odom_pub = self.node.create_publisher(Odometry, f"/{robot}/odom", 10)
+        self._types = {"clock": Clock, "scan": LaserScan, "odom": Odometry,
+                       "goal": PointStamped, **{f"pose {n}": PoseStamped for n in TEAM}}
+        self._topics = {"clock": "/clock", "scan": f"/{robot}/scan", "odom": f"/{robot}/odom",
+                        "goal": "/team/goal", **{f"pose {n}": f"/vrpn_mocap/{n}/pose"
+                                                 for n in TEAM}}
         pose_qos = qos.MOCAP_PUBLISHER_QOS if pose_best_effort else qos.SCAN_PUBLISHER_QOS
-        self.pose_pubs = {name: self.node.create_publisher(
-            PoseStamped, f"/vrpn_mocap/{name}/pose", pose_qos) for name in TEAM}
-        self.goal_pub = self.node.create_publisher(PointStamped, "/team/goal", qos.GOAL_QOS)
+        self._qos = {"clock": qos.COMMAND_QOS, "odom": qos.COMMAND_QOS, "goal": qos.GOAL_QOS,
+                     "scan": qos.SCAN_PUBLISHER_QOS if scan_reliable
+                     else qos.MOCAP_PUBLISHER_QOS, **{f"pose {n}": pose_qos for n in TEAM}}
+        self.pubs = {name: self._make_pub(name) for name in self._types}
+        self.clock_pub = self.pubs["clock"]
+        self.scan_pub = self.pubs["scan"]
+        self.pose_pubs = {name: self.pubs[f"pose {name}"] for name in TEAM}
         self.commands: list[tuple[float, float, float]] = []
         self.statuses: list[Any] = []
         self.stamped = stamped
@@ -321,6 +327,27 @@ class WorldHarness:
         self.ranges = np.full(720, np.inf, dtype=np.float32)
         self.streams = {"clock", "scan", "odom", "goal", *(f"pose {n}" for n in TEAM)}
         self.scan_override: Any = None
+
+    def _make_pub(self, name: str) -> Any:
+        return self.node.create_publisher(self._types[name], self._topics[name],
+                                          self._qos[name])
+
+    def kill(self, name: str) -> None:
+        """Stop stream ``name`` the way a dying driver does: its publisher goes away."""
+        self.streams = self.streams - {name}
+        self.node.destroy_publisher(self.pubs.pop(name))
+
+    def revive(self, name: str) -> None:
+        """Start stream ``name`` again with a new publisher."""
+        self.pubs[name] = self._make_pub(name)
+        if name.startswith("pose "):
+            self.pose_pubs[name[5:]] = self.pubs[name]
+        self.streams = self.streams | {name}
+
+    def matched(self) -> bool:
+        """Whether every publisher has a subscriber and cmd_vel has a publisher."""
+        return all(pub.get_subscription_count() >= 1 for pub in self.pubs.values()) and \
+            self.node.count_publishers(f"/{self.robot}/cmd_vel") >= 1
 
     def _on_stamped(self, msg: Any) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -345,17 +372,17 @@ class WorldHarness:
         sec = int(math.floor(self.t))
         stamp = Time(sec=sec, nanosec=int(round((self.t - sec) * 1e9)) % 1_000_000_000)
         if "clock" in streams:
-            self.clock_pub.publish(Clock(clock=stamp))
+            self.pubs["clock"].publish(Clock(clock=stamp))
         if "scan" in streams:
             msg = self.scan_override if self.scan_override is not None else scan_msg(self.ranges)
             msg.header.stamp = stamp
-            self.scan_pub.publish(msg)
+            self.pubs["scan"].publish(msg)
         if "odom" in streams:
             odom = Odometry()
             odom.header.stamp = stamp
             odom.header.frame_id = "odom"
             odom.child_frame_id = "base_link"
-            self.odom_pub.publish(odom)
+            self.pubs["odom"].publish(odom)
         for name in TEAM:
             if f"pose {name}" in streams:
                 msg = pose_msg(*self.positions[name])
@@ -364,7 +391,7 @@ class WorldHarness:
         if "goal" in streams:
             msg = point_msg(*self.goal)
             msg.header.stamp = stamp
-            self.goal_pub.publish(msg)
+            self.pubs["goal"].publish(msg)
 
     def advance(self, executor: Any, dt: float, spins: int = 3) -> None:
         """Move the clock by ``dt``, publish the world, spin ``executor`` a few times."""
