@@ -319,3 +319,20 @@ def test_demo_reaches_goal_with_trained_policy(tmp_path: Path, scene: str) -> No
     assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
     result = json.loads((out / f"{scene}.json").read_text())
     assert result["success"] and result["final_centroid_dist"] <= SPEC.goal_eps
+
+
+def test_benchmark_prints_processing_and_latency(models: dict[str, Path]) -> None:
+    with domain_lease() as domain:
+        proc = subprocess.run(
+            [sys.executable, "-m", "mrnav_ros.nodes.benchmark", "--model", str(models["goal"]),
+             "--ticks", "60", "--samples", "30", "--rate", "20"],
+            cwd=REPO, env=ros_env(domain), capture_output=True, text=True, timeout=120)
+    out = proc.stdout
+    assert proc.returncode in (0, 1), out + proc.stderr  # 1 = over the target (a slow machine)
+    for label in ("resample", "observation", "inference", "processing (node, 1+2+3)",
+                  "scan published -> cmd received"):
+        line = next((ln for ln in out.splitlines() if ln.strip().startswith(label)), None)
+        assert line is not None, out
+        median, p99 = (float(v) for v in line.split()[-2:])
+        assert 0.0 < median <= p99, line
+    assert "(30 samples at 20 Hz)" in out

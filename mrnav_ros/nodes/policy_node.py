@@ -361,21 +361,23 @@ class PolicyNode(Node):
         return clip_action(np.asarray(action, dtype=np.float64).reshape(2), self.v_max), None
 
     def tick(self) -> None:
-        """One control step: decide, compute the action if driving, publish command + status."""
-        start = time.perf_counter()
+        """One control step: decide, compute the action if driving, publish command + status.
+
+        ``processing`` times steps 1-3 (resampling, observation, inference) of driving ticks.
+        """
         now = self._now()
         self._last_tick = now
         self.ticks += 1
         decision = self._decide(now)
         action = None
         if decision.drive:
+            start = time.perf_counter()
             action, problem = self._compute_action()
+            self.processing.add(time.perf_counter() - start)
             if problem is not None:
                 decision = Decision(PolicyState.STALE, (problem,))
         self._set_decision(decision, now)
         self.publish_command(safe_command(action, self.v_max, decision.drive))
-        if decision.drive:
-            self.processing.add(time.perf_counter() - start)
         self.publish_status()
 
     def check_inputs(self) -> None:
