@@ -336,3 +336,51 @@ def test_benchmark_prints_processing_and_latency(models: dict[str, Path]) -> Non
         median, p99 = (float(v) for v in line.split()[-2:])
         assert 0.0 < median <= p99, line
     assert "(30 samples at 20 Hz)" in out
+
+
+def test_robot_script_runs_the_node_in_its_namespace(tmp_path: Path) -> None:
+    with domain_lease() as domain:
+        env = dict(ros_env(domain), MRNAV_NO_VENV="1", MRNAV_PY=sys.executable)
+        proc = subprocess.run(["bash", str(REPO / "scripts" / "robot.sh"), "2", "-p",
+                               f"model_path:={tmp_path / 'missing.onnx'}"],
+                              cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "robot2" in proc.stderr and "missing.onnx" in proc.stderr
+    assert f"ROS_DOMAIN_ID={domain}" in proc.stderr  # an explicit domain is kept
+    usage = subprocess.run(["bash", str(REPO / "scripts" / "robot.sh")], capture_output=True,
+                           text=True, timeout=30)
+    assert usage.returncode == 2 and "robot.sh <id>" in usage.stdout
+
+
+def test_sim_script_serves_a_scenario_until_sigterm(tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from mrnav_ros.nodes import qos
+
+    with domain_lease() as domain, private_context(domain) as context:
+        env = dict(ros_env(domain), MRNAV_NO_VENV="1", MRNAV_PY=sys.executable)
+        log = (tmp_path / "sim.log").open("w")
+        proc = subprocess.Popen(["bash", str(REPO / "scripts" / "sim.sh"), "gear", "-p",
+                                 "real_time_factor:=2"], cwd=REPO, env=env, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+        from rclpy.node import Node
+
+        node = Node("probe", context=context)
+        got: list[DiagnosticArray] = []
+        node.create_subscription(DiagnosticArray, "/sim/status", got.append, qos.LATCHED_QOS)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            assert spin_until(executor, lambda: bool(got) or proc.poll() is not None,
+                              max_spins=3000), (tmp_path / "sim.log").read_text()
+            values = {kv.key: kv.value for kv in got[-1].status[0].values}
+            assert values["scenario"] == "gear"
+            assert got[-1].status[0].message == "waiting for robots"
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(20) == 0
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            executor.shutdown(timeout_sec=0.5)
+            node.destroy_node()
+            log.close()
