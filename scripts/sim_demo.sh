@@ -41,6 +41,12 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 
+if ! command -v "$PY" >/dev/null 2>&1 || ! "$PY" -c 'import rclpy, onnxruntime, mrnav_ros' \
+        >/dev/null 2>&1; then
+    say "$PY cannot import rclpy, onnxruntime and mrnav_ros: run scripts/demo.sh (it sets up"
+    say ".venv), or set MRNAV_PY to a Python that has requirements/sim.txt and this package"
+    exit 2
+fi
 if [[ ! -f "$model" ]]; then
     say "no trained policy at $model (and its .json sidecar next to it)."
     say "Train and export one (mrnav-train, then mrnav-export into models/), or pass --model."
