@@ -5,7 +5,7 @@
 #   bash scripts/sim_demo.sh [--scenario NAME|PATH] [--model PATH] [--rtf X] [--out DIR]
 #                            [--wall-timeout S] [--domain ID]
 #
-# Defaults: narrow_passageway, models/mrnav_policy.onnx, real-time factor 4, out/sim_demo,
+# Defaults: narrow_passageway, models/mrnav_policy.onnx, real-time factor 3, out/sim_demo,
 # 300 s. Prints progress; on success prints the paths of the result JSON and trajectory PNG.
 # Exit codes: 0 success; 1 collision or timeout; 2 bad arguments / no model; 3 the simulator
 # never delivered ground truth; 4 a node died; 124 wall-clock timeout; 130/143 interrupted.
@@ -20,7 +20,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.." || exit 2
 PY="${MRNAV_PY:-python}"
 scenario="narrow_passageway"
 model="models/mrnav_policy.onnx"
-rtf="4.0"
+rtf="3.0"
 out="out/sim_demo"
 wall_timeout="300"
 domain=""
