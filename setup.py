@@ -47,10 +47,14 @@ setup(
             # Training and ONNX export (torch; requirements/train.txt):
             "mrnav-train = mrnav_ros.train.cli:main",
             "mrnav-export = mrnav_ros.train.export:main",
-            # Later entries go here, one per line, `name = module:function`:
-            #   evaluation CLIs,
-            #   ROS 2 nodes (mrnav_ros.nodes.*), started as
-            #   `<name> --ros-args --params-file ...` (no `ros2 run` with the PyPI wheels).
+            # Evaluation (APF baseline, ONNX models or checkpoints):
+            "mrnav-eval = mrnav_ros.evaluation.evaluate:main",
+            # ROS 2 nodes, started as `<name> --ros-args --params-file ...`
+            # (no `ros2 run` with the PyPI wheels):
+            "mrnav-policy-node = mrnav_ros.nodes.policy_node:main",
+            "mrnav-sim-node = mrnav_ros.nodes.sim_node:main",
+            "mrnav-team-monitor = mrnav_ros.nodes.team_monitor:main",
+            "mrnav-bench-node = mrnav_ros.nodes.benchmark:main",
         ],
     },
 )
