@@ -22,6 +22,7 @@ train:
   ent_coef: 0.0             # CleanRL continuous default (paper silent)
   vf_coef: 0.5              # CleanRL default
   max_grad_norm: 0.5        # CleanRL default; policy and value clipped separately
+  reward_scale: 0.01        # team reward x this before GAE: value targets of order 1 (ours)
   norm_adv: true            # per-minibatch advantage normalisation (CleanRL)
   init_std: 0.5             # initial action sigma / v_max (ours)
   torch_threads: 2

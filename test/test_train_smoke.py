@@ -174,7 +174,10 @@ def test_cli_train_resume_export_load(tmp_path):
     rows = read_rows(run)
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3]
     assert load_checkpoint(run / CHECKPOINT_NAME)["global_step"] == 48
-    assert OnnxPolicy.load(run / "policy.onnx", SPEC).sidecar["training"]["iterations"] == 3
+    training = OnnxPolicy.load(run / "policy.onnx", SPEC).sidecar["training"]
+    assert training["iterations"] == 3 and training["command"] == ["mrnav-train", *argv]
+    assert training["resume_commands"] == [
+        ["mrnav-train", "--resume", str(run), "--total-steps", "48", "--no-progress-bar"]]
 
     # Refusals: the run directory already holds a run; resume may not change the problem.
     assert cli.main([*TINY, "--run-dir", str(run)], make_world=world) == 2

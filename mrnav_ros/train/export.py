@@ -10,7 +10,7 @@ input ``"obs"`` ``(B, obs_dim)`` float32 -> output ``"action"`` ``(B, 2)`` float
 The sidecar ``<name>.json`` (read and checked by ``OnnxPolicy.load``) records: format and
 version, the .onnx file's sha256, the observation spec (obs_dim, layout slices, units, beam
 angles, beam half width), the action scaling, the full team spec, and the training run's
-command line, git revision, mode, seed, iterations and team-steps.
+command line (and those of its resumes), git revision, mode, seed, iterations and team-steps.
 
 Usage::
 
@@ -130,6 +130,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     policy.load_state_dict(state["policy"])
     training = {
         "command": state["command"],
+        "resume_commands": state["resume_commands"],
         "git_revision": state["git_revision"],
         "mode": cfg["mode"],
         "seed": cfg["seed"],

@@ -120,6 +120,15 @@ class PPOConfig:
     parameters one Adam over both is the same thing, and clipping each network's gradient on
     its own keeps a large value loss from shrinking the policy step.
     """
+    reward_scale: float = 0.01
+    """Factor on the team reward before GAE, so value targets are of order 1 (ours).
+
+    Episode returns here span about [-200, 200] (r_collision = -100, w_g * r_goal = 100).
+    Adam moves each weight by about lr per step, so an unscaled value head needs thousands of
+    iterations just to reach that range (measured: explained variance stayed at 0 for 40
+    iterations). With advantage normalisation the policy update does not depend on this factor.
+    Logged returns and reward terms are unscaled.
+    """
     norm_adv: bool = True
     """Normalize advantages per minibatch to zero mean, unit std (CleanRL; Schulman baselines)."""
     init_std: float = 0.5
@@ -158,6 +167,7 @@ class PPOConfig:
             "clip_coef": self.clip_coef > 0,
             "ent_coef": self.ent_coef >= 0,
             "vf_coef": self.vf_coef >= 0,
+            "reward_scale": math.isfinite(self.reward_scale) and self.reward_scale > 0,
             "max_grad_norm": self.max_grad_norm > 0,
             "init_std": self.init_std > 0,
             "torch_threads": self.torch_threads >= 1,
@@ -549,6 +559,9 @@ class PPOTrainer:
             make_world = functools.partial(default_world, sim_config=cfg.sim_config)
         self.make_world = make_world
         self.command = list(command) if command is not None else list(sys.argv)
+        """The command line that started the run (kept across resumes)."""
+        self.resume_commands: list[list[str]] = []
+        """The command lines of each resume, in order."""
         self.git_revision = git_revision()
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
@@ -583,13 +596,15 @@ class PPOTrainer:
         return {
             "format": "mrnav_ros.train.checkpoint", "format_version": 1,
             "config": self.cfg.to_dict(), "team_spec": self.spec.to_dict(),
-            "command": self.command, "git_revision": self.git_revision,
+            "command": self.command, "resume_commands": self.resume_commands,
+            "git_revision": self.git_revision,
             "sim_config": self.sim_config,
             "iteration": self.iteration, "global_step": self.global_step,
             "elapsed": self.elapsed,
             "policy": self.policy.state_dict(), "value": self.value.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "torch_rng": torch.get_rng_state(), "generator": self.gen.get_state(),
+            "numpy_rng": np.random.get_state(),
             "world_state": get_state() if callable(get_state) else None,
             "next_obs": self.next_obs.clone(),
             "episode_return": self.episode_return.copy(),
@@ -632,14 +647,16 @@ class PPOTrainer:
                               f"(allowed: {sorted(allowed)})")
         cfg = PPOConfig.from_dict({**state["config"], **overrides}, source=str(ckpt_path))
         spec = TeamSpec.from_dict(state["team_spec"], source=str(ckpt_path))
-        self = cls(cfg, spec, ckpt_path.parent, make_world=make_world,
-                   command=command if command is not None else state["command"])
+        self = cls(cfg, spec, ckpt_path.parent, make_world=make_world, command=state["command"])
+        self.resume_commands = [*state["resume_commands"],
+                                list(command) if command is not None else list(sys.argv)]
         self.git_revision = state["git_revision"]
         self.policy.load_state_dict(state["policy"])
         self.value.load_state_dict(state["value"])
         self.optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"])
         self.gen.set_state(state["generator"])
+        np.random.set_state(state["numpy_rng"])
         self.iteration, self.global_step = state["iteration"], state["global_step"]
         self.elapsed = state["elapsed"]
         set_state = getattr(self.world, "set_state", None)
@@ -685,7 +702,7 @@ class PPOTrainer:
             buf.obs[t] = obs
             buf.actions[t] = action
             buf.logprobs[t] = logprob
-            buf.rewards[t] = torch.as_tensor(reward, dtype=torch.float32)
+            buf.rewards[t] = torch.as_tensor(reward * cfg.reward_scale, dtype=torch.float32)
             buf.dones[t] = torch.as_tensor(done)
             buf.truncated[t] = torch.as_tensor(truncated)
             if truncated.any():
