@@ -36,7 +36,8 @@ def scan(spec, table, positions, headings, scene_of, serial=None):
                                     spec.lidar_range, spec.radius)
     kernel = kernels._sector_lidar_serial if serial else kernels._sector_lidar_parallel
     out = np.empty((*pos.shape[:2], spec.n_beams), np.float32)
-    kernel(pos, head, sof, table.segments, table.groups, table.group_circle, table.n_groups,
+    kernel(pos, head, sof, table.segments, table.groups, table.group_circle, table.group_poly,
+           table.n_groups,
            beams, 2 * math.pi / spec.n_beams, spec.beam_half_width, spec.lidar_range,
            spec.radius, True, out)
     return out
@@ -138,6 +139,33 @@ def test_lidar_hand_case_wall_ahead_and_teammate_behind():
     assert got[1] == pytest.approx(1.5 / math.cos(math.radians(6.0)), abs=1e-6)
     assert got[15] == pytest.approx(1.0, abs=1e-6)  # beam 15 (180 deg): teammate |c| - R
     assert got[8] == pytest.approx(spec.lidar_range)  # 96 deg: nothing within 2 m
+
+
+def test_back_face_culling_exact_for_either_orientation_and_from_inside():
+    """Clockwise rings (mirrored scenes) and robots inside polygons read like the reference."""
+    rng = np.random.default_rng(6)
+    polys = random_polygons(rng, 12)
+    obst = geometry.ObstacleSet.from_polygons(polys, SPEC)  # counter-clockwise rings
+    cw = [p[::-1] for p in obst.polygons]
+    segments = np.concatenate([np.concatenate([p, np.roll(p, -1, axis=0)], axis=1) for p in cw]
+                              + [geometry.arena_wall_segments(SPEC.arena_size)])
+    seg_poly = np.concatenate([np.full(len(p), j) for j, p in enumerate(cw)] + [np.full(4, -1)])
+    table = kernels.pack_scenes([(obst.segments, obst.seg_poly), (segments, seg_poly)])
+    assert set(table.group_poly[0, :12]) == {1} and set(table.group_poly[1, :12]) == {-1}
+    inside = np.stack([p.mean(axis=0) for p in obst.polygons])  # star centres: inside
+    b = 120
+    positions = np.concatenate([
+        np.repeat(inside[None], 10, axis=0)[:, :3] + rng.normal(0, 0.05, (10, 3, 2)),
+        rng.uniform(0, 10, (b - 10, 3, 2))]).astype(np.float32)
+    headings = rng.uniform(-3, 3, (b, 3)).astype(np.float32)
+    assert obst.inside_any_polygon(positions[:10].astype(np.float64)).mean() > 0.5
+    for scene in (0, 1):
+        got = scan(SPEC, table, positions, headings, np.full(b, scene))
+        for e in range(b):
+            want = geometry.lidar_scan(positions[e].astype(np.float64),
+                                       headings[e].astype(np.float64), obst, SPEC)
+            np.testing.assert_allclose(got[e], want, rtol=0, atol=ATOL,
+                                       err_msg=f"scene {scene} env {e}")
 
 
 def test_serial_and_parallel_kernels_agree(random_scenes):

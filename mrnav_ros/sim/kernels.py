@@ -86,8 +86,8 @@ _NEAR_ORIGIN = 1e-4  # m; a segment this close to the centre is tested on all be
 class PackedScenes:
     """Obstacle geometry of S scenes in padded float64 arrays (the kernels' input).
 
-    Group g of scene s is either one polygon (``group_poly[s, g] == 1``, its edges in order,
-    used for the inside test) or one arena wall (``0``). Padding entries are never read.
+    Group g of scene s is either one polygon (its edges in ring order) or one arena wall.
+    Padding entries are never read.
     """
 
     segments: np.ndarray
@@ -99,7 +99,8 @@ class PackedScenes:
     group_circle: np.ndarray
     """``(S, Gmax, 3)`` float64 bounding circle ``(cx, cy, r)`` of each group."""
     group_poly: np.ndarray
-    """``(S, Gmax)`` int8, 1 for a polygon, 0 for a wall."""
+    """``(S, Gmax)`` int8: +1 a polygon whose edge ring runs counter-clockwise, -1 one running
+    clockwise (used by the inside test and the lidar's back-face culling), 0 a wall."""
     n_groups: np.ndarray
     """``(S,)`` int32, groups in use per scene."""
 
@@ -208,7 +209,10 @@ def pack_scenes(scenes: Sequence[tuple[np.ndarray, np.ndarray]]) -> PackedScenes
             table.groups[k, g] = (first, stop)
             # Widen a little so rounding can never cull a real contact.
             table.group_circle[k, g] = (centre[0], centre[1], radius * (1 + 1e-9) + 1e-9)
-            table.group_poly[k, g] = 1 if is_poly else 0
+            if is_poly:  # +1: counter-clockwise edge ring, -1: clockwise
+                seg = segments[first:stop]
+                area = float(np.sum(seg[:, 0] * seg[:, 3] - seg[:, 2] * seg[:, 1]))
+                table.group_poly[k, g] = 1 if area > 0 else -1
     return table
 
 
@@ -244,6 +248,30 @@ def _beam_range(start, span, spacing, half_width, n_beams):  # pragma: no cover 
 
 
 @nb.njit(cache=True, fastmath=False)
+def _coarse_atan2(y, x):  # pragma: no cover - numba
+    """``atan2(y, x)`` within 1e-5 rad (a cubic in the octant), for conservative culling only.
+
+    About 4x cheaper than ``math.atan2``; its error is far below the culling slack
+    ``_SPAN_SLACK``, so it never drops a beam the exact clip would keep.
+    """
+    ax = abs(x)
+    ay = abs(y)
+    hi = max(ax, ay)
+    if hi == 0.0:
+        return 0.0
+    a = min(ax, ay) / hi
+    q = a * a
+    r = ((-0.0464964749 * q + 0.15931422) * q - 0.327622764) * q * a + a
+    if ay > ax:
+        r = 0.5 * math.pi - r
+    if x < 0.0:
+        r = math.pi - r
+    if y < 0.0:
+        r = -r
+    return r
+
+
+@nb.njit(cache=True, fastmath=False)
 def _clip(a, b, s0, s1):  # pragma: no cover - numba
     """Intersect ``[s0, s1]`` with ``{s : a + b s >= 0}``."""
     if b > _ZERO:
@@ -275,8 +303,8 @@ def _scan_segment(ax, ay, bx, by, beams, spacing, half_width, max_range,
     if dmin < _NEAR_ORIGIN:
         k_lo, k_hi = 0, n_beams - 1
     else:
-        aa = math.atan2(ay, ax)
-        ab = math.atan2(by, bx)
+        aa = _coarse_atan2(ay, ax)
+        ab = _coarse_atan2(by, bx)
         if ax * by - ay * bx >= _ZERO:
             start = aa
             span = ab - aa
@@ -288,6 +316,8 @@ def _scan_segment(ax, ay, bx, by, beams, spacing, half_width, max_range,
         k_lo, k_hi = _beam_range(start, span, spacing, half_width, n_beams)
     for kk in range(k_lo, k_hi + 1):
         k = kk % n_beams
+        if dmin >= out[k]:
+            continue  # no point of this segment can lower the reading
         lc = beams[k, 0]
         ls = beams[k, 1]
         hc = beams[k, 2]
@@ -355,8 +385,8 @@ def _scan_circle(cx, cy, r, beams, spacing, half_width, max_range,
 
 @nb.njit(cache=True, fastmath=False)
 def _scan_robot(b, i, positions, headings, scene_of, segments, groups, group_circle,
-                n_groups, beams, spacing, half_width, max_range, radius, see_mates,
-                out):  # pragma: no cover - numba
+                group_poly, n_groups, beams, spacing, half_width, max_range, radius,
+                see_mates, out):  # pragma: no cover - numba
     """Sector lidar of robot i of environment b into ``out[b, i]``."""
     row = out[b, i]
     for k in range(row.shape[0]):
@@ -370,14 +400,25 @@ def _scan_robot(b, i, positions, headings, scene_of, segments, groups, group_cir
     for g in range(n_groups[sc]):
         gx = group_circle[sc, g, 0] - px
         gy = group_circle[sc, g, 1] - py
-        reach = max_range + group_circle[sc, g, 2]
-        if gx * gx + gy * gy >= reach * reach:
+        gr = group_circle[sc, g, 2]
+        reach = max_range + gr
+        g2 = gx * gx + gy * gy
+        if g2 >= reach * reach:
             continue
-        for e in range(groups[sc, g, 0], groups[sc, g, 1]):
+        first = groups[sc, g, 0]
+        stop = groups[sc, g, 1]
+        # Back-face culling: seen from outside a polygon, the nearest point in any wedge lies
+        # on an edge facing the robot (the first hit of the ray through it enters the polygon).
+        orient = group_poly[sc, g]
+        cull = orient != 0 and (g2 > gr * gr
+                                or not _inside_group(px, py, segments, sc, first, stop))
+        for e in range(first, stop):
             x1 = segments[sc, e, 0] - px
             y1 = segments[sc, e, 1] - py
             x2 = segments[sc, e, 2] - px
             y2 = segments[sc, e, 3] - py
+            if cull and orient * (x1 * y2 - y1 * x2) > _ZERO:
+                continue
             _scan_segment(c * x1 + s * y1, c * y1 - s * x1, c * x2 + s * y2, c * y2 - s * x2,
                           beams, spacing, half_width, max_range, row)
     if see_mates:
@@ -392,26 +433,26 @@ def _scan_robot(b, i, positions, headings, scene_of, segments, groups, group_cir
 
 @nb.njit(cache=True, parallel=True, fastmath=False)
 def _sector_lidar_parallel(positions, headings, scene_of, segments, groups, group_circle,
-                           n_groups, beams, spacing, half_width, max_range, radius,
+                           group_poly, n_groups, beams, spacing, half_width, max_range, radius,
                            see_mates, out):  # pragma: no cover - numba
     """Sector lidar of every robot, ``prange`` over B*N robots."""
     n = positions.shape[1]
     for r in nb.prange(positions.shape[0] * n):
         _scan_robot(r // n, r % n, positions, headings, scene_of, segments, groups,
-                    group_circle, n_groups, beams, spacing, half_width, max_range, radius,
-                    see_mates, out)
+                    group_circle, group_poly, n_groups, beams, spacing, half_width, max_range,
+                    radius, see_mates, out)
 
 
 @nb.njit(cache=True, fastmath=False)
 def _sector_lidar_serial(positions, headings, scene_of, segments, groups, group_circle,
-                         n_groups, beams, spacing, half_width, max_range, radius, see_mates,
-                         out):  # pragma: no cover - numba
+                         group_poly, n_groups, beams, spacing, half_width, max_range, radius,
+                         see_mates, out):  # pragma: no cover - numba
     """Sector lidar of every robot, one thread."""
     n = positions.shape[1]
     for r in range(positions.shape[0] * n):
         _scan_robot(r // n, r % n, positions, headings, scene_of, segments, groups,
-                    group_circle, n_groups, beams, spacing, half_width, max_range, radius,
-                    see_mates, out)
+                    group_circle, group_poly, n_groups, beams, spacing, half_width, max_range,
+                    radius, see_mates, out)
 
 
 def sector_lidar(positions: np.ndarray, headings: np.ndarray, scene_of: np.ndarray,
@@ -437,8 +478,8 @@ def sector_lidar(positions: np.ndarray, headings: np.ndarray, scene_of: np.ndarr
         out = np.empty((b, n, beams.shape[0]), np.float32)
     kernel = _sector_lidar_serial if b * n < SERIAL_BELOW else _sector_lidar_parallel
     kernel(positions, headings, scene_of, scenes.segments, scenes.groups, scenes.group_circle,
-           scenes.n_groups, beams, float(2.0 * math.pi / beams.shape[0]), float(half_width),
-           float(max_range), float(radius), bool(see_mates), out)
+           scenes.group_poly, scenes.n_groups, beams, float(2.0 * math.pi / beams.shape[0]),
+           float(half_width), float(max_range), float(radius), bool(see_mates), out)
     return out
 
 
@@ -767,8 +808,8 @@ def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, 
     if do_lidar:
         for i in range(n):
             _scan_robot(b, i, new_pos, headings, scene_of, segments, groups, group_circle,
-                        n_groups, beams, params[5], params[4], lidar_range, radius, True,
-                        ranges)
+                        group_poly, n_groups, beams, params[5], params[4], lidar_range, radius,
+                        True, ranges)
     else:
         for i in range(n):
             for k in range(row.shape[1]):

@@ -94,7 +94,7 @@ Far from the ``random100`` evaluation seeds (10000..10099), so training never se
 FRESH_SEED_LOW = 1 << 31
 """Fresh scenes draw their seeds from ``[2^31, 2^62)``: never an evaluation seed."""
 
-_CACHE_VERSION = 1
+_CACHE_VERSION = 2
 _SOURCE_KINDS = ("pool", "random", "list")
 _TERM_NAMES = RewardTerms._fields
 
@@ -316,9 +316,11 @@ def _with_symmetries(bank: _SceneBank, size: float) -> _SceneBank:
     def repeat(a: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(np.repeat(a, 8, axis=0))
 
+    # A mirror reverses every polygon's orientation (its sign in group_poly).
+    polys = [t.group_poly if k < 4 else -t.group_poly for k in range(8)]
     table = PackedScenes(segments=interleave(segs), n_segments=repeat(t.n_segments),
                          groups=repeat(t.groups), group_circle=interleave(circles),
-                         group_poly=repeat(t.group_poly), n_groups=repeat(t.n_groups))
+                         group_poly=interleave(polys), n_groups=repeat(t.n_groups))
     return _SceneBank(table=table, starts=interleave(starts), goal=interleave(goal),
                       headings=interleave(heads), base=bank.base, n_sym=8)
 
