@@ -254,6 +254,12 @@ def test_resume_without_world_state_reseeds_deterministically(tmp_path):
     assert torch.equal(params(first), params(second))
 
 
+def test_new_run_replaces_stale_logs(tmp_path):
+    PPOTrainer(tiny_cfg(), SPEC, tmp_path, make_world=stand_in).train()
+    PPOTrainer(tiny_cfg(total_steps=16), SPEC, tmp_path, make_world=stand_in).train()
+    assert [int(r["iteration"]) for r in read_rows(tmp_path)] == [1]
+
+
 def test_time_budget_stops_training(tmp_path):
     trainer = PPOTrainer(tiny_cfg(total_steps=10_000, time_budget=1e-6), SPEC, tmp_path,
                          make_world=stand_in)

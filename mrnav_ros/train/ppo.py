@@ -476,12 +476,16 @@ LOG_KEYS = (
 class RunLogger:
     """progress.csv (appended across resumes) and TensorBoard scalars for one run directory."""
 
-    def __init__(self, run_dir: Path, tensorboard: bool, resume_iteration: int | None) -> None:
-        """Open the logs; on resume drop CSV rows and TB events after ``resume_iteration``."""
+    def __init__(self, run_dir: Path, tensorboard: bool, iteration: int) -> None:
+        """Open the logs at ``iteration``, dropping rows and TB events logged after it.
+
+        On resume those are the iterations run after the last checkpoint (they are run again);
+        for a new run (iteration 0) they are a stale run's logs in the same directory.
+        """
         self.csv_path = run_dir / "progress.csv"
         self._purge_step: int | None = None
-        if resume_iteration is not None and self.csv_path.exists():
-            self._truncate_csv(resume_iteration)
+        if self.csv_path.exists():
+            self._truncate_csv(iteration)
         new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
         self._file = self.csv_path.open("a", newline="")
         self._csv = csv.DictWriter(self._file, fieldnames=LOG_KEYS)
@@ -582,7 +586,6 @@ class PPOTrainer:
         self.episode_length = np.zeros(cfg.num_envs, dtype=np.int64)
         self.recent_success: deque[float] = deque(maxlen=100)
         self.buffer = RolloutBuffer(cfg, spec)
-        self._resumed_at: int | None = None
 
     # --- checkpoints -------------------------------------------------------------------------
     @property
@@ -669,7 +672,6 @@ class PPOTrainer:
             seed = resume_world_seed(cfg.seed, self.iteration)
             self.next_obs = numpy_obs(self.world.reset(seed=seed)).clone()
         self.recent_success.extend(state["recent_success"])
-        self._resumed_at = self.iteration
         return self
 
     # --- one iteration -----------------------------------------------------------------------
@@ -806,7 +808,7 @@ class PPOTrainer:
         """Run iterations until the budget (or ``max_iterations`` more) is spent; checkpoint."""
         cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        logger = RunLogger(self.run_dir, cfg.tensorboard, self._resumed_at)
+        logger = RunLogger(self.run_dir, cfg.tensorboard, self.iteration)
         bar = None
         if cfg.progress_bar:
             from tqdm import tqdm
