@@ -1,0 +1,27 @@
+"""Evaluation of team controllers with the paper's metrics, and the ``mrnav-eval`` command.
+
+The metrics are success rate, connectivity and efficiency (paper Sec. IV-C).
+
+- :mod:`mrnav_ros.evaluation.controllers`: the :class:`TeamController` protocol and its
+  implementations (ONNX policy, trainer checkpoint, APF baseline).
+- :mod:`mrnav_ros.evaluation.evaluate`: the batched evaluation protocol and the CLI.
+- :mod:`mrnav_ros.evaluation.plots`: metric bar charts and training curves.
+
+Importing this package imports neither torch nor matplotlib.
+"""
+
+from mrnav_ros.evaluation.controllers import (
+    ApfController,
+    CheckpointController,
+    OnnxController,
+    TeamController,
+    TeamState,
+)
+
+__all__ = [
+    "ApfController",
+    "CheckpointController",
+    "OnnxController",
+    "TeamController",
+    "TeamState",
+]

@@ -1,0 +1,252 @@
+"""Team controllers the evaluation harness runs: the learned policy and the APF baseline.
+
+Every controller meets :class:`TeamController`: ``reset(scenarios)`` at the start of an episode
+(batch) and ``act(observations, state)`` once per control step, returning body-frame velocity
+commands for all robots. Observations are ``(N, obs_dim)`` for one team or ``(B, N, obs_dim)``
+for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
+
+- :class:`OnnxController` and :class:`CheckpointController` run the learned robot-level policy
+  decentralized: each robot's action depends on its own observation row only, and the
+  *deterministic* action (the Gaussian mean) is used. They ignore ``state``.
+- :class:`ApfController` is the paper's rule-based comparison with global environment
+  knowledge: it reads the obstacle polygons of the scenario at ``reset`` and the team's
+  positions, headings and goal from ``state`` at every step (not the lidar), as in Sec. IV-C.
+
+torch is imported only inside :class:`CheckpointController`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
+from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.spec import TeamSpec
+
+__all__ = [
+    "ApfController",
+    "CheckpointController",
+    "OnnxController",
+    "TeamController",
+    "TeamState",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class TeamState:
+    """The world state a controller may read besides the observations (world frame).
+
+    Shapes are ``(N, 2)``, ``(N,)``, ``(2,)`` for one team or carry a leading batch
+    dimension ``B``. Only the APF (global knowledge) uses it.
+    """
+
+    positions: np.ndarray
+    """Robot positions [m]."""
+    headings: np.ndarray
+    """Fixed robot headings [rad] (body frame = world frame rotated by the heading)."""
+    goal: np.ndarray
+    """The team goal [m]."""
+
+    @classmethod
+    def from_world(cls, world: Any) -> TeamState:
+        """Snapshot a ``sim.world.BatchedWorld``'s ``positions``, ``headings`` and ``goal``."""
+        return cls(np.array(world.positions, dtype=np.float64),
+                   np.array(world.headings, dtype=np.float64),
+                   np.array(world.goal, dtype=np.float64))
+
+
+@runtime_checkable
+class TeamController(Protocol):
+    """What the evaluation harness needs from a team controller."""
+
+    name: str
+    """Short label for tables and figures."""
+    deterministic: bool
+    """Whether ``act`` is a deterministic function of its inputs."""
+
+    def reset(self, scenarios: Any) -> None:
+        """Start new episodes: one scenario, or a sequence of B scenarios (one per env)."""
+        ...
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """Body-frame actions ``(..., N, 2)`` for observations ``(..., N, obs_dim)``."""
+        ...
+
+
+def _check_observations(observations: Any, spec: TeamSpec, where: str) -> np.ndarray:
+    """Validate ``(N, obs_dim)`` or ``(B, N, obs_dim)`` observations; return float32."""
+    obs = np.asarray(observations, dtype=np.float32)
+    if obs.ndim not in (2, 3) or obs.shape[-2:] != (spec.n_robots, spec.obs_dim):
+        raise ValueError(f"{where}: observations must have shape (N, obs_dim) or "
+                         f"(B, N, obs_dim) = (..., {spec.n_robots}, {spec.obs_dim}), "
+                         f"got {obs.shape}")
+    return obs
+
+
+class _RowPolicyController:
+    """Shared part of the learned controllers: apply a per-robot policy row by row."""
+
+    name: str
+    deterministic: bool = True
+
+    def __init__(self, spec: TeamSpec) -> None:
+        self.spec = spec
+
+    def reset(self, scenarios: Any) -> None:
+        """Nothing to reset: the learned policy is memoryless."""
+
+    def _rows(self, rows: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """Deterministic (mean) actions; each robot sees only its own observation row."""
+        obs = _check_observations(observations, self.spec, type(self).__name__)
+        rows = obs.reshape(-1, self.spec.obs_dim)
+        out = np.asarray(self._rows(rows), dtype=np.float64)
+        if out.shape != (rows.shape[0], 2):
+            raise ValueError(f"{type(self).__name__}: policy returned shape {out.shape} for "
+                             f"{rows.shape[0]} observations, expected ({rows.shape[0]}, 2)")
+        return out.reshape(*obs.shape[:-1], 2)
+
+
+class OnnxController(_RowPolicyController):
+    """The learned policy from an ONNX file via ``mrnav_ros.runtime.policy.OnnxPolicy``."""
+
+    def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None) -> None:
+        """Load ``path`` (checked against ``spec``); ``name`` defaults to the file stem."""
+        super().__init__(spec)
+        from mrnav_ros.runtime.policy import OnnxPolicy
+
+        self.path = Path(path)
+        self.policy = OnnxPolicy.load(self.path, spec)
+        self.name = name or self.path.stem
+
+    def _rows(self, rows: np.ndarray) -> np.ndarray:
+        return self.policy.act(rows)
+
+
+class CheckpointController(_RowPolicyController):
+    """The learned policy from a trainer checkpoint (torch is imported here only).
+
+    The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's.
+    """
+
+    def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None) -> None:
+        """Load the policy network from ``path`` via ``mrnav_ros.train``."""
+        super().__init__(spec)
+        import torch
+
+        from mrnav_ros.core.spec import ConfigError
+        from mrnav_ros.runtime.policy import SPEC_FIELDS_CHECKED, spec_differences
+        from mrnav_ros.train.networks import RobotPolicy
+        from mrnav_ros.train.ppo import CHECKPOINT_NAME, load_checkpoint
+
+        self._torch = torch
+        self.path = Path(path)
+        if self.path.is_dir():
+            self.path = self.path / CHECKPOINT_NAME
+        state = load_checkpoint(self.path)
+        trained = TeamSpec.from_dict(state["team_spec"], source=str(self.path))
+        diff = spec_differences(trained.to_dict(), spec, SPEC_FIELDS_CHECKED)
+        if diff:
+            raise ConfigError(f"{self.path}: checkpoint was trained for another team: "
+                              + "; ".join(diff))
+        self.policy = RobotPolicy(trained)
+        self.policy.load_state_dict(state["policy"])
+        self.policy.eval()
+        self.name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
+                             else self.path.stem)
+
+    def _rows(self, rows: np.ndarray) -> np.ndarray:
+        with self._torch.no_grad():
+            mean = self.policy(self._torch.as_tensor(rows, dtype=self._torch.float32))
+        return clip_action(mean.cpu().numpy(), self.spec.v_max)
+
+
+class ApfController:
+    """The APF baseline (``mrnav_ros.baselines.apf``) with global obstacle knowledge.
+
+    At :meth:`reset` it reads each scenario's obstacle polygons (plus the arena walls) and its
+    start formation (the offsets of the starts from their centroid, used by the ``"slot"``
+    attraction); at every :meth:`act` it reads positions, headings and goal from the state.
+    The noise schema (``gains.noise_gain > 0``) draws its directions from a generator seeded
+    with ``seed`` at every reset, so repeated runs give identical actions.
+    """
+
+    deterministic = True
+
+    def __init__(self, spec: TeamSpec, gains: ApfGains | None = None, name: str = "apf",
+                 seed: int = 0) -> None:
+        """Use ``gains`` (default :class:`ApfGains`, one gain set for every scene)."""
+        self.spec = spec
+        self.gains = ApfGains() if gains is None else gains
+        self.gains.check(spec)
+        self.name = name
+        self.seed = int(seed)
+        self.field: ObstacleField | None = None
+        self.formation: np.ndarray | None = None
+        self._batched = False
+        self._rng = np.random.default_rng(self.seed)
+        self._noise: np.ndarray | None = None
+        self._steps = 0
+
+    def reset(self, scenarios: Any) -> None:
+        """Read the obstacles and start formation of one scenario or a sequence of B scenarios.
+
+        Each scenario needs ``obstacles`` (a sequence of ``(K, 2)`` polygons) and ``starts``
+        (``(N, 2)``); the arena walls are added when ``spec.arena_walls``.
+        """
+        many = isinstance(scenarios, Sequence) and not hasattr(scenarios, "obstacles")
+        items = list(scenarios) if many else [scenarios]
+        if not items:
+            raise ValueError("ApfController.reset: no scenarios")
+        fields = [ObstacleField.from_polygons(s.obstacles, self.spec) for s in items]
+        starts = [np.asarray(s.starts, dtype=np.float64) for s in items]
+        for i, st in enumerate(starts):
+            if st.shape != (self.spec.n_robots, 2):
+                raise ValueError(f"ApfController.reset: scenario {i} has starts of shape "
+                                 f"{st.shape}, expected ({self.spec.n_robots}, 2)")
+        offsets = np.stack([st - st.mean(axis=0) for st in starts])
+        self._batched = many
+        self.field = ObstacleField.stack(fields) if many else fields[0]
+        self.formation = offsets if many else offsets[0]
+        self._rng = np.random.default_rng(self.seed)
+        self._noise = None
+        self._steps = 0
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """Body-frame APF commands from ``state`` (positions, headings, goal) and the obstacles.
+
+        ``observations`` are used only for their shape: the APF plans on global knowledge.
+        """
+        obs = _check_observations(observations, self.spec, "ApfController")
+        if state is None:
+            raise ValueError("ApfController: needs the world state (positions, headings, goal)")
+        if self.field is None or self.formation is None:
+            raise RuntimeError("ApfController: call reset(scenarios) before act()")
+        pos = np.asarray(state.positions, dtype=np.float64)
+        heading = np.asarray(state.headings, dtype=np.float64)
+        goal = np.asarray(state.goal, dtype=np.float64)
+        lead = obs.shape[:-2]
+        if pos.shape != (*lead, self.spec.n_robots, 2) or heading.shape != pos.shape[:-1] \
+                or goal.shape != (*lead, 2):
+            raise ValueError(f"ApfController: state shapes positions {pos.shape}, headings "
+                             f"{heading.shape}, goal {goal.shape} do not match observations "
+                             f"{obs.shape}")
+        if pos.shape[:-1] != self.formation.shape[:-1]:
+            raise ValueError(f"ApfController: observations {obs.shape} do not match the "
+                             f"{'batch' if self._batched else 'single'} scenario(s) given to "
+                             f"reset() (formation {self.formation.shape})")
+        noise = None
+        if self.gains.noise_gain > 0:
+            if self._steps % self.gains.noise_persistence == 0:
+                self._noise = noise_directions(self._rng, pos.shape[:-1])
+            noise = self._noise
+        self._steps += 1
+        return apf_actions(pos, heading, goal, self.field, self.spec, self.gains,
+                           self.formation, noise)

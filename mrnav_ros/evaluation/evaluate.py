@@ -1,0 +1,478 @@
+r"""Evaluation harness ``mrnav-eval``: the paper's metrics for learned policies and the APF.
+
+Usage (console script ``mrnav-eval``, or ``python -m mrnav_ros.evaluation.evaluate``)::
+
+    mrnav-eval --policy models/a.onnx models/b.onnx --apf --suite random100 --scenes all \\
+        --out eval/ [--horizon 256] [--seed 0] [--curves NAME=run/progress.csv ...]
+
+Methods: ``--policy`` (ONNX models), ``--checkpoint`` (trainer checkpoints or run
+directories; needs torch) and ``--apf`` (the rule-based baseline). Each ``--policy`` or
+``--checkpoint`` flag takes one or more files that form ONE method (e.g. the same training
+configuration with different seeds); repeat the flag for further methods; ``--names`` names
+the methods in the order policy groups, checkpoint groups, APF.
+
+Protocol (the same for every method and model, so their numbers compare):
+
+- Scenes: ``--suite random100`` (``core.scenarios.evaluation_suite``, the paper's 100 random
+  scenes with fixed seeds) and/or ``--scenes all|block,gear,...`` (named scenes or scenario
+  files). Without either, both random100 and all named scenes run.
+- Each scene is ONE episode. All scenes run at once in one ``sim.world.BatchedWorld`` (B =
+  number of scenes, a fixed scenario list in order, noise off, horizon ``--horizon``); only the
+  first episode of every environment is kept (the world's automatic resets are ignored).
+- Headings: scenes that leave them random get headings drawn from
+  ``numpy.random.default_rng(--seed)`` in scene order before the run, so every model sees
+  identical starts.
+- Actions are deterministic: the learned policy's Gaussian mean (no sampling), the APF's
+  field (its optional noise schema is seeded with ``--seed``).
+- Metrics: ``core.metrics.summarize`` per scene set (success rate over all episodes;
+  connectivity and efficiency over successes only) plus collision and timeout rates. With
+  several models of a method, each metric is reported as mean, std (population, ddof=0), min
+  and max over the models; a model with no success has no connectivity/efficiency and is left
+  out of those two (``n`` says how many models count).
+
+Outputs in ``--out``: ``results.json`` (everything, including every episode's outcome),
+``results.md`` (the tables printed to the console), ``figures/traj_<method>_<model>_<scene>.png``
+(one per named scene and model, the paper's scene style via ``core.figures.render_scene``),
+``figures/metrics_<set>.png`` (bar charts per method, ``evaluation.plots``) and, with
+``--curves``, ``figures/training_curves.png`` from trainer ``progress.csv`` files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mrnav_ros.core.metrics import EpisodeRecord, summarize
+from mrnav_ros.core.observation import body_to_world, clip_action
+from mrnav_ros.core.scenarios import (
+    SUITES,
+    Scenario,
+    evaluation_suite,
+    load_scenario,
+    named_scenarios,
+)
+from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.evaluation.controllers import (
+    ApfController,
+    CheckpointController,
+    OnnxController,
+    TeamController,
+    TeamState,
+)
+
+__all__ = [
+    "ACTION_NOTE",
+    "METRICS",
+    "EpisodeResult",
+    "MethodResult",
+    "ModelResult",
+    "aggregate",
+    "build_parser",
+    "main",
+    "prepare_scenes",
+    "run_episodes",
+    "write_results",
+]
+
+METRICS: tuple[str, ...] = ("success_rate", "collision_rate", "timeout_rate", "connectivity",
+                            "efficiency")
+"""Metrics reported per scene set (keys of ``core.metrics.summarize``)."""
+ACTION_NOTE = ("deterministic: learned policies act with the Gaussian mean (no sampling); the "
+               "APF is a deterministic field (noise schema, if on, seeded by --seed)")
+"""What the output says about how actions were chosen."""
+NAMED_SET = "named"
+"""Scene-set label of the named scenes."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeResult:
+    """One scene's episode under one model."""
+
+    scene: str
+    """Scenario name."""
+    scene_set: str
+    """``random100`` (or another suite name) or ``named``."""
+    record: EpisodeRecord
+    """What the metrics need (status, steps, start distance, violation sum)."""
+    trajectory: np.ndarray
+    """``(T'+1, N, 2)`` positions ``p_0 .. p_T'`` (float64 copy of the world's float32)."""
+    episode_return: float
+    """Undiscounted team return of the episode."""
+    goal: np.ndarray
+    """``(2,)`` the scene's goal."""
+
+    def to_dict(self, spec: TeamSpec) -> dict[str, Any]:
+        """JSON-ready summary of the episode (no trajectory)."""
+        rec = self.record
+        final = float(np.linalg.norm(self.trajectory[-1].mean(axis=0) - self.goal))
+        return {
+            "scene": self.scene, "set": self.scene_set, "status": rec.status.name,
+            "steps": rec.steps, "return": self.episode_return,
+            "start_centroid_dist": rec.start_centroid_dist,
+            "final_centroid_dist": final, "violation_sum": rec.violation_sum,
+            "connectivity": rec.connectivity, "efficiency": rec.efficiency(spec),
+        }
+
+
+@dataclasses.dataclass
+class ModelResult:
+    """All episodes of one model (one ONNX file, checkpoint, or the APF)."""
+
+    name: str
+    path: str | None
+    episodes: list[EpisodeResult]
+
+    def metrics(self, spec: TeamSpec) -> dict[str, dict[str, Any]]:
+        """``summarize`` per scene set (and ``all``)."""
+        sets = sorted({e.scene_set for e in self.episodes})
+        out = {s: summarize([e.record for e in self.episodes if e.scene_set == s], spec)
+               for s in sets}
+        if len(sets) > 1:
+            out["all"] = summarize([e.record for e in self.episodes], spec)
+        return out
+
+
+@dataclasses.dataclass
+class MethodResult:
+    """A method (one kind of controller) and its models (e.g. training seeds)."""
+
+    name: str
+    kind: str
+    models: list[ModelResult]
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def aggregate(self, spec: TeamSpec) -> dict[str, dict[str, dict[str, float]]]:
+        """Per scene set and metric: mean/std/min/max/n over the models."""
+        per_model = [m.metrics(spec) for m in self.models]
+        sets = per_model[0].keys() if per_model else []
+        return {s: {k: aggregate([pm[s][k] for pm in per_model]) for k in METRICS}
+                for s in sets}
+
+
+def aggregate(values: Sequence[float]) -> dict[str, float]:
+    """Mean, population std, min and max over the finite values; ``n`` counts them."""
+    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return {"mean": math.nan, "std": math.nan, "min": math.nan, "max": math.nan, "n": 0}
+    return {"mean": float(arr.mean()), "std": float(arr.std()), "min": float(arr.min()),
+            "max": float(arr.max()), "n": int(arr.size)}
+
+
+# --------------------------------------------------------------------------- running
+
+
+def prepare_scenes(spec: TeamSpec, suites: Sequence[str], scenes: Sequence[str],
+                   seed: int) -> list[tuple[str, Scenario]]:
+    """The evaluation scenes ``(set, scenario)`` in run order, headings fixed from ``seed``.
+
+    ``scenes`` holds named scene names or scenario file paths (``"all"`` = every named scene).
+    A scenario that leaves its headings random gets ``default_rng(seed).uniform(-pi, pi, N)``
+    draws, one scene after the other, so the starts do not depend on the model evaluated.
+    """
+    chosen: list[tuple[str, Scenario]] = []
+    for suite in suites:
+        chosen += [(suite, s) for s in evaluation_suite(suite, spec)]
+    names: list[str] = []
+    for item in scenes:
+        names += list(named_scenarios()) if item == "all" else [item]
+    chosen += [(NAMED_SET, load_scenario(n, spec)) for n in names]
+    if not chosen:
+        raise ValueError("no scenes to evaluate: give --suite and/or --scenes")
+    rng = np.random.default_rng(seed)
+    out = []
+    for scene_set, sc in chosen:
+        if sc.headings is None:
+            sc = dataclasses.replace(sc, headings=rng.uniform(-math.pi, math.pi, sc.n_robots))
+        out.append((scene_set, sc))
+    return out
+
+
+def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenario]],
+                 spec: TeamSpec, horizon: int = 256, seed: int = 0) -> list[EpisodeResult]:
+    """Run every scene once under ``controller`` in one batched world; return the episodes.
+
+    The scenes must carry fixed headings (see :func:`prepare_scenes`). The end position of an
+    episode that finished on a step is rebuilt from that step's action exactly as the world
+    moves (``clip_action``, ``body_to_world``, ``p + dt v`` in float32; no noise), because the
+    world has already reset that environment; the same formula is checked against the world
+    on every environment still running, so a change of the dynamics cannot go unnoticed.
+    """
+    from mrnav_ros.sim.world import BatchedWorld, SceneSource
+
+    scenarios = [sc for _, sc in scenes]
+    if any(sc.headings is None for sc in scenarios):
+        raise ValueError("run_episodes: scenes need fixed headings (use prepare_scenes)")
+    b = len(scenarios)
+    world = BatchedWorld(spec, b, scenes=SceneSource.from_scenarios(scenarios, order="cycle"),
+                         horizon=horizon, seed=seed)
+    obs = world.reset(seed=seed)
+    for i, sc in enumerate(scenarios):
+        if not np.array_equal(world.positions[i], sc.starts.astype(np.float32)):
+            raise RuntimeError(f"run_episodes: environment {i} did not start in scene "
+                               f"{sc.name}")
+    controller.reset(scenarios)
+    paths: list[list[np.ndarray]] = [[world.positions[i].copy()] for i in range(b)]
+    results: list[EpisodeResult | None] = [None] * b
+    dt = np.float32(spec.dt)
+    while any(r is None for r in results):
+        actions = np.asarray(controller.act(obs, TeamState.from_world(world)))
+        p0 = world.positions.copy()
+        v = body_to_world(clip_action(actions.astype(np.float32), spec.v_max), world.headings)
+        p1 = p0 + dt * v
+        out = world.step(actions)
+        running = ~out.done
+        if not np.array_equal(p1[running], world.positions[running]):
+            raise RuntimeError("run_episodes: the world's dynamics differ from "
+                               "p + dt * body_to_world(clip_action(a)); update the harness")
+        records = dict(out.records())
+        for i in range(b):
+            if results[i] is not None:
+                continue
+            paths[i].append(p1[i].copy())
+            if out.done[i]:
+                traj = np.asarray(paths[i], dtype=np.float64)
+                results[i] = EpisodeResult(scenarios[i].name, scenes[i][0], records[i], traj,
+                                           float(out.episode_return[i]),
+                                           scenarios[i].goal.copy())
+        obs = out.obs
+    return [r for r in results if r is not None]
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe copy: NaN/inf -> None, numpy scalars -> Python."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def _fmt(stat: dict[str, float], several: bool, digits: int = 3) -> str:
+    """``mean`` or ``mean +- std [min, max]`` for a table cell."""
+    if stat["n"] == 0:
+        return "n/a"
+    text = f"{stat['mean']:.{digits}f}"
+    if several:
+        text += (f" ± {stat['std']:.{digits}f} "
+                 f"[{stat['min']:.{digits}f}, {stat['max']:.{digits}f}]")
+    return text
+
+
+def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
+                     header: dict[str, Any]) -> str:
+    """The result tables as Markdown (also printed to the console)."""
+    lines = ["# mrnav-eval results", "",
+             f"- command: `{header['command']}`",
+             f"- actions: {ACTION_NOTE}",
+             f"- horizon: {header['horizon']} steps ({header['horizon'] * spec.dt:g} s), "
+             f"seed: {header['seed']} (headings of random-heading scenes)",
+             "- success rate over all episodes; connectivity and efficiency over successful "
+             "episodes only; with several models: mean ± std [min, max] over models", ""]
+    sets: list[str] = []
+    for m in methods:
+        for s in m.aggregate(spec):
+            if s not in sets:
+                sets.append(s)
+    for s in sets:
+        n_eps = {m.name: sum(e.scene_set == s for e in m.models[0].episodes) for m in methods}
+        lines += [f"## {s}", "",
+                  "| method | models | episodes | success rate | collision rate | timeout rate "
+                  "| connectivity | efficiency |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for m in methods:
+            agg = m.aggregate(spec).get(s)
+            if agg is None:
+                continue
+            several = len(m.models) > 1
+            eps = n_eps[m.name] if s != "all" else len(m.models[0].episodes)
+            cells = [_fmt(agg[k], several) for k in METRICS]
+            lines.append(f"| {m.name} | {len(m.models)} | {eps} | " + " | ".join(cells) + " |")
+        lines.append("")
+    named = [(m, mod) for m in methods for mod in m.models
+             if any(e.scene_set == NAMED_SET for e in mod.episodes)]
+    if named:
+        scenes = [e.scene for e in named[0][1].episodes if e.scene_set == NAMED_SET]
+        lines += ["## named scenes (status, steps)", "",
+                  "| method | model | " + " | ".join(scenes) + " |",
+                  "|---|---|" + "---|" * len(scenes)]
+        for m, mod in named:
+            by_scene = {e.scene: e for e in mod.episodes if e.scene_set == NAMED_SET}
+            cells = [f"{by_scene[n].record.status.name} ({by_scene[n].record.steps})"
+                     for n in scenes]
+            lines.append(f"| {m.name} | {mod.name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_results(out: Path, methods: Sequence[MethodResult], spec: TeamSpec,
+                  header: dict[str, Any]) -> dict[str, Any]:
+    """Write ``results.json`` and ``results.md`` into ``out``; return the JSON document."""
+    out.mkdir(parents=True, exist_ok=True)
+    doc: dict[str, Any] = {
+        "tool": "mrnav-eval", **header, "deterministic": True, "actions": ACTION_NOTE,
+        "metrics": list(METRICS), "team_spec": spec.to_dict(), "methods": [],
+    }
+    for m in methods:
+        doc["methods"].append({
+            "name": m.name, "kind": m.kind, **m.info,
+            "aggregate": m.aggregate(spec),
+            "models": [{"name": mod.name, "path": mod.path, "metrics": mod.metrics(spec),
+                        "episodes": [e.to_dict(spec) for e in mod.episodes]}
+                       for mod in m.models],
+        })
+    doc = _clean(doc)
+    (out / "results.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    (out / "results.md").write_text(results_markdown(methods, spec, header))
+    return doc
+
+
+def render_figures(out: Path, methods: Sequence[MethodResult],
+                   scenes: Sequence[tuple[str, Scenario]], spec: TeamSpec,
+                   curves: Sequence[str] = ()) -> list[Path]:
+    """Trajectory figures of the named scenes, metric bar charts, training curves."""
+    from mrnav_ros.core.figures import render_scene
+    from mrnav_ros.evaluation import plots
+
+    fig_dir = out / "figures"
+    written: list[Path] = []
+    by_name = {sc.name: sc for s, sc in scenes if s == NAMED_SET}
+    for m in methods:
+        for mod in m.models:
+            for e in mod.episodes:
+                if e.scene_set != NAMED_SET:
+                    continue
+                title = f"{m.name}: {e.scene} ({e.record.status.name}, {e.record.steps} steps)"
+                stem = plots.safe_name(f"traj_{m.name}_{mod.name}_{e.scene}")
+                written.append(render_scene(fig_dir / f"{stem}.png", by_name[e.scene], spec,
+                                            trajectory=e.trajectory, title=title))
+    sets = sorted({s for m in methods for s in m.aggregate(spec)})
+    for s in sets:
+        rows = [(m.name, m.aggregate(spec)[s]) for m in methods if s in m.aggregate(spec)]
+        written.append(plots.metric_bars(fig_dir / f"metrics_{plots.safe_name(s)}.png", rows,
+                                         title=f"{s}"))
+    if curves:
+        runs = plots.parse_curve_args(curves)
+        written.append(plots.training_curves(fig_dir / "training_curves.png", runs))
+    return written
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mrnav-eval`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="mrnav-eval", description="Evaluate learned policies and the APF baseline with "
+        "the paper's metrics (success rate, connectivity, efficiency).")
+    parser.add_argument("--policy", nargs="+", action="append", default=[], metavar="ONNX",
+                        help="ONNX models forming one method (repeat the flag for more)")
+    parser.add_argument("--checkpoint", nargs="+", action="append", default=[],
+                        metavar="CKPT", help="trainer checkpoints or run directories forming "
+                        "one method (repeat for more; needs torch)")
+    parser.add_argument("--apf", action="store_true", help="evaluate the APF baseline")
+    parser.add_argument("--names", nargs="+", default=None,
+                        help="method names: policy groups, then checkpoint groups, then APF")
+    parser.add_argument("--suite", action="append", default=[], choices=list(SUITES),
+                        help="scene suite(s), e.g. random100")
+    parser.add_argument("--scenes", default=None,
+                        help="'all' or comma-separated named scenes / scenario files")
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument("--horizon", type=int, default=256, help="episode limit [steps]")
+    parser.add_argument("--seed", type=int, default=0, help="headings (and APF noise) seed")
+    parser.add_argument("--team-config", type=Path, default=None,
+                        help="team spec YAML (default config/team.yaml)")
+    parser.add_argument("--curves", nargs="+", default=[], metavar="[NAME=]CSV",
+                        help="trainer progress.csv files to plot (same NAME: one band)")
+    parser.add_argument("--no-figures", action="store_true", help="skip all figures")
+    return parser
+
+
+def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, str, list[Any],
+                                                                           dict[str, Any]]]:
+    """(name, kind, controllers, info) per method, in policy/checkpoint/APF order."""
+    groups: list[tuple[str, str, list[Any], dict[str, Any]]] = []
+    for k, paths in enumerate(args.policy):
+        ctrls = [OnnxController(p, spec) for p in paths]
+        groups.append((f"policy{k + 1}" if len(args.policy) > 1 else "policy", "onnx", ctrls,
+                       {}))
+    for k, paths in enumerate(args.checkpoint):
+        ctrls = [CheckpointController(p, spec) for p in paths]
+        groups.append((f"checkpoint{k + 1}" if len(args.checkpoint) > 1 else "checkpoint",
+                       "checkpoint", ctrls, {}))
+    if args.apf:
+        ctrl = ApfController(spec, seed=args.seed)
+        groups.append(("apf", "apf", [ctrl], {"apf_gains": ctrl.gains.to_dict()}))
+    if args.names is not None:
+        if len(args.names) != len(groups):
+            raise SystemExit(f"mrnav-eval: --names has {len(args.names)} names for "
+                             f"{len(groups)} methods")
+        groups = [(n, k, c, i) for n, (_, k, c, i) in zip(args.names, groups)]
+    for ctrls in (g[2] for g in groups):
+        seen: dict[str, int] = {}
+        for c in ctrls:  # unique model names within a method (seed files often share stems)
+            base = c.name
+            seen[base] = seen.get(base, 0) + 1
+            if seen[base] > 1:
+                c.name = f"{base}_{seen[base]}"
+    return groups
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mrnav-eval``; returns the process exit status."""
+    args = build_parser().parse_args(argv)
+    if not (args.policy or args.checkpoint or args.apf):
+        print("mrnav-eval: give --policy, --checkpoint and/or --apf", file=sys.stderr)
+        return 2
+    if args.horizon < 1:
+        print("mrnav-eval: --horizon must be >= 1", file=sys.stderr)
+        return 2
+    spec = TeamSpec.load(args.team_config)
+    suites = list(dict.fromkeys(args.suite))
+    scene_items = [s.strip() for s in args.scenes.split(",") if s.strip()] \
+        if args.scenes else []
+    if not suites and not scene_items:
+        suites, scene_items = ["random100"], ["all"]
+    scenes = prepare_scenes(spec, suites, scene_items, args.seed)
+    groups = _build_methods(args, spec)
+    command = "mrnav-eval " + " ".join(sys.argv[1:] if argv is None else list(argv))
+    header = {"command": command, "seed": args.seed, "horizon": args.horizon,
+              "scenes": {s: [sc.name for t, sc in scenes if t == s]
+                         for s in dict.fromkeys(t for t, _ in scenes)}}
+    print(f"mrnav-eval: {len(scenes)} scenes, horizon {args.horizon}, seed {args.seed}; "
+          f"actions {ACTION_NOTE}")
+    methods = []
+    for name, kind, ctrls, info in groups:
+        models = []
+        for c in ctrls:
+            start = time.perf_counter()
+            episodes = run_episodes(c, scenes, spec, args.horizon, args.seed)
+            print(f"  {name}/{c.name}: {len(episodes)} episodes in "
+                  f"{time.perf_counter() - start:.1f} s")
+            models.append(ModelResult(c.name, str(getattr(c, "path", "")) or None, episodes))
+        methods.append(MethodResult(name, kind, models, info))
+    write_results(args.out, methods, spec, header)
+    if not args.no_figures:
+        render_figures(args.out, methods, scenes, spec, args.curves)
+    print(results_markdown(methods, spec, header))
+    print(f"mrnav-eval: wrote {args.out / 'results.json'} and {args.out / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
