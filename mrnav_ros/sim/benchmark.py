@@ -133,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sources["densest"] = (SceneSource.from_scenarios([dense]),
                               f"{dense.name} ({sum(len(p) for p in dense.obstacles)} edges)")
     print()
-    header = (f"{'scenes':<22} {'lidar':<5} {'backend':<7} {'B':>5} {'team-steps/s':>13} "
+    header = (f"{'scenes':<26} {'lidar':<5} {'backend':<7} {'B':>5} {'team-steps/s':>13} "
               f"{'us/step':>10} {'done/step':>9}")
     print(header)
     print("-" * len(header))
@@ -159,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         steps += 1
                         elapsed = time.perf_counter() - t0
                     rate = b * steps / elapsed
-                    print(f"{label:<22} {lidar:<5} {backend:<7} {b:>5} {rate:>13,.0f} "
+                    print(f"{label:<26} {lidar:<5} {backend:<7} {b:>5} {rate:>13,.0f} "
                           f"{1e6 * elapsed / steps:>10.1f} {done / steps:>9.2f}", flush=True)
     return 0
 

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Sequence
 
 import numba as nb
@@ -70,6 +71,14 @@ __all__ = [
 
 SERIAL_BELOW = 16
 """Batches with fewer robots (B*N) than this run the serial kernels (no thread-pool wake-up)."""
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # numba's own pthread pool, whose idle workers sleep. The default OpenMP layer spins its
+    # idle workers (OMP_WAIT_POLICY=active); on a shared 2-core machine, or next to torch's
+    # threads in the trainer, that made every parallel kernel 5-30x slower (measured with
+    # mrnav-bench-sim: 16k instead of 160k team-steps/s at B = 512). Set
+    # NUMBA_THREADING_LAYER to choose another layer.
+    nb.config.THREADING_LAYER = "workqueue"
 
 # Arithmetic constants are float64: the kernels read float32 arrays and compute in float64
 # registers (see the module docstring).
@@ -679,10 +688,10 @@ connectivity, smoothness (the order of ``core.reward.RewardTerms``)."""
 
 @nb.njit(cache=True, fastmath=False)
 def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, t, horizon,
-               scene_of,
-               segments, groups, group_circle, group_poly, n_groups, beams, params, do_lidar,
-               move_noise, range_noise, dropped, mocap_noise, new_pos, new_vel, ranges, obs,
-               terms, status, collided, violation, clear, pair):  # pragma: no cover - numba
+               scene_of, segments, groups, group_circle, group_poly, n_groups, beams, params,
+               do_lidar, move_noise, range_noise, dropped, mocap_noise, new_pos, new_vel,
+               ranges, obs, terms, status, collided, acc_return, acc_violation, done,
+               truncated, clear, pair):  # pragma: no cover - numba
     """One environment's whole step; mirrors the core functions operation by operation.
 
     The float32 arithmetic follows numpy's: Python-float constants become float32 before
@@ -760,7 +769,7 @@ def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, 
             n_pairs += 1
     if n_pairs:
         viol = viol / f32(n_pairs)
-    violation[b] = viol
+    acc_violation[b] += viol  # float64 += float32, as the world's numpy accumulation
     r_f = f32(0.0) - viol
     eps = f32(params[16])
     turn = f32(0.0)
@@ -787,7 +796,9 @@ def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, 
     coll_term = f32(params[13]) * r_c
     conn_term = f32(params[14]) * r_f
     smooth_term = f32(params[15]) * r_p
-    terms[0, b] = eff + goal_term + coll_term + conn_term + smooth_term
+    total = eff + goal_term + coll_term + conn_term + smooth_term
+    terms[0, b] = total
+    acc_return[b] += total
     terms[1, b] = eff
     terms[2, b] = goal_term
     terms[3, b] = coll_term
@@ -803,6 +814,8 @@ def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, 
         status[b] = 3
     else:
         status[b] = 0
+    done[b] = status[b] != 0
+    truncated[b] = status[b] == 3
     # 5. Lidar, sensor noise, core.observation.observe_team.
     row = ranges[b]
     if do_lidar:
@@ -864,28 +877,38 @@ def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, 
 def _fused_parallel(actions, positions, headings, cos_h, sin_h, velocities, goal, t, horizon,
                     scene_of, segments, groups, group_circle, group_poly, n_groups, beams,
                     params, do_lidar, move_noise, range_noise, dropped, mocap_noise, new_pos,
-                    new_vel, ranges, obs, terms, status, collided, violation, clear,
-                    pair):  # pragma: no cover - numba
-    """The fused step of every environment, ``prange`` over B."""
+                    new_vel, ranges, obs, terms, status, collided, acc_return, acc_violation,
+                    done, truncated, clear, pair):  # pragma: no cover - numba
+    """The fused step of every environment, ``prange`` over B; returns how many finished."""
     for b in nb.prange(positions.shape[0]):
         _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, t, horizon,
                    scene_of, segments, groups, group_circle, group_poly, n_groups, beams,
                    params, do_lidar, move_noise, range_noise, dropped, mocap_noise, new_pos,
-                   new_vel, ranges, obs, terms, status, collided, violation, clear, pair)
+                   new_vel, ranges, obs, terms, status, collided, acc_return,
+                   acc_violation, done, truncated, clear, pair)
+    n_done = 0
+    for b in range(positions.shape[0]):
+        n_done += done[b]
+    return n_done
 
 
 @nb.njit(cache=True, fastmath=False)
 def _fused_serial(actions, positions, headings, cos_h, sin_h, velocities, goal, t, horizon,
                   scene_of, segments, groups, group_circle, group_poly, n_groups, beams,
                   params, do_lidar, move_noise, range_noise, dropped, mocap_noise, new_pos,
-                  new_vel, ranges, obs, terms, status, collided, violation, clear,
-                  pair):  # pragma: no cover - numba
-    """The fused step of every environment, one thread."""
+                  new_vel, ranges, obs, terms, status, collided, acc_return, acc_violation,
+                  done, truncated, clear, pair):  # pragma: no cover - numba
+    """The fused step of every environment, one thread; returns how many finished."""
     for b in range(positions.shape[0]):
         _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, t, horizon,
                    scene_of, segments, groups, group_circle, group_poly, n_groups, beams,
                    params, do_lidar, move_noise, range_noise, dropped, mocap_noise, new_pos,
-                   new_vel, ranges, obs, terms, status, collided, violation, clear, pair)
+                   new_vel, ranges, obs, terms, status, collided, acc_return,
+                   acc_violation, done, truncated, clear, pair)
+    n_done = 0
+    for b in range(positions.shape[0]):
+        n_done += done[b]
+    return n_done
 
 
 def fused_kernel(n_robots_total: int):

@@ -95,6 +95,8 @@ FRESH_SEED_LOW = 1 << 31
 """Fresh scenes draw their seeds from ``[2^31, 2^62)``: never an evaluation seed."""
 
 _CACHE_VERSION = 2
+_RUNNING = int(EpisodeStatus.RUNNING)
+_TIMEOUT = int(EpisodeStatus.TIMEOUT)
 _SOURCE_KINDS = ("pool", "random", "list")
 _TERM_NAMES = RewardTerms._fields
 
@@ -737,8 +739,12 @@ class BatchedWorld:
         return hit
 
     def _finish(self, fresh: np.ndarray, terms: dict[str, np.ndarray], status: np.ndarray,
-                collided: np.ndarray) -> StepOut:
-        """Latency FIFO, episode statistics, automatic resets; build the StepOut."""
+                collided: np.ndarray, done: np.ndarray | None = None,
+                truncated: np.ndarray | None = None, any_done: bool | None = None) -> StepOut:
+        """Latency FIFO, episode statistics, automatic resets; build the StepOut.
+
+        ``done``, ``truncated`` and ``any_done`` are derived from ``status`` unless given.
+        """
         if self._fifo is not None:
             obs = self._fifo[self._fifo_head].copy()
             self._fifo[self._fifo_head] = fresh
@@ -746,16 +752,15 @@ class BatchedWorld:
         else:
             obs = fresh
         self._obs = obs
-        done = status != EpisodeStatus.RUNNING
+        if done is None:
+            done = status != _RUNNING
+            truncated = status == _TIMEOUT
+            any_done = bool(done.any())
         b = self.n_envs
-        ep_ret = np.full(b, np.nan)
+        ep_ret, vsum, start, conn, eff = np.full((5, b), np.nan)
         ep_len = np.zeros(b, np.int32)
-        vsum = np.full(b, np.nan)
-        start = np.full(b, np.nan)
-        conn = np.full(b, np.nan)
-        eff = np.full(b, np.nan)
         terminal = obs
-        if done.any():
+        if any_done:
             idx = np.flatnonzero(done)
             ep_ret[idx] = self._return[idx]
             ep_len[idx] = self.t[idx]
@@ -766,7 +771,7 @@ class BatchedWorld:
             terminal = obs.copy()
             self._reset_envs(idx, None)
         return StepOut(obs=obs, reward=terms["total"], terms=terms, status=status, done=done,
-                       truncated=status == EpisodeStatus.TIMEOUT, terminal_obs=terminal,
+                       truncated=truncated, terminal_obs=terminal,
                        collided=collided, episode_return=ep_ret, episode_length=ep_len,
                        violation_sum=vsum, start_centroid_dist=start, connectivity=conn,
                        efficiency=eff)
@@ -820,6 +825,7 @@ class _FusedStepper:
         self.kernel = kernels.fused_kernel(b * n)
         self.clear = np.empty((b, n), np.float64)
         self.pair = np.empty(b, np.float64)
+        self.ranges = np.empty((b, n, spec.n_beams), np.float32)
         self.none3 = np.zeros((0, 0, 0), np.float32)
         self.none_mask = np.zeros((0, 0, 0), np.bool_)
 
@@ -845,20 +851,18 @@ class _FusedStepper:
             mocap = rng.normal(0.0, nz.mocap_noise_std, (b, n, 2)).astype(np.float32)
         new_pos = np.empty((b, n, 2), np.float32)
         new_vel = np.empty((b, n, 2), np.float32)
-        ranges = np.empty((b, n, nb), np.float32)
         obs = np.empty((b, n, w.obs_dim), np.float32)
         terms = np.empty((kernels.N_TERMS, b), np.float32)
         status = np.empty(b, np.int8)
-        collided = np.empty(b, np.bool_)
-        violation = np.empty(b, np.float32)
+        flags = np.empty((3, b), np.bool_)  # collided, done, truncated
         table = w._bank.table
-        self.kernel(a, w.positions, w.headings, w._cos_h, w._sin_h, w.velocities, w.goal, w.t,
-                    w.horizon, w.scene_of, table.segments, table.groups, table.group_circle,
-                    table.group_poly, table.n_groups, w._beams, self.params, w.lidar, move,
-                    range_noise, dropped, mocap, new_pos, new_vel, ranges, obs, terms, status,
-                    collided, violation, self.clear, self.pair)
+        n_done = self.kernel(
+            a, w.positions, w.headings, w._cos_h, w._sin_h, w.velocities, w.goal, w.t,
+            w.horizon, w.scene_of, table.segments, table.groups, table.group_circle,
+            table.group_poly, table.n_groups, w._beams, self.params, w.lidar, move, range_noise,
+            dropped, mocap, new_pos, new_vel, self.ranges, obs, terms, status, flags[0],
+            w._return, w._violation, flags[1], flags[2], self.clear, self.pair)
         w.positions = new_pos
         w.velocities = new_vel
-        w._return += terms[0]
-        w._violation += violation
-        return w._finish(obs, dict(zip(_TERM_NAMES, terms)), status, collided)
+        return w._finish(obs, dict(zip(_TERM_NAMES, terms)), status, flags[0], flags[1],
+                         flags[2], n_done > 0)
