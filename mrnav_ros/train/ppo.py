@@ -22,10 +22,17 @@ Episode ends: the world reports ``done`` (any end) and ``truncated`` (TIMEOUT). 
 bootstrap value is V(terminal_obs) (the pre-reset observation); on SUCCESS/COLLISION there is
 no bootstrap (a true terminal state, value 0).
 
-Checkpoints hold the model, optimizer, torch generator and world state (when the world has
-``get_state``/``set_state``); a world without them is re-created on resume and reset with the
-deterministic seed :func:`resume_world_seed` ``(seed, iteration)``, so a resumed run is
-reproducible but not bit-identical to an uninterrupted one.
+Checkpoints hold the model, optimizer, torch and numpy RNG states, the torch generator, the
+last observation and the world state (when the world has ``get_state``/``set_state``); a world
+without them (``BatchedWorld`` today) is re-created on resume and reset with the deterministic
+seed :func:`resume_world_seed` ``(seed, iteration)``, so a resumed run is reproducible but not
+bit-identical to an uninterrupted one.
+
+Timing (``time/env_s`` = rollout: world steps + policy sampling; ``time/learn_s`` = values, GAE
+and the E x minibatch updates). Measured with W=16, T=128, N=3 (2048 team-steps per
+iteration) on a 2-core machine shared with other jobs: env 0.21 s + learn 0.50 s per iteration
+at 2 torch threads (about 2.9k team-steps/s), learn 0.69 s at 1 thread; with the cores
+oversubscribed (load about 5) learn took 8-11 s at 2 threads and 0.7-1.1 s at 1 thread.
 """
 
 from __future__ import annotations
