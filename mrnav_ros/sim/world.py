@@ -47,6 +47,7 @@ import dataclasses
 import hashlib
 import inspect
 import json
+import logging
 import math
 import os
 import tempfile
@@ -94,6 +95,7 @@ Far from the ``random100`` evaluation seeds (10000..10099), so training never se
 FRESH_SEED_LOW = 1 << 31
 """Fresh scenes draw their seeds from ``[2^31, 2^62)``: never an evaluation seed."""
 
+_LOG = logging.getLogger(__name__)
 _CACHE_VERSION = 2
 _RUNNING = int(EpisodeStatus.RUNNING)
 _TIMEOUT = int(EpisodeStatus.TIMEOUT)
@@ -384,6 +386,8 @@ def _build_pool(src: SceneSource, spec: TeamSpec) -> _SceneBank:
         except (OSError, ValueError, KeyError):
             scenes = None  # a corrupt or stale cache file: regenerate
     if scenes is None:
+        _LOG.info("generating a pool of %d random scenes (about 50 ms each; cached as %s)",
+                  src.size, path if src.cache else "nothing")
         scenes = [random_scenario(first + j, spec, params) for j in range(src.size)]
         bank = _bank_from_scenarios(scenes, spec)
         if src.cache:
