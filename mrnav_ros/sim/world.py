@@ -23,10 +23,15 @@ sim node steps B = 1, where numpy's per-call overhead of the core functions cost
 step): ``kernels._fused_env`` performs steps 1-6 in one compiled call, transcribing
 ``clip_action``, ``body_to_world``, ``team_reward``, ``episode_status`` and ``observe_team``
 operation by operation in the same float32 arithmetic. It is not a second definition to
-maintain freely: ``test/test_world.py`` steps both backends from the same states and requires
-identical positions, statuses and observations and rewards within 1e-6, so any change to a
-core definition fails the tests until the transcription follows. Resets always use the core
-functions.
+maintain freely: ``test/test_world.py`` checks every step of it against the core functions and
+requires bit-identical positions, observations and statuses between the two backends (rewards
+agree within 1e-5: numpy's float32 ``arccos`` is not correctly rounded, numba's is), so any
+change to a core definition fails the tests until the transcription follows. Resets always use
+the core functions.
+
+Speed (``mrnav-bench-sim``, 2 shared cores, random100 obstacles, lidar on): B = 512 runs at
+about 160k (core) / 200k (fused) team-steps/s; B = 1 takes about 280 us (core: numpy's
+per-call overhead) / 22 us (fused) per step.
 
 Episode horizon: 256 steps = 128 s by default. The straight-line lower bound across the arena
 is 10*sqrt(2) m / 0.7 m/s = 20 s = 40 steps; detours around clutter and a team that keeps
@@ -353,6 +358,7 @@ def _save_pool(path: Path, scenes: Sequence[Scenario], bank: _SceneBank) -> None
                  vertices=np.concatenate(verts) if verts else np.zeros((0, 2)),
                  poly_sizes=sizes, poly_counts=counts,
                  **{f.name: getattr(t, f.name) for f in dataclasses.fields(t)})
+    os.chmod(fh.name, 0o644)
     os.replace(fh.name, path)
 
 
@@ -464,7 +470,8 @@ class BatchedWorld:
         lidar: compute the lidar (False: every beam reads ``lidar_range``; for benchmarks).
         seed: seeds the generator of scene draws, headings and noise.
         backend: ``"core"`` (the core's numpy functions on the batch; the definition) or
-            ``"fused"`` (one compiled kernel per step, for B = 1; tested to match ``core``).
+            ``"fused"`` (one compiled kernel per step, tested to match ``core``; faster at
+            every B and 13x at B = 1, e.g. for the ROS sim node).
 
     State arrays (read them, do not write): ``positions (B,N,2)``, ``headings (B,N)``,
     ``velocities (B,N,2)`` (world frame; the last command), ``goal (B,2)``, ``t (B,)``,
@@ -521,7 +528,6 @@ class BatchedWorld:
         self._return = np.zeros(b, np.float64)
         self._violation = np.zeros(b, np.float64)
         self._start_dist = np.zeros(b, np.float64)
-        self._ranges = np.full((b, n, spec.n_beams), spec.lidar_range, np.float32)
         self._fifo: np.ndarray | None = None
         self._fifo_head = 0
         self._obs: np.ndarray | None = None
