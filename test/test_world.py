@@ -102,17 +102,18 @@ def test_step_matches_core_definitions(scenes, obstacle_sets, backend):
     assert {0, 2, 3} <= seen  # running, collisions and timeouts all exercised
 
 
-def test_fused_backend_reproduces_core_rollouts_with_noise(scenes):
+@pytest.mark.parametrize("n_envs", [1, 6])  # the serial and the parallel fused kernel
+def test_fused_backend_reproduces_core_rollouts_with_noise(scenes, n_envs):
     noise = SimNoise(lidar_noise_std=0.02, beam_dropout=0.1, action_noise_std=0.05,
                      mocap_noise_std=0.03, obs_latency=1)
-    worlds = [make(scenes, 6, backend=b, noise=noise, horizon=25, seed=9)
+    worlds = [make(scenes, n_envs, backend=b, noise=noise, horizon=25, seed=9)
               for b in ("core", "fused")]
     obs = [w.reset() for w in worlds]
     np.testing.assert_array_equal(obs[0], obs[1])
     rng = np.random.default_rng(1)
     n_done = 0
     for _ in range(60):
-        a = actions_for(rng, 6, scale=0.6)
+        a = actions_for(rng, n_envs, scale=0.6)
         c, f = (w.step(a) for w in worlds)
         np.testing.assert_array_equal(c.obs, f.obs)
         np.testing.assert_array_equal(c.terminal_obs, f.terminal_obs)
@@ -122,7 +123,7 @@ def test_fused_backend_reproduces_core_rollouts_with_noise(scenes):
         np.testing.assert_allclose(c.reward, f.reward, rtol=0, atol=1e-5)
         np.testing.assert_allclose(c.episode_return, f.episode_return, rtol=0, atol=1e-4)
         n_done += int(c.done.sum())
-    assert n_done > 5
+    assert n_done >= 2
 
 
 def test_determinism_per_seed(scenes):
@@ -502,3 +503,14 @@ def test_from_config(tmp_path, scenes):
     with pytest.raises(ConfigError, match="unknown sim section"):
         SimNoise.load(path)
     assert SimNoise.load() == SimNoise()  # the shipped config/sim.yaml: all off
+
+
+def test_benchmark_cli_prints_a_row_per_configuration(capsys):
+    from mrnav_ros.sim.benchmark import main
+
+    assert main(["--batch", "1", "2", "--seconds", "0.01", "--scenes", "densest",
+                 "--backend", "fused", "core", "--lidar", "on"]) == 0
+    out = capsys.readouterr().out
+    assert "numba compile/load" in out and "team-steps/s" in out
+    rows = [line for line in out.splitlines() if line.startswith("gear")]
+    assert len(rows) == 4 and all(float(r.split()[-3].replace(",", "")) > 0 for r in rows)

@@ -80,7 +80,7 @@ def _compile_time() -> tuple[float, float]:
     return t1 - t0, time.perf_counter() - t1
 
 
-def _cold(argv: Sequence[str]) -> None:
+def _cold() -> None:
     """Run the compile-time measurement in a subprocess with an empty numba cache."""
     with tempfile.TemporaryDirectory(prefix="mrnav-numba-cold-") as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
@@ -105,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         os.environ["NUMBA_NUM_THREADS"] = str(args.threads)
     if args.cold:
-        _cold(argv or [])
+        _cold()
     imp, first = _compile_time()
     import numba
 
