@@ -31,8 +31,11 @@ wedge, capped at ``lidar_range``. For a segment, the part inside the wedge is a 
 (clip against the wedge's half-planes) and its nearest point to the centre is a clamped
 projection; for a disc it is ``|c| - R`` when the centre direction is in the wedge and the
 first hit along one of the two boundary rays otherwise. The nearest point in a wedge is always
-visible, so no occlusion test is needed. A segment is only tested against the beams whose
-wedges its angular extent overlaps (a conservative index range; the exact clip decides).
+visible, so no occlusion test is needed. Culling, all conservative (the exact clip decides):
+groups beyond ``lidar_range`` by their bounding circle; polygon edges facing away from a robot
+outside the polygon (the nearest point in a wedge is a ray's first hit, which enters the
+polygon through an edge facing the robot); beams outside a segment's angular extent; beams
+whose reading is already below the segment's distance.
 
 Swept collisions (contract "Dynamics"): a robot moving from p0 to p1 in one step sweeps a
 capsule; its clearance is the distance between the motion segment and the nearest obstacle
