@@ -6,4 +6,14 @@
 - :mod:`mrnav_ros.train.export`: the ``mrnav-export`` console script (ONNX + JSON sidecar).
 
 Nothing here is imported on the robot: the robot side uses :mod:`mrnav_ros.runtime`.
+
+Importing this package sets ``OMP_WAIT_POLICY=PASSIVE`` unless it is already set (it only has
+an effect if torch is not imported yet). torch's OpenMP threads otherwise spin while waiting;
+on the 2-core machines shared with other jobs that made 2-thread learning 5-25x slower than
+1 thread (16 minibatch updates: 15-27 s instead of 2-6 s), while passive waiting kept 2 threads
+within about 2x of 1 thread under the same load and cost little when the cores are idle.
 """
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

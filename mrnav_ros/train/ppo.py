@@ -32,7 +32,8 @@ Timing (``time/env_s`` = rollout: world steps + policy sampling; ``time/learn_s`
 and the E x minibatch updates). Measured with W=16, T=128, N=3 (2048 team-steps per
 iteration) on a 2-core machine shared with other jobs: env 0.21 s + learn 0.50 s per iteration
 at 2 torch threads (about 2.9k team-steps/s), learn 0.69 s at 1 thread; with the cores
-oversubscribed (load about 5) learn took 8-11 s at 2 threads and 0.7-1.1 s at 1 thread.
+oversubscribed (load about 5) and OpenMP spin-waiting, learn took 8-11 s at 2 threads and
+0.7-1.1 s at 1 thread (see ``torch_threads`` and :mod:`mrnav_ros.train`).
 """
 
 from __future__ import annotations
@@ -143,8 +144,9 @@ class PPOConfig:
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
 
-    Use 1 on a machine shared with other jobs: with the 2 cores oversubscribed (load average
-    about 5), one iteration's 16 minibatch updates took 1.0 s at 1 thread and 16.6 s at 2.
+    With the cores idle 2 threads learn about 1.3x faster than 1. On a machine whose cores are
+    oversubscribed by other jobs use 1: there 2 threads were up to 2x slower than 1 even with
+    the passive OpenMP waiting that :mod:`mrnav_ros.train` sets (and 5-25x slower without it).
     """
     checkpoint_every: int = 50
     """Checkpoint every this many iterations and at the end (resume loses at most this many)."""
