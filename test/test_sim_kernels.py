@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from mrnav_ros.core import geometry
@@ -114,17 +114,35 @@ def test_lidar_matches_reference_for_other_specs(spec):
        ax=st.floats(0.0, 10.0), ay=st.floats(0.0, 10.0), bx=st.floats(0.0, 10.0),
        by=st.floats(0.0, 10.0))
 def test_single_segment_and_teammates_property(x, y, heading, ax, ay, bx, by):
-    """Any wall segment, any robot pose: the kernel equals sector_ranges within 1e-5."""
+    """Any wall segment, any robot pose: the kernel's reading is the reference's.
+
+    A reading is discontinuous where the nearest point of a segment in a wedge sits exactly on
+    the wedge's edge (hypothesis finds such integer-aligned poses): there either answer is
+    right up to rounding of the edge direction. So the kernel is bracketed by the reference
+    with the half-width narrowed and widened by 1e-9 rad (a wider wedge can only read less),
+    which equals the plain reference within 1e-5 everywhere else. Excluded: a robot centre on
+    the segment itself (the apex lies in every wedge; a state beyond a collision).
+    """
     spec = TeamSpec(arena_walls=False)
     seg = np.array([[ax, ay, bx, by]])
     table = kernels.pack_scenes([(seg, np.array([-1]))])
     positions = np.array([[[x, y], [x + 1.3, y - 0.4], [x - 0.2, y + 1.6]]], np.float32)
     headings = np.array([[heading, 0.3, -2.0]], np.float32)
-    got = scan(spec, table, positions, headings, [0])
+    pos = positions[0].astype(np.float64)
+    assume(geometry.point_segment_distance(pos[0], seg)[0] > 1e-6)
+    got = scan(spec, table, positions, headings, [0])[0]
     obstacles = geometry.ObstacleSet(seg, np.array([-1], np.int32), [], np.zeros((0, 3)))
-    want = geometry.lidar_scan(positions[0].astype(np.float64),
-                               headings[0].astype(np.float64), obstacles, spec)
-    np.testing.assert_allclose(got[0], want, rtol=0, atol=ATOL)
+    plain = geometry.lidar_scan(pos, headings[0].astype(np.float64), obstacles, spec)
+    hw = spec.beam_half_width
+    for i in range(3):
+        directions = float(headings[0, i]) + spec.beam_angles()
+        mates = np.array([[*pos[j], spec.radius] for j in range(3) if j != i])
+        wide, narrow = (geometry.sector_ranges(pos[i], directions, hw + d, seg, mates,
+                                               spec.lidar_range) for d in (1e-9, -1e-9))
+        assert (got[i] >= wide - ATOL).all() and (got[i] <= narrow + ATOL).all(), (
+            f"robot {i}: {got[i]} not within [{wide}, {narrow}]")
+        tight = narrow - wide <= ATOL
+        np.testing.assert_allclose(got[i][tight], plain[i][tight], rtol=0, atol=ATOL)
 
 
 def test_lidar_hand_case_wall_ahead_and_teammate_behind():
