@@ -12,11 +12,11 @@ vector fields and the sum, norm-clipped to ``v_max``, is its velocity command.
    from the target, falling linearly to zero inside it. The target is chosen by
    ``ApfGains.attraction``:
 
-   - ``"slot"`` (default): robot i goes to ``goal + offset_i``, its own place in the team's
-     formation (the offsets from the start centroid, given at reset) translated onto the
-     goal; when every robot is in its slot the centroid is on the goal;
-   - ``"formation"``: every robot is pulled by ``goal - centroid`` (goal + the robot's
-     *current* offset from the centroid), which translates the team rigidly;
+   - ``"formation"`` (default): every robot is pulled by ``goal - centroid``, i.e. towards
+     the goal plus the robot's *current* offset from the team centroid, which translates the
+     team rigidly towards the goal (the team task is about the centroid);
+   - ``"slot"``: robot i goes to ``goal + offset_i``, its own place in the team's start
+     formation (offsets from the start centroid) translated onto the goal;
    - ``"goal"``: every robot is pulled towards the goal point itself.
 2. **Maintain formation** (optional, ``formation_gain``): attraction of each robot to its slot
    ``centroid + offset_i`` (Balch & Arkin's unit-center-referenced formation).
@@ -83,13 +83,21 @@ class ApfGains:
     """Gains of the APF baseline; force magnitudes are in units of ``spec.v_max``.
 
     The defaults are the single gain set used for every scene (random and named). They were
-    chosen by a small grid search that maximised the success rate on random scenes of the
-    training distribution whose seeds (0..199) are disjoint from the ``random100`` evaluation
-    suite (10000..10099); no named scene (in particular not ``narrow_passageway``) took part
-    in the choice.
+    chosen by grid search for the highest success rate on random scenes of the training
+    distribution (``random_scenario`` seeds 0..199, disjoint from the ``random100`` suite's
+    10000..10099; first 50 scenes for the grid, the best six re-run on all 200); no named scene
+    (in particular not ``narrow_passageway``) took part. Grid: attraction formation/slot/goal,
+    obstacle_influence 0.3-1.5 m, obstacle_gain 1.5-5, spacing 1.4-2.2 m, separation_gain
+    0.4-1, cohesion_gain 0.5-1, noise_gain 0-2, bubble_fraction 0.5/0.9. The chosen set
+    succeeded in 23 % of those 200 scenes (the pure field gets stuck in front of the obstacle
+    that every random scene places across the start-goal line: the classic local minimum).
+    The noise schema is off by default, so the baseline is the deterministic field whose
+    equilibria the paper describes; with ``noise_gain=1.5`` (and ``obstacle_influence=0.5``,
+    ``spacing=1.6``, ``cohesion_gain=1.0``) the success rate on the same 200 scenes rose to
+    56 %, at the cost of a random walk (efficiency 0.17 instead of 0.43).
     """
 
-    attraction: Literal["slot", "formation", "goal"] = "slot"
+    attraction: Literal["slot", "formation", "goal"] = "formation"
     """Move-to-goal target: ``"slot"`` = goal + the robot's offset from the centroid in the
     given formation; ``"formation"`` = goal + its current offset (every robot is pulled by
     ``goal - centroid``); ``"goal"`` = the goal point itself. Without a formation ``"slot"``
@@ -103,23 +111,23 @@ class ApfGains:
     0 disables it."""
     formation_slow_radius: float = 0.5
     """Inside this distance to its slot the formation attraction falls linearly to zero [m]."""
-    obstacle_influence: float = 1.0
+    obstacle_influence: float = 0.3
     """Clearance (distance from the robot's disc to the obstacle) beyond which an obstacle
     exerts no force: Balch's sphere of influence S [m]."""
-    obstacle_gain: float = 2.0
+    obstacle_gain: float = 3.0
     """Repulsion magnitude at contact (clearance 0), linear in the clearance [v_max]."""
-    spacing: float = 1.6
+    spacing: float = 1.8
     """Desired distance between teammates' centres: repelled below, attracted above [m]."""
     separation_gain: float = 1.0
     """Repulsion between two teammates at contact distance 2R (zero at ``spacing``) [v_max]."""
-    cohesion_gain: float = 1.0
+    cohesion_gain: float = 0.5
     """Attraction between two teammates at the communication range d (zero at ``spacing``,
     growing linearly beyond d) [v_max]."""
     noise_gain: float = 0.0
     """Balch & Arkin's noise schema: magnitude of a random direction added to each robot's
     force to shake it out of local minima of the field [v_max]; 0 disables it. The directions
     come from the caller (:func:`noise_directions`, seeded), so runs stay reproducible."""
-    noise_persistence: int = 4
+    noise_persistence: int = 8
     """Steps for which one random direction of the noise schema persists."""
     bubble_fraction: float = 0.9
     """Step limit: the fraction of the free distance towards each obstacle edge (and of half

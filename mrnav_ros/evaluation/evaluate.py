@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.core.metrics import EpisodeRecord, summarize
 from mrnav_ros.core.observation import body_to_world, clip_action
 from mrnav_ros.core.scenarios import (
@@ -78,6 +79,7 @@ __all__ = [
     "aggregate",
     "build_parser",
     "main",
+    "parse_apf_gains",
     "prepare_scenes",
     "run_episodes",
     "write_results",
@@ -133,7 +135,7 @@ class ModelResult:
 
     def metrics(self, spec: TeamSpec) -> dict[str, dict[str, Any]]:
         """``summarize`` per scene set (and ``all``)."""
-        sets = sorted({e.scene_set for e in self.episodes})
+        sets = list(dict.fromkeys(e.scene_set for e in self.episodes))  # run order
         out = {s: summarize([e.record for e in self.episodes if e.scene_set == s], spec)
                for s in sets}
         if len(sets) > 1:
@@ -361,7 +363,7 @@ def render_figures(out: Path, methods: Sequence[MethodResult],
                 stem = plots.safe_name(f"traj_{m.name}_{mod.name}_{e.scene}")
                 written.append(render_scene(fig_dir / f"{stem}.png", by_name[e.scene], spec,
                                             trajectory=e.trajectory, title=title))
-    sets = sorted({s for m in methods for s in m.aggregate(spec)})
+    sets = list(dict.fromkeys(s for m in methods for s in m.aggregate(spec)))
     for s in sets:
         rows = [(m.name, m.aggregate(spec)[s]) for m in methods if s in m.aggregate(spec)]
         written.append(plots.metric_bars(fig_dir / f"metrics_{plots.safe_name(s)}.png", rows,
@@ -386,6 +388,9 @@ def build_parser() -> argparse.ArgumentParser:
                         metavar="CKPT", help="trainer checkpoints or run directories forming "
                         "one method (repeat for more; needs torch)")
     parser.add_argument("--apf", action="store_true", help="evaluate the APF baseline")
+    parser.add_argument("--apf-gains", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override ApfGains fields (e.g. noise_gain=1.5); the default "
+                        "gain set is the documented baseline")
     parser.add_argument("--names", nargs="+", default=None,
                         help="method names: policy groups, then checkpoint groups, then APF")
     parser.add_argument("--suite", action="append", default=[], choices=list(SUITES),
@@ -403,6 +408,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse_apf_gains(items: Sequence[str]) -> ApfGains:
+    """``KEY=VALUE`` overrides of :class:`ApfGains` (values typed by the field's default)."""
+    defaults = ApfGains()
+    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(ApfGains)}
+    changes: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--apf-gains: expected KEY=VALUE with KEY one of "
+                             f"{sorted(fields)}, got {item!r}")
+        kind = type(fields[key])
+        try:
+            changes[key] = kind(text) if kind is not str else text
+        except ValueError:
+            raise ValueError(f"--apf-gains: {key} needs a {kind.__name__}, "
+                             f"got {text!r}") from None
+    return dataclasses.replace(defaults, **changes)
+
+
 def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, str, list[Any],
                                                                            dict[str, Any]]]:
     """(name, kind, controllers, info) per method, in policy/checkpoint/APF order."""
@@ -416,7 +440,7 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
         groups.append((f"checkpoint{k + 1}" if len(args.checkpoint) > 1 else "checkpoint",
                        "checkpoint", ctrls, {}))
     if args.apf:
-        ctrl = ApfController(spec, seed=args.seed)
+        ctrl = ApfController(spec, parse_apf_gains(args.apf_gains), seed=args.seed)
         groups.append(("apf", "apf", [ctrl], {"apf_gains": ctrl.gains.to_dict()}))
     if args.names is not None:
         if len(args.names) != len(groups):
@@ -449,7 +473,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not suites and not scene_items:
         suites, scene_items = ["random100"], ["all"]
     scenes = prepare_scenes(spec, suites, scene_items, args.seed)
-    groups = _build_methods(args, spec)
+    try:
+        groups = _build_methods(args, spec)
+    except (ValueError, RuntimeError, OSError) as exc:  # bad gains, model or checkpoint
+        print(f"mrnav-eval: {exc}", file=sys.stderr)
+        return 2
     command = "mrnav-eval " + " ".join(sys.argv[1:] if argv is None else list(argv))
     header = {"command": command, "seed": args.seed, "horizon": args.horizon,
               "scenes": {s: [sc.name for t, sc in scenes if t == s]

@@ -1,0 +1,356 @@
+"""Tests of the evaluation harness (mrnav_ros.evaluation): episodes, metrics, CLI outputs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mrnav_ros.core.metrics import EpisodeStatus
+from mrnav_ros.core.observation import obs_slices, world_to_body
+from mrnav_ros.core.scenarios import Scenario, load_scenario
+from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.evaluation import plots
+from mrnav_ros.evaluation.controllers import ApfController, TeamController, TeamState
+from mrnav_ros.evaluation.evaluate import (
+    METRICS,
+    aggregate,
+    main,
+    prepare_scenes,
+    run_episodes,
+)
+
+SPEC = TeamSpec()
+
+
+class StraightController:
+    """Test oracle: every robot drives at ``speed`` along the centroid-to-goal direction.
+
+    It reads the world state, so the team translates rigidly towards the goal: the centroid
+    moves ``speed * dt`` per step and the closed form of the episode is known.
+    """
+
+    name = "straight"
+    deterministic = True
+
+    def __init__(self, speed: float) -> None:
+        """Drive at ``speed`` [m/s]."""
+        self.speed = speed
+
+    def reset(self, scenarios: object) -> None:
+        """Nothing to reset."""
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """Move along the mean goal vector of the team, expressed in each body frame."""
+        assert state is not None
+        to_goal = state.goal[:, None, :] - state.positions.mean(axis=1, keepdims=True)
+        unit = to_goal / np.linalg.norm(to_goal, axis=-1, keepdims=True)
+        world = np.broadcast_to(unit * self.speed, state.positions.shape)
+        return world_to_body(world, state.headings)
+
+
+def _open_scene(name: str, start_centroid: tuple[float, float], goal: tuple[float, float],
+                heading: float = 0.3) -> tuple[str, Scenario]:
+    """A triangle team (side 1.6 m) in an empty arena."""
+    tri = np.array([[0.0, 0.0], [1.6, 0.0], [0.8, 1.6 * math.sqrt(3) / 2]])
+    tri = tri - tri.mean(axis=0) + np.asarray(start_centroid)
+    return ("test", Scenario(name, (), tri, np.asarray(goal, dtype=float),
+                             headings=np.full(3, heading)))
+
+
+def test_straight_team_matches_closed_form() -> None:
+    """Rigid translation at v: success at the first k with |D - k v dt| <= eps_g; metrics."""
+    scenes = [_open_scene("east", (2.0, 5.0), (8.0, 5.0)),
+              _open_scene("diag", (2.5, 2.5), (7.0, 7.3), heading=-2.0)]
+    eps = run_episodes(StraightController(SPEC.v_max), scenes, SPEC, horizon=100)
+    step = SPEC.v_max * SPEC.dt
+    for e, (_, sc) in zip(eps, scenes):
+        dist = float(np.linalg.norm(sc.starts.mean(axis=0) - sc.goal))
+        k = math.ceil((dist - SPEC.goal_eps) / step - 1e-9)
+        assert e.record.status == EpisodeStatus.SUCCESS
+        assert e.record.steps == k
+        assert e.trajectory.shape == (k + 1, 3, 2)
+        assert e.record.efficiency(SPEC) == pytest.approx(dist / SPEC.v_max / (k * SPEC.dt))
+        assert e.record.connectivity == 0.0          # side 1.6 m < d
+        np.testing.assert_allclose(e.trajectory[0], sc.starts, atol=1e-6)
+        moved = np.linalg.norm(e.trajectory[-1] - sc.starts, axis=-1)
+        np.testing.assert_allclose(moved, k * step, rtol=1e-5)
+
+
+def test_slow_team_times_out_at_the_horizon() -> None:
+    """At 0.1 m/s a 6 m trip does not end within 20 steps: TIMEOUT with T' = horizon."""
+    eps = run_episodes(StraightController(0.1), [_open_scene("slow", (2.0, 5.0), (8.0, 5.0))],
+                       SPEC, horizon=20)
+    assert eps[0].record.status == EpisodeStatus.TIMEOUT
+    assert eps[0].record.steps == 20
+
+
+def test_collision_ends_the_episode() -> None:
+    """Driving into the block collides before the goal."""
+    sc = load_scenario("block", SPEC)
+    scene = ("named", Scenario("block", sc.obstacles, sc.starts, sc.goal,
+                               headings=np.zeros(3)))
+    eps = run_episodes(StraightController(SPEC.v_max), [scene], SPEC, horizon=100)
+    assert eps[0].record.status == EpisodeStatus.COLLISION
+
+
+def test_run_episodes_needs_fixed_headings() -> None:
+    """Scenes with random headings are refused (starts must not depend on the model)."""
+    sc = load_scenario("block", SPEC)
+    with pytest.raises(ValueError, match="headings"):
+        run_episodes(StraightController(0.5), [("named", sc)], SPEC)
+
+
+def test_prepare_scenes_fixes_headings_from_the_seed() -> None:
+    """Same seed, same headings; another seed, other headings; scene order kept."""
+    a = prepare_scenes(SPEC, [], ["block", "gear"], seed=3)
+    b = prepare_scenes(SPEC, [], ["block", "gear"], seed=3)
+    c = prepare_scenes(SPEC, [], ["block", "gear"], seed=4)
+    assert [s.name for _, s in a] == ["block", "gear"]
+    for (_, x), (_, y), (_, z) in zip(a, b, c):
+        assert x.headings is not None
+        np.testing.assert_array_equal(x.headings, y.headings)
+        assert not np.array_equal(x.headings, z.headings)
+    with pytest.raises(ValueError, match="no scenes"):
+        prepare_scenes(SPEC, [], [], seed=0)
+
+
+def test_aggregate_over_models() -> None:
+    """Mean, population std, min, max; NaN (no success) is left out and counted in n."""
+    got = aggregate([0.2, 0.4, 0.9, math.nan])
+    assert got["n"] == 3
+    assert got["mean"] == pytest.approx(0.5)
+    assert got["std"] == pytest.approx(np.std([0.2, 0.4, 0.9]))
+    assert (got["min"], got["max"]) == (0.2, 0.9)
+    assert aggregate([math.nan])["n"] == 0
+
+
+def test_apf_controller_validates_inputs() -> None:
+    """act() before reset, without state, or with a mismatched batch raises."""
+    ctrl = ApfController(SPEC)
+    assert isinstance(ctrl, TeamController)
+    obs = np.zeros((3, SPEC.obs_dim), np.float32)
+    sc = load_scenario("block", SPEC)
+    state = TeamState(sc.starts, np.zeros(3), sc.goal)
+    with pytest.raises(RuntimeError, match="reset"):
+        ctrl.act(obs, state)
+    ctrl.reset(sc)
+    with pytest.raises(ValueError, match="world state"):
+        ctrl.act(obs, None)
+    with pytest.raises(ValueError, match="observations"):
+        ctrl.act(np.zeros((3, 5), np.float32), state)
+    with pytest.raises(ValueError, match="batch|single"):
+        ctrl.act(obs[None], TeamState(sc.starts[None], np.zeros((1, 3)), sc.goal[None]))
+    assert ctrl.act(obs, state).shape == (3, 2)
+
+
+# --- the CLI ------------------------------------------------------------------------------
+
+CLI_SCENES = "block,narrow_passageway"
+
+
+def _run_cli(out: Path, *extra: str) -> dict:
+    """Run mrnav-eval with the APF on two named scenes and return results.json."""
+    rc = main(["--apf", "--scenes", CLI_SCENES, "--out", str(out), "--horizon", "60",
+               "--seed", "5", *extra])
+    assert rc == 0
+    return json.loads((out / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """One CLI run shared by the output tests."""
+    out = tmp_path_factory.mktemp("eval")
+    return out, _run_cli(out)
+
+
+def test_cli_writes_results_and_figures(cli_run: tuple[Path, dict]) -> None:
+    """results.json/results.md and one trajectory PNG per named scene plus the bar chart."""
+    out, doc = cli_run
+    assert doc["deterministic"] is True and "Gaussian mean" in doc["actions"]
+    assert doc["horizon"] == 60 and doc["seed"] == 5
+    assert doc["scenes"] == {"named": CLI_SCENES.split(",")}
+    (method,) = doc["methods"]
+    assert method["name"] == "apf" and method["kind"] == "apf"
+    assert set(method["apf_gains"]) >= {"goal_gain", "obstacle_gain", "spacing"}
+    assert set(method["aggregate"]["named"]) == set(METRICS)
+    for stat in method["aggregate"]["named"].values():
+        assert set(stat) == {"mean", "std", "min", "max", "n"}
+    (model,) = method["models"]
+    assert [e["scene"] for e in model["episodes"]] == CLI_SCENES.split(",")
+    for e in model["episodes"]:
+        assert e["status"] in ("SUCCESS", "COLLISION", "TIMEOUT")
+    md = (out / "results.md").read_text()
+    assert "| apf | 1 | 2 |" in md and "narrow_passageway" in md
+    for scene in CLI_SCENES.split(","):
+        png = out / "figures" / f"traj_apf_apf_{scene}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "figures" / "metrics_named.png").stat().st_size > 1000
+
+
+def test_cli_metrics_equal_hand_computation(cli_run: tuple[Path, dict]) -> None:
+    """Recompute every episode's metrics by hand from a re-run's recorded trajectories."""
+    _, doc = cli_run
+    scenes = prepare_scenes(SPEC, [], CLI_SCENES.split(","), seed=5)
+    eps = run_episodes(ApfController(SPEC, seed=5), scenes, SPEC, horizon=60, seed=5)
+    rows = doc["methods"][0]["models"][0]["episodes"]
+    wins = []
+    for e, row, (_, sc) in zip(eps, rows, scenes):
+        traj = e.trajectory
+        steps = traj.shape[0] - 1
+        start = math.dist(traj[0].mean(axis=0), sc.goal)
+        viol = 0.0
+        for t in range(1, steps + 1):
+            pairs = [(i, j) for i in range(3) for j in range(3) if i != j]
+            viol += sum(max(0.0, math.dist(traj[t, i], traj[t, j]) - SPEC.comm_range)
+                        for i, j in pairs) / len(pairs)
+        assert row["steps"] == steps
+        assert row["start_centroid_dist"] == pytest.approx(start, abs=1e-5)
+        assert row["violation_sum"] == pytest.approx(viol, abs=1e-4)
+        assert row["connectivity"] == pytest.approx(-viol / steps, abs=1e-5)
+        assert row["efficiency"] == pytest.approx(start / SPEC.v_max / (steps * SPEC.dt),
+                                                  rel=1e-5)
+        final = math.dist(traj[-1].mean(axis=0), sc.goal)
+        assert row["final_centroid_dist"] == pytest.approx(final, abs=1e-5)
+        if row["status"] == "SUCCESS":
+            assert final <= SPEC.goal_eps + 1e-6
+            wins.append(row)
+        elif row["status"] == "TIMEOUT":
+            assert steps == 60 and final > SPEC.goal_eps
+    agg = doc["methods"][0]["aggregate"]["named"]
+    assert agg["success_rate"]["mean"] == pytest.approx(len(wins) / len(rows))
+    if wins:
+        assert agg["efficiency"]["mean"] == pytest.approx(np.mean([w["efficiency"]
+                                                                   for w in wins]))
+    else:
+        assert agg["efficiency"]["n"] == 0 and agg["efficiency"]["mean"] is None
+
+
+def test_cli_is_deterministic(cli_run: tuple[Path, dict], tmp_path: Path) -> None:
+    """A second run gives identical methods, metrics and episodes."""
+    _, first = cli_run
+    second = _run_cli(tmp_path, "--no-figures")
+    assert second["methods"] == first["methods"]
+    assert not (tmp_path / "figures").exists()
+
+
+def test_cli_rejects_missing_method(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """No --policy/--checkpoint/--apf: exit status 2 and a message."""
+    assert main(["--scenes", "block", "--out", str(tmp_path)]) == 2
+    assert "--apf" in capsys.readouterr().err
+
+
+# --- plots --------------------------------------------------------------------------------
+
+def test_training_curves_from_trainer_csv(tmp_path: Path) -> None:
+    """progress.csv with the trainer's charts/ columns: read, banded over two seeds, drawn."""
+    for seed in (1, 2):
+        run = tmp_path / f"seed{seed}"
+        run.mkdir()
+        lines = ["iteration,global_step,charts/episode_return,charts/success_rate"]
+        lines += [f"{i},{i * 100},{-50 + i * seed},{''if i == 2 else i / 10}" for i in range(6)]
+        (run / "progress.csv").write_text("\n".join(lines) + "\n")
+    table = plots.read_progress_csv(tmp_path / "seed2" / "progress.csv")
+    np.testing.assert_array_equal(table["global_step"], np.arange(6) * 100.0)
+    np.testing.assert_array_equal(table["episode_return"], -50 + 2 * np.arange(6.0))
+    assert math.isnan(table["success_rate"][2])
+    runs = plots.parse_curve_args([f"joint={tmp_path}/seed1/progress.csv",
+                                   f"joint={tmp_path}/seed2/progress.csv"])
+    assert list(runs) == ["joint"] and len(runs["joint"]) == 2
+    assert plots.parse_curve_args([f"{tmp_path}/seed1/progress.csv"]).keys() == {"seed1"}
+    png = plots.training_curves(tmp_path / "curves.png", runs)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_read_progress_csv_rejects_files_without_steps(tmp_path: Path) -> None:
+    """A CSV without a step column or without rows raises ValueError."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="global_step"):
+        plots.read_progress_csv(bad)
+    bad.write_text("iteration\n")
+    with pytest.raises(ValueError, match="no rows"):
+        plots.read_progress_csv(bad)
+
+
+def test_metric_bars_handles_missing_values(tmp_path: Path) -> None:
+    """A method without successes (connectivity n/a) still renders."""
+    ok = {k: aggregate([0.5, 0.7]) for k in METRICS}
+    none = {k: aggregate([math.nan]) for k in METRICS}
+    png = plots.metric_bars(tmp_path / "bars.png", [("a", ok), ("b", none)], title="t")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert plots.safe_name("a b/c:d") == "a_b_c_d"
+
+
+# --- learned-policy controllers (need torch + onnx to build a model) -------------------------
+
+def _random_policy(spec: TeamSpec):  # noqa: ANN202 - torch type only when installed
+    """A randomly initialised RobotPolicy with a non-trivial mean head."""
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.train.networks import RobotPolicy
+
+    torch.manual_seed(0)
+    policy = RobotPolicy(spec)
+    with torch.no_grad():
+        policy.mean_head.weight.normal_(0.0, 0.5)
+    return policy.eval()
+
+
+def _observations(seed: int) -> np.ndarray:
+    """A plausible batch of team observations (B=4, N=3)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-3.0, 3.0, size=(4, 3, SPEC.obs_dim)).astype(np.float32)
+    obs[..., obs_slices(SPEC).lidar] = rng.uniform(0.3, 2.0, size=(4, 3, SPEC.n_beams))
+    return obs
+
+
+def test_onnx_controller_is_decentralized_mean_policy(tmp_path: Path) -> None:
+    """OnnxController = clipped network mean per robot row; permuting robots permutes actions."""
+    pytest.importorskip("onnx")
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.core.observation import clip_action
+    from mrnav_ros.evaluation.controllers import OnnxController
+    from mrnav_ros.train.export import export_policy
+
+    policy = _random_policy(SPEC)
+    path = export_policy(policy, SPEC, tmp_path / "m.onnx", {"note": "test"})
+    ctrl = OnnxController(path, SPEC)
+    assert ctrl.name == "m" and ctrl.deterministic
+    obs = _observations(1)
+    act = ctrl.act(obs)
+    with torch.no_grad():
+        want = clip_action(policy(torch.as_tensor(obs)).numpy(), SPEC.v_max)
+    np.testing.assert_allclose(act, want, atol=1e-5)
+    perm = [2, 0, 1]
+    np.testing.assert_allclose(ctrl.act(obs[:, perm]), act[:, perm], atol=1e-6)
+    np.testing.assert_array_equal(ctrl.act(obs[0]), act[0])          # unbatched (N, obs_dim)
+    assert (np.linalg.norm(act, axis=-1) <= SPEC.v_max + 1e-6).all()
+    with pytest.raises(ValueError, match="observations"):
+        ctrl.act(obs[..., :-1])
+
+
+def test_checkpoint_controller_loads_policy_and_checks_spec(tmp_path: Path) -> None:
+    """A trainer-format checkpoint gives the same actions; another team's is refused."""
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.core.observation import clip_action
+    from mrnav_ros.core.spec import ConfigError
+    from mrnav_ros.evaluation.controllers import CheckpointController
+
+    policy = _random_policy(SPEC)
+    run = tmp_path / "run1"
+    run.mkdir()
+    state = {"format": "mrnav_ros.train.checkpoint", "team_spec": SPEC.to_dict(),
+             "policy": policy.state_dict()}
+    torch.save(state, run / "checkpoint.pt")
+    ctrl = CheckpointController(run, SPEC)
+    assert ctrl.name == "run1"
+    obs = _observations(2)
+    with torch.no_grad():
+        want = clip_action(policy(torch.as_tensor(obs)).numpy(), SPEC.v_max)
+    np.testing.assert_allclose(ctrl.act(obs), want, atol=1e-6)
+    torch.save({**state, "team_spec": SPEC.replace(n_beams=24).to_dict()}, run / "other.pt")
+    with pytest.raises(ConfigError, match="n_beams"):
+        CheckpointController(run / "other.pt", SPEC)
