@@ -513,4 +513,4 @@ def test_benchmark_cli_prints_a_row_per_configuration(capsys):
     out = capsys.readouterr().out
     assert "numba compile/load" in out and "team-steps/s" in out
     rows = [line for line in out.splitlines() if line.startswith("gear")]
-    assert len(rows) == 4 and all(float(r.split()[-3].replace(",", "")) > 0 for r in rows)
+    assert len(rows) == 4 and all(float(r.split()[-4].replace(",", "")) > 0 for r in rows)

@@ -8,6 +8,10 @@ and the densest named scene (most obstacle edges). Actions are uniform in the di
 ``--action-scale * v_max`` (precomputed, so the policy costs nothing); finished episodes reset
 automatically as in training, and the table shows how many did per step.
 
+``us/step`` is wall time; ``cpu-us/step`` is the CPU time of all this process's threads
+per step, the cost that does not depend on what else runs on a shared machine (with numba's
+threads it can exceed the wall time).
+
 The numba compile time is printed separately: the first call of every kernel, which compiles
 it or, with a warm cache (``cache=True``), loads it. ``--cold`` measures a real compile in a
 fresh, empty numba cache directory (must be set before numba is imported, so it runs this
@@ -134,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               f"{dense.name} ({sum(len(p) for p in dense.obstacles)} edges)")
     print()
     header = (f"{'scenes':<26} {'lidar':<5} {'backend':<7} {'B':>5} {'team-steps/s':>13} "
-              f"{'us/step':>10} {'done/step':>9}")
+              f"{'us/step':>10} {'cpu-us/step':>11} {'done/step':>9}")
     print(header)
     print("-" * len(header))
     rng = np.random.default_rng(0)
@@ -152,15 +156,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                     steps = 0
                     done = 0
                     t0 = time.perf_counter()
+                    c0 = time.process_time()
                     elapsed = 0.0
                     while elapsed < args.seconds or steps < 5:
                         out = world.step(pool[steps % len(pool)])
                         done += int(out.done.sum())
                         steps += 1
                         elapsed = time.perf_counter() - t0
+                    cpu = time.process_time() - c0
                     rate = b * steps / elapsed
                     print(f"{label:<26} {lidar:<5} {backend:<7} {b:>5} {rate:>13,.0f} "
-                          f"{1e6 * elapsed / steps:>10.1f} {done / steps:>9.2f}", flush=True)
+                          f"{1e6 * elapsed / steps:>10.1f} {1e6 * cpu / steps:>11.1f} "
+                          f"{done / steps:>9.2f}", flush=True)
     return 0
 
 

@@ -29,9 +29,9 @@ agree within 1e-5: numpy's float32 ``arccos`` is not correctly rounded, numba's 
 change to a core definition fails the tests until the transcription follows. Resets always use
 the core functions.
 
-Speed (``mrnav-bench-sim``, 2 shared cores, random100 obstacles, lidar on): B = 512 runs at
-about 160k (core) / 200k (fused) team-steps/s; B = 1 takes about 280 us (core: numpy's
-per-call overhead) / 22 us (fused) per step.
+Speed (``mrnav-bench-sim``, random100 obstacles, lidar on, CPU time per step on this 2-core
+machine): B = 512 costs about 3.3 ms (core) / 2.6 ms (fused), i.e. 155k / 195k team-steps per
+CPU-second; B = 1 costs about 300 us (core: numpy's per-call overhead) / 22 us (fused).
 
 Episode horizon: 256 steps = 128 s by default. The straight-line lower bound across the arena
 is 10*sqrt(2) m / 0.7 m/s = 20 s = 40 steps; detours around clutter and a team that keeps
