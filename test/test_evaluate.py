@@ -354,3 +354,67 @@ def test_checkpoint_controller_loads_policy_and_checks_spec(tmp_path: Path) -> N
     torch.save({**state, "team_spec": SPEC.replace(n_beams=24).to_dict()}, run / "other.pt")
     with pytest.raises(ConfigError, match="n_beams"):
         CheckpointController(run / "other.pt", SPEC)
+
+
+def test_cli_reports_spread_over_several_models(tmp_path: Path) -> None:
+    """Two ONNX models of one method + the APF: per-model metrics and their mean/std/min/max."""
+    pytest.importorskip("onnx")
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.train.export import export_policy
+    from mrnav_ros.train.networks import RobotPolicy
+
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        policy = RobotPolicy(SPEC).eval()
+        with torch.no_grad():        # a mean that drives forward in the body frame
+            policy.mean_head.weight.zero_()
+            policy.mean_head.bias.copy_(torch.tensor([0.5 + 0.4 * seed, 0.1]))
+        paths.append(str(export_policy(policy, SPEC, tmp_path / f"seed{seed}" / "policy.onnx",
+                                       {"seed": seed})))
+    csv = tmp_path / "seed0" / "progress.csv"
+    csv.write_text("iteration,global_step,charts/episode_return,charts/success_rate\n"
+                   "1,100,-5,0.0\n2,200,-3,0.5\n")
+    out = tmp_path / "out"
+    rc = main(["--policy", *paths, "--apf", "--names", "learned", "apf", "--scenes",
+               "block,gear", "--out", str(out), "--horizon", "30", "--curves", str(csv)])
+    assert rc == 0
+    doc = json.loads((out / "results.json").read_text())
+    learned, apf = doc["methods"]
+    assert (learned["name"], learned["kind"], apf["name"]) == ("learned", "onnx", "apf")
+    assert [m["name"] for m in learned["models"]] == ["seed0", "seed1"]
+    for key in ("success_rate", "collision_rate", "timeout_rate"):
+        values = [m["metrics"]["named"][key] for m in learned["models"]]
+        stat = learned["aggregate"]["named"][key]
+        assert stat["n"] == 2
+        assert stat["mean"] == pytest.approx(np.mean(values))
+        assert stat["std"] == pytest.approx(np.std(values))
+        assert (stat["min"], stat["max"]) == (min(values), max(values))
+    md = (out / "results.md").read_text()
+    assert "| learned | 2 | 2 |" in md and " ± " in md
+    assert (out / "figures" / "training_curves.png").is_file()
+    assert (out / "figures" / "traj_learned_seed1_gear.png").is_file()
+
+
+def test_cli_rejects_bad_apf_gains(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """--apf-gains with an unknown key or a bad value: exit status 2 naming the problem."""
+    assert main(["--apf", "--apf-gains", "speed=2", "--scenes", "block", "--out",
+                 str(tmp_path)]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert main(["--apf", "--apf-gains", "noise_gain=loud", "--scenes", "block", "--out",
+                 str(tmp_path)]) == 2
+    assert "noise_gain" in capsys.readouterr().err
+
+
+def test_importing_the_harness_pulls_no_heavy_dependencies() -> None:
+    """torch (checkpoints), matplotlib (figures), numba (world) load only when used."""
+    import subprocess
+    import sys
+
+    code = ("import sys, mrnav_ros.evaluation.evaluate, mrnav_ros.evaluation.plots, "
+            "mrnav_ros.baselines.apf; "
+            "print(sorted(m for m in ('torch', 'matplotlib', 'numba', 'rclpy') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parent.parent)
+    assert out.stdout.strip() == "[]"

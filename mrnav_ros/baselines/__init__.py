@@ -12,6 +12,8 @@ from mrnav_ros.baselines.apf import (
     apf_forces,
     apf_velocity,
     nearest_obstacle_points,
+    nearest_segment_points,
+    noise_directions,
 )
 
 __all__ = [
@@ -22,4 +24,6 @@ __all__ = [
     "apf_forces",
     "apf_velocity",
     "nearest_obstacle_points",
+    "nearest_segment_points",
+    "noise_directions",
 ]

@@ -448,12 +448,18 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
                              f"{len(groups)} methods")
         groups = [(n, k, c, i) for n, (_, k, c, i) in zip(args.names, groups)]
     for ctrls in (g[2] for g in groups):
+        # Unique model names within a method: seed runs often share the file name
+        # (run_seed1/policy.onnx, run_seed2/policy.onnx), so use the folder names then.
+        names = [c.name for c in ctrls]
+        parents = [Path(str(getattr(c, "path", ""))).parent.name for c in ctrls]
+        if len(set(names)) < len(names) and len(set(parents)) == len(parents) and all(parents):
+            for c, parent in zip(ctrls, parents):
+                c.name = parent
         seen: dict[str, int] = {}
-        for c in ctrls:  # unique model names within a method (seed files often share stems)
-            base = c.name
-            seen[base] = seen.get(base, 0) + 1
-            if seen[base] > 1:
-                c.name = f"{base}_{seen[base]}"
+        for c in ctrls:
+            seen[c.name] = seen.get(c.name, 0) + 1
+            if seen[c.name] > 1:
+                c.name = f"{c.name}_{seen[c.name]}"
     return groups
 
 
