@@ -31,6 +31,9 @@ vector fields and the sum, norm-clipped to ``v_max``, is its velocity command.
    ``s = spacing`` (``separation_gain * v_max * (s - r) / (s - 2R)``, i.e. the full gain at
    contact) and attractive above it (``cohesion_gain * v_max * (r - s) / (d - s)``, the full
    gain at the communication range d), which keeps every pair together within d.
+5. **Noise** (optional, ``noise_gain``; off by default): Balch & Arkin's noise schema, a
+   random direction held for ``noise_persistence`` steps, to shake robots out of local minima.
+   The caller supplies the directions (:func:`noise_directions` with a seeded generator).
 
 **Step limit** (``bubble_fraction``). Balch's schemas are continuous-time fields; stepped at the
 paper's ``dt = 0.5 s`` (0.35 m per step at full speed, between robots 1 m wide that start

@@ -9,7 +9,9 @@ Methods: ``--policy`` (ONNX models), ``--checkpoint`` (trainer checkpoints or ru
 directories; needs torch) and ``--apf`` (the rule-based baseline). Each ``--policy`` or
 ``--checkpoint`` flag takes one or more files that form ONE method (e.g. the same training
 configuration with different seeds); repeat the flag for further methods; ``--names`` names
-the methods in the order policy groups, checkpoint groups, APF.
+the methods in the order policy groups, checkpoint groups, APF. ``--apf-gains KEY=VALUE ...``
+overrides fields of ``baselines.apf.ApfGains`` (for sensitivity runs; the defaults are the
+documented baseline).
 
 Protocol (the same for every method and model, so their numbers compare):
 
