@@ -287,3 +287,15 @@ def test_learning_rate_schedule_halves():
     assert PPOTrainer.learning_rate(timed) == 2.5e-4
     timed.elapsed = 50.0
     assert PPOTrainer.learning_rate(timed) == 5e-5
+
+
+def test_smoothness_warmup_ramps_to_the_paper_weight():
+    cfg = PPOConfig(total_steps=2048 * 10, smoothness_warmup=0.5)
+    fake = SimpleNamespace(cfg=cfg, iteration=0, elapsed=0.0)
+    factors = []
+    for it in (0, 1, 4, 5, 9):
+        fake.iteration = it
+        factors.append(PPOTrainer.smoothness_factor(fake))
+    assert factors == pytest.approx([0.0, 0.2, 0.8, 1.0, 1.0])
+    off = SimpleNamespace(cfg=PPOConfig(smoothness_warmup=0.0), iteration=0, elapsed=0.0)
+    assert PPOTrainer.smoothness_factor(off) == 1.0

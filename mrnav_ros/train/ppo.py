@@ -137,6 +137,17 @@ class PPOConfig:
     iterations). With advantage normalisation the policy update does not depend on this factor.
     Logged returns and reward terms are unscaled.
     """
+    smoothness_warmup: float = 0.3
+    """Fraction of the budget over which the smoothness weight ramps from 0 to w_p (ours).
+
+    Measured: with the paper's w_p = 5 from the start, the random initial policy pays about
+    w_p * pi/2 = 7.85 per step for direction changes, so ending the episode in a -100 crash
+    beats surviving, and within 30 iterations every episode ended in a collision after 1.6
+    steps. The trainer therefore learns on r_e + R_g + R_c + R_f + s * R_p with s rising
+    linearly from 0 to 1 over this fraction of the budget (steps or time, whichever is further),
+    then the paper's reward unchanged. 0 disables the warm-up. Logged returns and terms are the
+    paper's (unshaped) reward.
+    """
     norm_adv: bool = True
     """Normalize advantages per minibatch to zero mean, unit std (CleanRL; Schulman baselines)."""
     init_std: float = 0.5
@@ -177,6 +188,7 @@ class PPOConfig:
             "ent_coef": self.ent_coef >= 0,
             "vf_coef": self.vf_coef >= 0,
             "reward_scale": math.isfinite(self.reward_scale) and self.reward_scale > 0,
+            "smoothness_warmup": 0 <= self.smoothness_warmup <= 1,
             "max_grad_norm": self.max_grad_norm > 0,
             "init_std": self.init_std > 0,
             "torch_threads": self.torch_threads >= 1,
@@ -469,8 +481,17 @@ def git_revision() -> str:
         return "unknown"
 
 
+def budget_progress(cfg: PPOConfig, iteration: int, elapsed: float) -> float:
+    """Fraction of the budget spent: steps or time, whichever is further along."""
+    progress = iteration / cfg.num_iterations
+    if cfg.time_budget > 0:
+        progress = max(progress, elapsed / cfg.time_budget)
+    return progress
+
+
 LOG_KEYS = (
     "iteration", "global_step", "time/elapsed", "charts/learning_rate",
+    "charts/smoothness_factor",
     "charts/episodes", "charts/episode_return", "charts/episode_length",
     "charts/success_rate", "charts/collision_rate", "charts/timeout_rate",
     "charts/connectivity", "charts/efficiency",
@@ -686,11 +707,16 @@ class PPOTrainer:
     # --- one iteration -----------------------------------------------------------------------
     def learning_rate(self) -> float:
         """Paper schedule: learning_rate until lr_switch of the budget, then learning_rate_late."""
-        progress = self.iteration / self.cfg.num_iterations
-        if self.cfg.time_budget > 0:
-            progress = max(progress, self.elapsed / self.cfg.time_budget)
+        progress = budget_progress(self.cfg, self.iteration, self.elapsed)
         return self.cfg.learning_rate if progress < self.cfg.lr_switch else \
             self.cfg.learning_rate_late
+
+    def smoothness_factor(self) -> float:
+        """Share s of the smoothness term in the training reward (see ``smoothness_warmup``)."""
+        if self.cfg.smoothness_warmup <= 0:
+            return 1.0
+        progress = budget_progress(self.cfg, self.iteration, self.elapsed)
+        return min(1.0, progress / self.cfg.smoothness_warmup)
 
     def collect_rollout(self) -> dict[str, float]:
         """Step the W worlds T times with the shared policy (all robots in one batch)."""
@@ -700,6 +726,7 @@ class PPOTrainer:
         quality: dict[str, list[float]] = {"connectivity": [], "efficiency": []}
         log_std = self.policy.log_std.detach()
         std = torch.exp(log_std)
+        smooth_cut = 1.0 - self.smoothness_factor()
         for t in range(cfg.num_steps):
             obs = self.next_obs
             with torch.no_grad():
@@ -713,7 +740,9 @@ class PPOTrainer:
             buf.obs[t] = obs
             buf.actions[t] = action
             buf.logprobs[t] = logprob
-            buf.rewards[t] = torch.as_tensor(reward * cfg.reward_scale, dtype=torch.float32)
+            train_reward = reward - smooth_cut * np.asarray(out.terms.get("smoothness", 0.0))
+            buf.rewards[t] = torch.as_tensor(train_reward * cfg.reward_scale,
+                                             dtype=torch.float32)
             buf.dones[t] = torch.as_tensor(done)
             buf.truncated[t] = torch.as_tensor(truncated)
             if truncated.any():
@@ -832,6 +861,7 @@ class PPOTrainer:
                         max_iterations:
                     break
                 lr = self.learning_rate()
+                smoothness = self.smoothness_factor()
                 t0 = time.perf_counter()
                 stats = self.collect_rollout()
                 t1 = time.perf_counter()
@@ -846,6 +876,7 @@ class PPOTrainer:
                 stats.update({
                     "iteration": self.iteration, "global_step": self.global_step,
                     "time/elapsed": self.elapsed, "charts/learning_rate": lr,
+                    "charts/smoothness_factor": smoothness,
                     "time/sps": cfg.batch_size / (t2 - t0),
                     "time/env_sps": cfg.batch_size / max(env_s, 1e-9),
                     "time/env_s": env_s, "time/learn_s": learn_s,
