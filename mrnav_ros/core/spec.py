@@ -112,22 +112,7 @@ class TeamSpec:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "TeamSpec":
         """Build a spec from a mapping, rejecting unknown keys and wrong types."""
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{source}: team spec must be a mapping, got {type(data).__name__}")
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(fields))
-        if unknown:
-            raise ConfigError(
-                f"{source}: unknown team spec key(s) {unknown}; known keys: {sorted(fields)}"
-            )
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            default = fields[key].default
-            kwargs[key] = _coerce(value, type(default), f"{source}: field {key!r}")
-        try:
-            return cls(**kwargs)
-        except ConfigError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
+        return dataclass_from_mapping(cls, data, source, "team spec")
 
     @classmethod
     def load(cls, path: str | Path | None = None, **overrides: Any) -> "TeamSpec":
@@ -158,6 +143,28 @@ class TeamSpec:
         return self.from_dict({**self.to_dict(), **changes}, source="<override>")
 
 
+def dataclass_from_mapping(cls: type, data: Any, source: str, label: str) -> Any:
+    """Build the config dataclass ``cls`` from a mapping of its scalar fields.
+
+    The one loader behind every typed config (team spec, train config): unknown keys, wrong
+    types and invalid values raise :class:`ConfigError` naming ``source`` and the field.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: {label} must be a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown {label} key(s) {unknown}; known keys: {sorted(fields)}"
+        )
+    kwargs = {key: _coerce(value, type(fields[key].default), f"{source}: field {key!r}")
+              for key, value in data.items()}
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
 def _coerce(value: Any, kind: type, where: str) -> Any:
     """Convert a YAML scalar to the field's type, or raise ConfigError."""
     if kind is bool:
@@ -165,6 +172,8 @@ def _coerce(value: Any, kind: type, where: str) -> Any:
             return value
         raise ConfigError(f"{where} must be true/false, got {value!r}")
     if kind is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise ConfigError(f"{where} must be an integer, got {value!r}")
         return int(value)
@@ -172,6 +181,8 @@ def _coerce(value: Any, kind: type, where: str) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
             raise ConfigError(f"{where} must be a number, got {value!r}")
         return float(value)
+    if kind is str and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, got {value!r}")
     return value
 
 

@@ -55,7 +55,12 @@ import numpy as np
 import torch
 
 from mrnav_ros.core.metrics import EpisodeStatus
-from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
+from mrnav_ros.core.spec import (
+    ConfigError,
+    TeamSpec,
+    dataclass_from_mapping,
+    load_yaml_mapping,
+)
 from mrnav_ros.train.networks import (
     RobotPolicy,
     TeamValue,
@@ -223,19 +228,7 @@ class PPOConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "PPOConfig":
         """Build a config from a mapping; unknown keys and wrong types raise ConfigError."""
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{source}: train config must be a mapping")
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(fields))
-        if unknown:
-            raise ConfigError(f"{source}: unknown train config key(s) {unknown}; "
-                              f"known keys: {sorted(fields)}")
-        kwargs = {k: _coerce(v, type(fields[k].default), f"{source}: field {k!r}")
-                  for k, v in data.items()}
-        try:
-            return cls(**kwargs)
-        except ConfigError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
+        return dataclass_from_mapping(cls, data, source, "train config")
 
     @classmethod
     def load(cls, path: str | Path | None = None, **overrides: Any) -> "PPOConfig":
@@ -267,27 +260,6 @@ def config_field_docs() -> dict[str, str]:
                 isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
             out[prev.target.id] = str(node.value.value).strip().split("\n")[0]
     return out
-
-
-def _coerce(value: Any, kind: type, where: str) -> Any:
-    """Convert a YAML/CLI scalar to a field's type or raise ConfigError naming the field."""
-    if kind is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(f"{where} must be true/false, got {value!r}")
-    if kind is int:
-        if isinstance(value, float) and value.is_integer():
-            value = int(value)
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
-        return int(value)
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if kind is str and not isinstance(value, str):
-        raise ConfigError(f"{where} must be a string, got {value!r}")
-    return value
 
 
 # --------------------------------------------------------------------------------------------
