@@ -5,6 +5,7 @@ sim:
     horizon: 256          # episode length limit [steps] = 128 s at dt = 0.5 s. Lower bound to
                           #   cross the arena: 10*sqrt(2) m / 0.7 m/s = 40 steps; detours take
                           #   several times that. The paper's T = 128 is the PPO rollout length.
+                          #   null: no timeout (episodes end on success or collision only).
     scenes: pool          # pool | random | suite:<name> (suite:random100) | named:<a>,<b>,...
     pool_size: 1024       # generated random scenes in the pool (cached under
                           #   ~/.cache/mrnav_ros/scene_pools, or $MRNAV_ROS_CACHE)
@@ -14,6 +15,9 @@ sim:
     lidar: true           # false: every beam reads lidar_range (benchmarks only)
     backend: core         # core (core numpy functions on the batch) | fused (one compiled
                           #   call per step; fastest for small B, tested equal to core)
+    auto_reset: true      # true: a finished env resets within step() (training); false: it stays
+                          #   frozen at its terminal state (done, status repeated, reward 0)
+                          #   until reset_envs()
     seed: 0               # seeds scene draws, headings and noise
   # Sim-to-real knobs (mrnav_ros.sim.noise.SimNoise), all off by default.
   noise:

@@ -23,7 +23,7 @@ from mrnav_ros.core.scenarios import (
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.sim import world as world_mod
 from mrnav_ros.sim.noise import SimNoise
-from mrnav_ros.sim.world import BatchedWorld, SceneSource
+from mrnav_ros.sim.world import DEFAULT_HORIZON, BatchedWorld, SceneSource
 
 SPEC = TeamSpec()
 DT = np.float32(SPEC.dt)
@@ -94,6 +94,8 @@ def test_step_matches_core_definitions(scenes, obstacle_sets, backend):
                            for b in range(w.n_envs)])
         want = observe_team(p1, heads, v1, goal, ranges)
         np.testing.assert_allclose(out.terminal_obs, want, rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(out.terminal_positions, p1)  # before any reset
+        assert not out.frozen.any()
         live = ~out.done
         np.testing.assert_array_equal(w.positions[live], p1[live])
         np.testing.assert_array_equal(w.velocities[live], v1[live])
@@ -102,28 +104,39 @@ def test_step_matches_core_definitions(scenes, obstacle_sets, backend):
     assert {0, 2, 3} <= seen  # running, collisions and timeouts all exercised
 
 
-@pytest.mark.parametrize("n_envs", [1, 6])  # the serial and the parallel fused kernel
-def test_fused_backend_reproduces_core_rollouts_with_noise(scenes, n_envs):
+# The serial (B = 1) and the parallel fused kernel; with auto_reset=False also frozen envs
+# and their revival by reset_envs.
+@pytest.mark.parametrize(("n_envs", "auto_reset"), [(1, True), (6, True), (6, False)])
+def test_fused_backend_reproduces_core_rollouts_with_noise(scenes, n_envs, auto_reset):
     noise = SimNoise(lidar_noise_std=0.02, beam_dropout=0.1, action_noise_std=0.05,
                      mocap_noise_std=0.03, obs_latency=1)
-    worlds = [make(scenes, n_envs, backend=b, noise=noise, horizon=25, seed=9)
-              for b in ("core", "fused")]
+    worlds = [make(scenes, n_envs, backend=b, noise=noise, horizon=25, seed=9,
+                   auto_reset=auto_reset) for b in ("core", "fused")]
     obs = [w.reset() for w in worlds]
     np.testing.assert_array_equal(obs[0], obs[1])
     rng = np.random.default_rng(1)
-    n_done = 0
-    for _ in range(60):
+    n_done = n_frozen = 0
+    for k in range(60):
+        if k == 45:  # revive every frozen environment (a no-op with auto_reset)
+            for w in worlds:
+                w.reset_envs(w._frozen.copy())
         a = actions_for(rng, n_envs, scale=0.6)
         c, f = (w.step(a) for w in worlds)
         np.testing.assert_array_equal(c.obs, f.obs)
         np.testing.assert_array_equal(c.terminal_obs, f.terminal_obs)
+        np.testing.assert_array_equal(c.terminal_positions, f.terminal_positions)
         np.testing.assert_array_equal(c.status, f.status)
+        np.testing.assert_array_equal(c.done, f.done)
+        np.testing.assert_array_equal(c.frozen, f.frozen)
         np.testing.assert_array_equal(worlds[0].positions, worlds[1].positions)
+        np.testing.assert_array_equal(worlds[0].t, worlds[1].t)
         # numpy's float32 arccos is not correctly rounded (numba's is): 1-ulp differences.
         np.testing.assert_allclose(c.reward, f.reward, rtol=0, atol=1e-5)
         np.testing.assert_allclose(c.episode_return, f.episode_return, rtol=0, atol=1e-4)
-        n_done += int(c.done.sum())
+        n_done += int((c.done & ~c.frozen).sum())
+        n_frozen += int(c.frozen.sum())
     assert n_done >= 2
+    assert (n_frozen > 0) == (not auto_reset)
 
 
 def test_determinism_per_seed(scenes):
@@ -197,6 +210,100 @@ def test_auto_reset_isolation_and_valid_new_episode(scenes, obstacle_sets):
         want = observe_team(w.positions[b], w.headings[b], w.velocities[b], w.goal[b], ranges)
         np.testing.assert_allclose(out.obs[b], want, rtol=0, atol=1e-5)
         assert not np.array_equal(out.obs[b], out.terminal_obs[b])
+
+
+@pytest.mark.parametrize("backend", ["core", "fused"])
+def test_terminal_positions_are_the_last_positions_before_the_reset(scenes, backend):
+    """Oracle: the same world without auto-reset, whose state stays at the terminal one."""
+    kwargs = {"backend": backend, "horizon": 8, "seed": 8}
+    w = make(scenes, 6, **kwargs)
+    ref = make(scenes, 6, auto_reset=False, **kwargs)
+    w.reset()
+    ref.reset()
+    np.testing.assert_array_equal(w.positions, ref.positions)
+    rng = np.random.default_rng(2)
+    first = np.zeros(6, bool)  # envs whose first episode has ended
+    while not first.all():
+        a = actions_for(rng, 6, scale=1.5)
+        out, want = w.step(a), ref.step(a)
+        ends = out.done & ~first  # the first episode of these ended now, in both worlds
+        np.testing.assert_array_equal(want.done & ~want.frozen, ends)
+        np.testing.assert_array_equal(out.terminal_positions[ends], ref.positions[ends])
+        np.testing.assert_array_equal(out.terminal_positions[~out.done], w.positions[~out.done])
+        for b in np.flatnonzero(out.done):  # the world itself is back at a start
+            start = w.scenario(b).starts.astype(np.float32)
+            np.testing.assert_array_equal(w.positions[b], start)
+            assert not np.array_equal(out.terminal_positions[b], start)
+        first |= out.done
+        # A copy: resetting an environment does not change what step() handed out.
+        kept = out.terminal_positions.copy()
+        w.reset_envs(out.done)
+        np.testing.assert_array_equal(out.terminal_positions, kept)
+
+
+@pytest.mark.parametrize("backend", ["core", "fused"])
+def test_auto_reset_off_freezes_finished_envs_until_reset_envs(backend):
+    """Env 0 hits the wall on step 1 and stays frozen; env 1 keeps moving as defined."""
+    wall = open_scene([[0.8, 5.0], [2.0, 5.0], [1.4, 6.0]], [8.0, 5.0])
+    free = open_scene([[4.0, 4.5], [4.0, 5.7], [5.1, 5.1]], [8.0, 5.0])
+    w = BatchedWorld(SPEC, 2, scenes=[wall, free], backend=backend, auto_reset=False)
+    w.reset()
+    a = np.zeros((2, 3, 2), np.float32)
+    a[0, 0] = (-0.7, 0.0)  # robot 0 of env 0 into the wall at x = 0
+    a[1] = (0.2, 0.0)
+    first = w.step(a)
+    assert first.done.tolist() == [True, False] and first.frozen.tolist() == [False, False]
+    assert first.status[0] == EpisodeStatus.COLLISION and first.episode_length[0] == 1
+    assert [env for env, _ in first.records()] == [0]
+    end = first.terminal_positions[0].copy()
+    np.testing.assert_array_equal(w.positions[0], end)  # not reset: the terminal state
+    np.testing.assert_array_equal(end[0], np.float32([0.8, 5.0]) + DT * np.float32([-0.7, 0]))
+    np.testing.assert_array_equal(first.obs, first.terminal_obs)
+    frozen_obs, frozen_vel = first.obs[0].copy(), w.velocities[0].copy()
+    for _ in range(3):
+        p0 = w.positions.copy()
+        out = w.step(a)
+        assert out.frozen.tolist() == [True, False] and out.done.tolist() == [True, False]
+        assert out.status[0] == EpisodeStatus.COLLISION and not out.truncated[0]
+        assert not out.collided[0] and out.reward[0] == 0.0
+        assert all(v[0] == 0.0 for v in out.terms.values())
+        assert out.episode_length[0] == 0 and np.isnan(out.episode_return[0])
+        assert out.records() == []
+        np.testing.assert_array_equal(w.positions[0], end)
+        np.testing.assert_array_equal(out.terminal_positions[0], end)
+        np.testing.assert_array_equal(w.velocities[0], frozen_vel)
+        np.testing.assert_array_equal(out.obs[0], frozen_obs)
+        assert w.t[0] == 1
+        # The running environment steps exactly as the dynamics define.
+        np.testing.assert_array_equal(w.positions[1], p0[1] + DT * np.float32([0.2, 0.0]))
+        assert out.reward[1] != 0.0
+    assert w.t[1] == 4
+    idx = w.reset_envs(np.array([True, False]))  # revive env 0
+    assert idx.tolist() == [0] and w.t.tolist() == [0, 4]
+    np.testing.assert_array_equal(w.positions[0], w.scenario(0).starts.astype(np.float32))
+    out = w.step(np.zeros((2, 3, 2), np.float32))
+    assert out.frozen.tolist() == [False, False] and out.status.tolist() == [0, 0]
+    assert w.t.tolist() == [1, 5]
+
+
+@pytest.mark.parametrize("backend", ["core", "fused"])
+def test_timeout_freezes_and_no_horizon_never_times_out(backend):
+    scene = open_scene([[2, 5], [3.2, 5], [2.6, 6]], [8, 5])
+    zero = np.zeros((1, 3, 2), np.float32)
+    w = BatchedWorld(SPEC, 1, scenes=[scene], horizon=2, backend=backend, auto_reset=False)
+    w.reset()
+    outs = [w.step(zero) for _ in range(4)]
+    assert [int(o.status[0]) for o in outs] == [0, 3, 3, 3]
+    assert [bool(o.truncated[0]) for o in outs] == [False, True, True, True]
+    assert [bool(o.frozen[0]) for o in outs] == [False, False, True, True]
+    assert [int(o.episode_length[0]) for o in outs] == [0, 2, 0, 0]
+    w = BatchedWorld(SPEC, 1, scenes=[scene], horizon=None, backend=backend, auto_reset=False)
+    assert w.horizon is None
+    w.reset()
+    for _ in range(DEFAULT_HORIZON + 44):
+        out = w.step(zero)
+        assert out.status[0] == EpisodeStatus.RUNNING
+    assert w.t[0] == DEFAULT_HORIZON + 44
 
 
 def test_headings_random_at_reset_unless_fixed(scenes):
@@ -464,6 +571,10 @@ def test_bad_arguments_are_rejected(scenes):
         make(scenes, 1, horizon=0)
     with pytest.raises(ValueError, match="backend"):
         make(scenes, 1, backend="gpu")
+    with pytest.raises(ValueError, match="horizon"):
+        make(scenes, 1, horizon=True)
+    with pytest.raises(ValueError, match="auto_reset"):
+        make(scenes, 1, auto_reset="no")
     with pytest.raises(ConfigError, match="kind"):
         SceneSource(kind="maze")
     with pytest.raises(ConfigError, match="at least one"):
@@ -491,8 +602,16 @@ def test_from_config(tmp_path, scenes):
     assert (w.horizon, w.backend, w.noise.obs_latency, w.n_scenes) == (7, "fused", 2, 2)
     w.reset()
     assert [w.scenario(b).name for b in range(2)] == ["block", "gear"]
+    assert w.auto_reset and BatchedWorld.from_config(SPEC, 1).auto_reset  # the default
     w = BatchedWorld.from_config(SPEC, 1, path, horizon=9, scenes=scenes[:1])
     assert w.horizon == 9
+    path.write_text("sim:\n  world:\n    horizon: null\n    auto_reset: false\n"
+                    "    scenes: named:block\n")
+    w = BatchedWorld.from_config(SPEC, 1, path)
+    assert w.horizon is None and not w.auto_reset
+    path.write_text("sim:\n  world:\n    auto_reset: maybe\n    scenes: named:block\n")
+    with pytest.raises(ConfigError, match="auto_reset"):
+        BatchedWorld.from_config(SPEC, 1, path)
     path.write_text("sim:\n  world:\n    horizn: 7\n")
     with pytest.raises(ConfigError, match="unknown world key"):
         BatchedWorld.from_config(SPEC, 1, path)

@@ -13,7 +13,18 @@ One step of every environment, in this order (all arrays carry a leading ``B``):
 6. The sector lidar at ``p_{t+1}`` (``kernels.sector_lidar``: obstacles, walls and teammates),
    sensor noise, then ``core.observation.observe_team``, then the observation latency FIFO.
 7. Finished environments reset on their own (new scene, random headings) and their slot of
-   ``obs`` holds the first observation of the new episode; ``terminal_obs`` keeps the last one.
+   ``obs`` holds the first observation of the new episode; ``terminal_obs`` and
+   ``terminal_positions`` keep the last observation and positions of the finished episode.
+
+With ``auto_reset=False`` step 7 is skipped: a finished environment is **frozen** at its
+terminal state until :meth:`BatchedWorld.reset_envs` (or :meth:`~BatchedWorld.reset`) revives
+it. While frozen, its actions are ignored and its state (positions, velocities, ``t``,
+episode statistics) does not change; every step reports ``frozen`` and ``done`` true, the
+final ``status`` (and ``truncated``) of its episode again, reward and every reward term 0,
+``collided`` false, the same ``obs`` as on its last step, and no episode statistics (NaN / 0:
+each episode is reported once, on the step it ends, and :meth:`StepOut.records` lists it once).
+``horizon=None`` means no timeout (an episode ends only on success or collision), e.g. for the
+ROS sim node, which steps one never-ending episode.
 
 Observation, reward, termination and metrics are the core's functions, called on the batch;
 the compiled kernels do only geometry, and ``test/test_sim_kernels.py`` holds them to the
@@ -106,6 +117,7 @@ _RUNNING = int(EpisodeStatus.RUNNING)
 _TIMEOUT = int(EpisodeStatus.TIMEOUT)
 _SOURCE_KINDS = ("pool", "random", "list")
 _TERM_NAMES = RewardTerms._fields
+_NO_HORIZON = int(np.iinfo(np.int32).max)  # t (int32) never reaches it: no timeout
 
 
 def pool_cache_dir() -> Path:
@@ -411,12 +423,14 @@ def _build_pool(src: SceneSource, spec: TeamSpec) -> _SceneBank:
 class StepOut:
     """Everything one :meth:`BatchedWorld.step` returns, arrays with leading dimension B.
 
-    Episode statistics (``episode_*``, ``connectivity``, ``efficiency``) are set for the
-    environments that finished on this step (``done``) and NaN / 0 elsewhere.
+    Episode statistics (``episode_*``, ``violation_sum``, ``start_centroid_dist``,
+    ``connectivity``, ``efficiency``) are set for the environments whose episode ended on this
+    step (``done`` and not ``frozen``) and NaN / 0 elsewhere.
     """
 
     obs: np.ndarray
-    """``(B, N, obs_dim)`` float32, after the automatic reset of finished environments."""
+    """``(B, N, obs_dim)`` float32, after the automatic reset of finished environments (with
+    ``auto_reset=False``: the finished environment's last observation)."""
     reward: np.ndarray
     """``(B,)`` float32 team reward (``terms['total']``)."""
     terms: dict[str, np.ndarray]
@@ -424,12 +438,21 @@ class StepOut:
     status: np.ndarray
     """``(B,)`` int8 :class:`EpisodeStatus` of the step."""
     done: np.ndarray
-    """``(B,)`` bool, ``status != RUNNING``."""
+    """``(B,)`` bool, ``status != RUNNING`` (also true on every step of a frozen environment)."""
     truncated: np.ndarray
     """``(B,)`` bool, ``status == TIMEOUT``."""
     terminal_obs: np.ndarray
     """``(B, N, obs_dim)``: the last observation of the finished episode; equals ``obs`` where
-    not done (it is the same array object when no environment finished)."""
+    not done (it is the same array object when no environment finished, and always with
+    ``auto_reset=False``)."""
+    terminal_positions: np.ndarray
+    """``(B, N, 2)`` float32 positions at the end of the step, before any automatic reset (a
+    copy): the final positions of a finished episode; equal to :attr:`BatchedWorld.positions`
+    where not done."""
+    frozen: np.ndarray
+    """``(B,)`` bool, the environment had finished on an earlier step and waits for
+    :meth:`BatchedWorld.reset_envs` (``auto_reset=False`` only; see the module docstring):
+    nothing moved, reward 0, ``status`` repeats the episode's final one, no statistics."""
     collided: np.ndarray
     """``(B,)`` bool, the step had a collision (robot-obstacle, robot-wall or robot-robot)."""
     episode_return: np.ndarray
@@ -446,12 +469,15 @@ class StepOut:
     """``(B,)`` float64 ``core.metrics.episode_efficiency`` (meaningful for successes)."""
 
     def records(self) -> list[tuple[int, EpisodeRecord]]:
-        """``(env index, core.metrics.EpisodeRecord)`` for every environment that finished."""
+        """``(env index, core.metrics.EpisodeRecord)`` for every episode that ended on this step.
+
+        Frozen environments (``auto_reset=False``) are not listed again.
+        """
         return [(int(b), EpisodeRecord(EpisodeStatus(int(self.status[b])),
                                        int(self.episode_length[b]),
                                        float(self.start_centroid_dist[b]),
                                        float(self.violation_sum[b])))
-                for b in np.flatnonzero(self.done)]
+                for b in np.flatnonzero(self.done & ~self.frozen)]
 
 
 # --------------------------------------------------------------------------- the world
@@ -465,13 +491,16 @@ class BatchedWorld:
         n_envs: B.
         scenes: a :class:`SceneSource` (default: a cached pool of 1024 random scenes with
             symmetries), or a sequence of Scenarios (a cycling list).
-        horizon: episode length limit [steps] (``t >= horizon`` times out).
+        horizon: episode length limit [steps] (``t >= horizon`` times out); None: no timeout.
         noise: sim-to-real knobs, all off by default.
         lidar: compute the lidar (False: every beam reads ``lidar_range``; for benchmarks).
         seed: seeds the generator of scene draws, headings and noise.
         backend: ``"core"`` (the core's numpy functions on the batch; the definition) or
             ``"fused"`` (one compiled kernel per step, tested to match ``core``; faster at
             every B and 13x at B = 1, e.g. for the ROS sim node).
+        auto_reset: reset finished environments within :meth:`step` (True, for training) or
+            freeze them at their terminal state until :meth:`reset_envs` (False; see the
+            module docstring).
 
     State arrays (read them, do not write): ``positions (B,N,2)``, ``headings (B,N)``,
     ``velocities (B,N,2)`` (world frame; the last command), ``goal (B,2)``, ``t (B,)``,
@@ -479,22 +508,28 @@ class BatchedWorld:
     """
 
     def __init__(self, spec: TeamSpec, n_envs: int, scenes: SceneSource | Sequence[Scenario]
-                 | None = None, horizon: int = DEFAULT_HORIZON, noise: SimNoise | None = None,
-                 lidar: bool = True, seed: int = 0, backend: str = "core") -> None:
+                 | None = None, horizon: int | None = DEFAULT_HORIZON,
+                 noise: SimNoise | None = None, lidar: bool = True, seed: int = 0,
+                 backend: str = "core", auto_reset: bool = True) -> None:
         """Build the scene bank and allocate the state; call :meth:`reset` before stepping."""
         if isinstance(n_envs, bool) or int(n_envs) < 1:
             raise ValueError(f"BatchedWorld: n_envs must be >= 1, got {n_envs!r}")
-        if isinstance(horizon, bool) or int(horizon) < 1:
-            raise ValueError(f"BatchedWorld: horizon must be >= 1, got {horizon!r}")
+        if horizon is not None and (isinstance(horizon, bool) or int(horizon) < 1):
+            raise ValueError(f"BatchedWorld: horizon must be >= 1 or None, got {horizon!r}")
         if backend not in ("core", "fused"):
             raise ValueError(f"BatchedWorld: backend must be 'core' or 'fused', got {backend!r}")
+        if not isinstance(auto_reset, (bool, np.bool_)):
+            raise ValueError(f"BatchedWorld: auto_reset must be a bool, got {auto_reset!r}")
         if scenes is None:
             scenes = SceneSource.pool()
         elif not isinstance(scenes, SceneSource):
             scenes = SceneSource.from_scenarios(list(scenes))
         self.spec = spec
         self.n_envs = int(n_envs)
-        self.horizon = int(horizon)
+        self.horizon = None if horizon is None else int(horizon)
+        # What the status rule compares t with: "no timeout" is a horizon t never reaches.
+        self._horizon_steps = _NO_HORIZON if horizon is None else int(horizon)
+        self.auto_reset = bool(auto_reset)
         self.noise = SimNoise() if noise is None else noise
         self.lidar = bool(lidar)
         self.backend = backend
@@ -533,6 +568,9 @@ class BatchedWorld:
         self._obs: np.ndarray | None = None
         self._cos_h = np.ones((b, n), np.float32)
         self._sin_h = np.zeros((b, n), np.float32)
+        # auto_reset=False: environments whose episode ended, and the status it ended with.
+        self._frozen = np.zeros(b, bool)
+        self._final_status = np.zeros(b, np.int8)
         self._fused = _FusedStepper(self) if backend == "fused" else None
 
     # ------------------------------------------------------------------ scenes
@@ -645,6 +683,8 @@ class BatchedWorld:
         self._sin_h[idx] = np.sin(heads)
         self.velocities[idx] = 0.0
         self.t[idx] = 0
+        self._frozen[idx] = False
+        self._final_status[idx] = _RUNNING
         self._return[idx] = 0.0
         self._violation[idx] = 0.0
         self._start_dist[idx] = goal_distance(self.positions[idx].astype(np.float64),
@@ -717,8 +757,27 @@ class BatchedWorld:
         if self._obs is None:
             raise RuntimeError("BatchedWorld: call reset() before step()")
         a = self._check_actions(actions)
+        prev_obs = self._obs
+        frozen = self._frozen.copy() if self._frozen.any() else None
+        held = self._hold(frozen) if frozen is not None else None
         if self._fused is not None:
-            return self._fused.step(a)
+            fresh, terms, status, collided, done, truncated = self._fused.step(a)
+        else:
+            fresh, terms, status, collided = self._core_step(a)
+            done = status != _RUNNING
+            truncated = status == _TIMEOUT
+        if frozen is not None:
+            self._restore(frozen, held)
+            terms = {k: np.where(frozen, v.dtype.type(0), v) for k, v in terms.items()}
+            status = np.where(frozen, self._final_status, status).astype(np.int8)
+            collided = collided & ~frozen
+            done = done | frozen
+            truncated = np.where(frozen, self._final_status == _TIMEOUT, truncated)
+        return self._finish(fresh, terms, status, collided, done, truncated, frozen, prev_obs)
+
+    def _core_step(self, a: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray,
+                                                 np.ndarray]:
+        """Steps 1-6 with the core's functions: ``(fresh obs, terms, status, collided)``."""
         spec = self.spec
         v_next = body_to_world(clip_action(a, spec.v_max), self.headings)
         move = v_next
@@ -732,12 +791,26 @@ class BatchedWorld:
         self.positions = p1
         self.velocities = v_next
         self.t += 1
-        status = episode_status(goal_distance(p1, self.goal), collided, self.t, self.horizon,
-                                spec)
+        status = episode_status(goal_distance(p1, self.goal), collided, self.t,
+                                self._horizon_steps, spec)
         self._return += terms.total
         self._violation += connectivity_violation(p1, spec.comm_range)
         fresh = self._observe(slice(None))
-        return self._finish(fresh, terms._asdict(), status, collided)
+        return fresh, terms._asdict(), status, collided
+
+    def _hold(self, frozen: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The state of the frozen environments, to put back after the batched step."""
+        return (self.positions[frozen], self.velocities[frozen], self.t[frozen],
+                self._return[frozen], self._violation[frozen])
+
+    def _restore(self, frozen: np.ndarray, held: tuple[np.ndarray, ...]) -> None:
+        """Undo the batched step for the frozen environments (see :meth:`_hold`)."""
+        pos, vel, t, ret, vio = held
+        self.positions[frozen] = pos
+        self.velocities[frozen] = vel
+        self.t[frozen] = t
+        self._return[frozen] = ret
+        self._violation[frozen] = vio
 
     def _collisions(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         """Swept collision of every environment's step ``(B,)`` bool."""
@@ -749,11 +822,12 @@ class BatchedWorld:
         return hit
 
     def _finish(self, fresh: np.ndarray, terms: dict[str, np.ndarray], status: np.ndarray,
-                collided: np.ndarray, done: np.ndarray | None = None,
-                truncated: np.ndarray | None = None, any_done: bool | None = None) -> StepOut:
-        """Latency FIFO, episode statistics, automatic resets; build the StepOut.
+                collided: np.ndarray, done: np.ndarray, truncated: np.ndarray,
+                frozen: np.ndarray | None, prev_obs: np.ndarray) -> StepOut:
+        """Latency FIFO, episode statistics, automatic resets or freezing; build the StepOut.
 
-        ``done``, ``truncated`` and ``any_done`` are derived from ``status`` unless given.
+        ``frozen`` (None: none) marks the environments frozen before this step; their
+        observation stays ``prev_obs``.
         """
         if self._fifo is not None:
             obs = self._fifo[self._fifo_head].copy()
@@ -761,27 +835,35 @@ class BatchedWorld:
             self._fifo_head = (self._fifo_head + 1) % len(self._fifo)
         else:
             obs = fresh
+        if frozen is None:
+            frozen = np.zeros(self.n_envs, bool)
+            ended = done
+        else:
+            obs[frozen] = prev_obs[frozen]
+            ended = done & ~frozen
         self._obs = obs
-        if done is None:
-            done = status != _RUNNING
-            truncated = status == _TIMEOUT
-            any_done = bool(done.any())
         b = self.n_envs
         ep_ret, vsum, start, conn, eff = np.full((5, b), np.nan)
         ep_len = np.zeros(b, np.int32)
         terminal = obs
-        if any_done:
-            idx = np.flatnonzero(done)
+        terminal_pos = self.positions.copy()
+        if ended.any():
+            idx = np.flatnonzero(ended)
             ep_ret[idx] = self._return[idx]
             ep_len[idx] = self.t[idx]
             vsum[idx] = self._violation[idx]
             start[idx] = self._start_dist[idx]
             conn[idx] = episode_connectivity(vsum[idx], ep_len[idx])
             eff[idx] = episode_efficiency(start[idx], ep_len[idx], self.spec)
-            terminal = obs.copy()
-            self._reset_envs(idx, None)
+            if self.auto_reset:
+                terminal = obs.copy()
+                self._reset_envs(idx, None)
+            else:
+                self._frozen[idx] = True
+                self._final_status[idx] = status[idx]
         return StepOut(obs=obs, reward=terms["total"], terms=terms, status=status, done=done,
                        truncated=truncated, terminal_obs=terminal,
+                       terminal_positions=terminal_pos, frozen=frozen,
                        collided=collided, episode_return=ep_ret, episode_length=ep_len,
                        violation_sum=vsum, start_centroid_dist=start, connectivity=conn,
                        efficiency=eff)
@@ -793,22 +875,29 @@ class BatchedWorld:
                     **overrides: Any) -> "BatchedWorld":
         """Build from ``config/sim.yaml`` (or ``path``); keyword arguments override it.
 
-        The ``world`` section may set ``horizon``, ``lidar``, ``backend``, ``seed`` and the scene
-        source (``scenes``, ``pool_size``, ``pool_seed``, ``symmetries``, ``order``); the
-        ``noise`` section holds the :class:`SimNoise` knobs.
+        The ``world`` section may set ``horizon`` (``null``: no timeout), ``lidar``,
+        ``backend``, ``auto_reset``, ``seed`` and the scene source (``scenes``, ``pool_size``,
+        ``pool_seed``, ``symmetries``, ``order``); the ``noise`` section holds the
+        :class:`SimNoise` knobs.
         """
         config, source = load_sim_config(path)
         world = dict(config.get("world") or {})
-        known = ("horizon", "lidar", "backend", "seed", "scenes", "pool_size", "pool_seed",
-                 "symmetries", "order")
+        known = ("horizon", "lidar", "backend", "auto_reset", "seed", "scenes", "pool_size",
+                 "pool_seed", "symmetries", "order")
         unknown = sorted(str(k) for k in world if k not in known)
         if unknown:
             raise ConfigError(f"{source}: unknown world key(s) {unknown}; known: {list(known)}")
+        horizon = world.get("horizon", DEFAULT_HORIZON)
+        auto_reset = world.get("auto_reset", True)
+        if not isinstance(auto_reset, bool):
+            raise ConfigError(f"{source}: field 'auto_reset': expected true or false, "
+                              f"got {auto_reset!r}")
         kwargs: dict[str, Any] = {
             "scenes": SceneSource.from_config(world, spec, source),
-            "horizon": int(world.get("horizon", DEFAULT_HORIZON)),
+            "horizon": None if horizon is None else int(horizon),
             "lidar": bool(world.get("lidar", True)),
             "backend": str(world.get("backend", "core")),
+            "auto_reset": auto_reset,
             "seed": int(world.get("seed", 0)),
             "noise": SimNoise.from_dict(config.get("noise") or {}, f"{source}: noise"),
         }
@@ -839,8 +928,12 @@ class _FusedStepper:
         self.none3 = np.zeros((0, 0, 0), np.float32)
         self.none_mask = np.zeros((0, 0, 0), np.bool_)
 
-    def step(self, a: np.ndarray) -> StepOut:
-        """One step of every environment (actions already checked)."""
+    def step(self, a: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray,
+                                            np.ndarray, np.ndarray, np.ndarray]:
+        """Steps 1-6 of every environment (actions already checked).
+
+        Returns ``(fresh obs, terms, status, collided, done, truncated)``.
+        """
         w = self.world
         spec = w.spec
         nz = w.noise
@@ -866,13 +959,12 @@ class _FusedStepper:
         status = np.empty(b, np.int8)
         flags = np.empty((3, b), np.bool_)  # collided, done, truncated
         table = w._bank.table
-        n_done = self.kernel(
+        self.kernel(
             a, w.positions, w.headings, w._cos_h, w._sin_h, w.velocities, w.goal, w.t,
-            w.horizon, w.scene_of, table.segments, table.groups, table.group_circle,
+            w._horizon_steps, w.scene_of, table.segments, table.groups, table.group_circle,
             table.group_poly, table.n_groups, w._beams, self.params, w.lidar, move, range_noise,
             dropped, mocap, new_pos, new_vel, self.ranges, obs, terms, status, flags[0],
             w._return, w._violation, flags[1], flags[2], self.clear, self.pair)
         w.positions = new_pos
         w.velocities = new_vel
-        return w._finish(obs, dict(zip(_TERM_NAMES, terms)), status, flags[0], flags[1],
-                         flags[2], n_done > 0)
+        return obs, dict(zip(_TERM_NAMES, terms)), status, flags[0], flags[1], flags[2]
