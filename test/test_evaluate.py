@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mrnav_ros.core.geometry import ObstacleSet, swept_circle_hits_obstacles
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import obs_slices, world_to_body
 from mrnav_ros.core.scenarios import Scenario, load_scenario
@@ -95,6 +96,20 @@ def test_collision_ends_the_episode() -> None:
                                headings=np.zeros(3)))
     eps = run_episodes(StraightController(SPEC.v_max), [scene], SPEC, horizon=100)
     assert eps[0].record.status == EpisodeStatus.COLLISION
+    # The trajectory ends where the team collided (the world's terminal positions, not the
+    # reset start): a rigid straight translation at v_max whose last step, and only that
+    # one, hits the block (oracle: core.geometry's swept test).
+    k = eps[0].record.steps
+    traj = eps[0].trajectory
+    assert traj.shape == (k + 1, 3, 2) and k >= 2
+    to_goal = sc.goal - sc.starts.mean(axis=0)
+    unit = to_goal / np.linalg.norm(to_goal)
+    want = sc.starts + SPEC.v_max * SPEC.dt * np.arange(k + 1)[:, None, None] * unit
+    np.testing.assert_allclose(traj, want, atol=1e-4)
+    obstacles = ObstacleSet.from_polygons(sc.obstacles, SPEC)
+    hits = [swept_circle_hits_obstacles(traj[j], traj[j + 1], SPEC.radius, obstacles).any()
+            for j in range(k)]
+    assert hits == [False] * (k - 1) + [True]
 
 
 def test_run_episodes_needs_fixed_headings() -> None:

@@ -602,7 +602,8 @@ def test_from_config(tmp_path, scenes):
     assert (w.horizon, w.backend, w.noise.obs_latency, w.n_scenes) == (7, "fused", 2, 2)
     w.reset()
     assert [w.scenario(b).name for b in range(2)] == ["block", "gear"]
-    assert w.auto_reset and BatchedWorld.from_config(SPEC, 1).auto_reset  # the default
+    assert w.auto_reset  # the default, also in the shipped config/sim.yaml:
+    assert BatchedWorld.from_config(SPEC, 1, scenes=scenes[:1]).auto_reset
     w = BatchedWorld.from_config(SPEC, 1, path, horizon=9, scenes=scenes[:1])
     assert w.horizon == 9
     path.write_text("sim:\n  world:\n    horizon: null\n    auto_reset: false\n"

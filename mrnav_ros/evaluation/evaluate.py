@@ -55,7 +55,6 @@ import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.core.metrics import EpisodeRecord, summarize
-from mrnav_ros.core.observation import body_to_world, clip_action
 from mrnav_ros.core.scenarios import (
     SUITES,
     Scenario,
@@ -204,11 +203,9 @@ def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenari
                  spec: TeamSpec, horizon: int = 256, seed: int = 0) -> list[EpisodeResult]:
     """Run every scene once under ``controller`` in one batched world; return the episodes.
 
-    The scenes must carry fixed headings (see :func:`prepare_scenes`). The end position of an
-    episode that finished on a step is rebuilt from that step's action exactly as the world
-    moves (``clip_action``, ``body_to_world``, ``p + dt v`` in float32; no noise), because the
-    world has already reset that environment; the same formula is checked against the world
-    on every environment still running, so a change of the dynamics cannot go unnoticed.
+    The scenes must carry fixed headings (see :func:`prepare_scenes`). Each trajectory is the
+    start followed by the world's positions after every step: ``StepOut.terminal_positions``
+    (before the automatic reset, so an episode's last entry is where it ended).
     """
     from mrnav_ros.sim.world import BatchedWorld, SceneSource
 
@@ -226,22 +223,14 @@ def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenari
     controller.reset(scenarios)
     paths: list[list[np.ndarray]] = [[world.positions[i].copy()] for i in range(b)]
     results: list[EpisodeResult | None] = [None] * b
-    dt = np.float32(spec.dt)
     while any(r is None for r in results):
         actions = np.asarray(controller.act(obs, TeamState.from_world(world)))
-        p0 = world.positions.copy()
-        v = body_to_world(clip_action(actions.astype(np.float32), spec.v_max), world.headings)
-        p1 = p0 + dt * v
         out = world.step(actions)
-        running = ~out.done
-        if not np.array_equal(p1[running], world.positions[running]):
-            raise RuntimeError("run_episodes: the world's dynamics differ from "
-                               "p + dt * body_to_world(clip_action(a)); update the harness")
         records = dict(out.records())
         for i in range(b):
             if results[i] is not None:
                 continue
-            paths[i].append(p1[i].copy())
+            paths[i].append(out.terminal_positions[i])
             if out.done[i]:
                 traj = np.asarray(paths[i], dtype=np.float64)
                 results[i] = EpisodeResult(scenarios[i].name, scenes[i][0], records[i], traj,
