@@ -321,6 +321,46 @@ def test_obstacle_collision_named(rig: Any, tmp_path: Any) -> None:
     assert sim.positions[0, 0] == pytest.approx(2.0 + 42 * 0.035, abs=1e-4)
 
 
+def test_goal_reached_stops_the_team_in_the_goal_zone(rig: Any, tmp_path: Any) -> None:
+    # Centroid from x = 1.4667 along +x at 0.5 m/s (0.025 m per 0.05 s step) to within
+    # eps_g = 0.15 of x = 3: (2.85 - 1.4667) / 0.025 = 55.3 -> the 56th step.
+    path = write_scenario(tmp_path / "near.yaml", goal=(3.0, 5.0))
+    r = rig(scenario=str(path), cmd_timeout=100.0)
+    sim = r.sim
+    assert (sim.world.backend, sim.world.auto_reset, sim.world.horizon) == ("fused", False, None)
+    starts = sim.positions.copy()
+    for i in range(3):
+        h = sim.headings[i]
+        sim._on_cmd(i, _twist(0.5 * math.cos(h), -0.5 * math.sin(h)))  # world +x
+    steps = 0
+    while not sim.frozen and steps < 80:
+        r.steps(1)
+        steps += 1
+    assert sim.goal_reached and not sim.collided and steps == 56
+    np.testing.assert_allclose(sim.positions, starts + [56 * 0.025, 0.0], atol=1e-4)
+    assert np.hypot(*(sim.positions.mean(axis=0) - (3.0, 5.0))) <= SPEC.goal_eps
+    frozen = sim.positions.copy()
+    r.steps(3)
+    np.testing.assert_array_equal(sim.positions, frozen)
+    odom = r.wait_for("odom", at=sim.sim_time)
+    assert (odom.twist.twist.linear.x, odom.twist.twist.linear.y) == (0.0, 0.0)
+    sim._publish({"status"})
+    assert spin_until(r.executor, lambda: any(
+        {kv.key: kv.value for kv in m.status[0].values}.get("goal_reached") == "true"
+        for m in r.got["status"]))
+    status = r.got["status"][-1].status[0]
+    assert status.level == status.OK and "goal reached" in status.message
+    assert {kv.key: kv.value for kv in status.values}["collided"] == ""
+
+
+def test_no_time_limit_in_the_simulator(rig: Any) -> None:
+    # Far beyond the world's default horizon (256 steps): the team is never frozen.
+    r = rig()
+    for _ in range(300):
+        r.sim.step()
+    assert not r.sim.frozen and int(r.sim.world.t[0]) == 300
+
+
 def test_any_scenario_file(tmp_path: Any, rig: Any) -> None:
     path = write_scenario(tmp_path / "tiny.yaml", obstacles=[[[5, 5], [6, 5], [6, 6], [5, 6]]],
                           goal=(7.0, 7.0))

@@ -26,9 +26,13 @@ trajectories) and ``/sim/status`` (DiagnosticArray: state, collisions, achieved 
 factor). On a collision the team freezes where it was before the colliding step and the
 status names the robots.
 
-The world's own episode rules are not used here (the team monitor judges the episode): the
-world gets the scenario with its goal moved out of the arena and an unreachable horizon, so it
-never resets itself; the published goal is the scenario's.
+The world runs the scenario as one episode without a time limit (``horizon=None``) and
+without automatic resets (``auto_reset=False``), on the compiled ``backend="fused"`` (about
+20 us per step instead of about 300 us). The time limit and the episode's result are the team
+monitor's. A collision ends the world's episode (see above); so does the team's centroid
+entering the goal zone (``eps_g``, checked every ``physics_dt``): the world then freezes the
+team where it stands, as the robots' own goal latch stops them there, and the status reports
+``goal_reached``. The published goal is the scenario's.
 """
 
 from __future__ import annotations
@@ -64,7 +68,7 @@ from mrnav_ros.core.geometry import (
 )
 from mrnav_ros.core.observation import body_to_world, clip_action
 from mrnav_ros.core.scan import emulate_rplidar_scan
-from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
+from mrnav_ros.core.scenarios import ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.policy_node import StartupError, declare_parameters, spin_until_signal
 from mrnav_ros.nodes.qos import (
@@ -79,7 +83,6 @@ from mrnav_ros.resources import ResourceNotFound
 __all__ = ["Schedule", "SimNode", "main", "time_msg"]
 
 NODE_NAME = "mrnav_sim"
-UNREACHABLE_HORIZON = 2**31 - 1
 MAX_CATCH_UP = 4
 """Physics steps one timer callback may run to catch up with the real-time factor."""
 
@@ -191,6 +194,7 @@ class SimNode(Node):
         self.steps = 0
         self.running = False
         self.frozen = False
+        self.goal_reached = False
         self.collided: list[str] = []
         self.collision_time = math.nan
         self.collision_detail = ""
@@ -230,21 +234,20 @@ class SimNode(Node):
             f"{int(p['scan_count'])}-beam scans at {p['scan_rate']:g} Hz")
 
     def _make_world(self, p: dict[str, Any]) -> Any:
-        """The batched world (B = 1) on this scenario, stepping ``physics_dt``."""
+        """The batched world (B = 1) on this scenario, stepping ``physics_dt``.
+
+        One episode: no time limit, no automatic reset (a finished episode stays frozen).
+        """
         from mrnav_ros.sim.noise import SimNoise
         from mrnav_ros.sim.world import BatchedWorld
 
-        s = self.scenario
-        far = -1e6 * np.ones(2)  # out of the arena: the world never declares success
-        world_scene = Scenario(name=s.name, obstacles=s.obstacles, starts=s.starts, goal=far,
-                               headings=s.headings, source=s.source)
         try:
             noise = SimNoise(action_noise_std=float(p["action_noise_std"]))
         except ConfigError as exc:
             raise StartupError(str(exc)) from None
-        return BatchedWorld(self.spec.replace(dt=self.dt), 1, [world_scene],
-                            horizon=UNREACHABLE_HORIZON, noise=noise, lidar=False,
-                            seed=int(p["seed"]))
+        return BatchedWorld(self.spec.replace(dt=self.dt), 1, [self.scenario], horizon=None,
+                            noise=noise, lidar=False, seed=int(p["seed"]), backend="fused",
+                            auto_reset=False)
 
     # ------------------------------------------------------------------ inputs
     def _on_cmd(self, i: int, msg: Twist | TwistStamped) -> None:
@@ -306,11 +309,13 @@ class SimNode(Node):
             commands = self.active_commands()
             out = self.world.step(commands[None].astype(np.float32))
             if bool(out.collided[0]):
-                # The world has already reset itself; name the culprits from the motion.
+                # Name the culprits from the motion; the team stays at p0.
                 self._collision(p0, commands)
             else:
-                self.positions = self.world.positions[0].astype(np.float64)
+                self.positions = out.terminal_positions[0].astype(np.float64)
                 self.velocities = self.world.velocities[0].astype(np.float64)
+                if bool(out.done[0]):  # success: the only other end without a horizon
+                    self._goal_reached()
         self.sim_time = round(self.sim_time + self.dt, 9)
         self.steps += 1
         self._publish(self.schedule.due(self.steps) | {"clock", "truth"})
@@ -347,6 +352,14 @@ class SimNode(Node):
                                 f"{self.collision_detail}")
         self.velocities = np.zeros_like(self.velocities)
         self.frozen = True  # the episode is over (paper rules); the team stays where it was
+        self._publish({"status"})
+
+    def _goal_reached(self) -> None:
+        """The centroid entered the goal zone: the world froze the team where it stands."""
+        self.goal_reached = True
+        self.frozen = True
+        self.velocities = np.zeros_like(self.velocities)
+        self.get_logger().info(f"goal reached at t={self.sim_time + self.dt:.2f} s; team stopped")
         self._publish({"status"})
 
     # ------------------------------------------------------------------ outputs
@@ -510,7 +523,8 @@ class SimNode(Node):
             st.message = f"collision: {self.collision_detail}"
         else:
             st.level = DiagnosticStatus.OK
-            st.message = "running" if self.running else "waiting for robots"
+            st.message = ("goal reached: team stopped" if self.goal_reached
+                          else "running" if self.running else "waiting for robots")
         values = {
             "scenario": self.scenario.name,
             "fingerprint": self.scenario.fingerprint(),
@@ -518,6 +532,7 @@ class SimNode(Node):
             "steps": str(self.steps),
             "real_time_factor": f"{self.sim_time / wall:.2f}" if self.running else "0",
             "frozen": str(self.frozen).lower(),
+            "goal_reached": str(self.goal_reached).lower(),
             "collided": ",".join(self.collided),
             "collision_time": f"{self.collision_time:.3f}",
         }
