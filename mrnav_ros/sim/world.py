@@ -570,7 +570,10 @@ class BatchedWorld:
         self._sin_h = np.zeros((b, n), np.float32)
         # auto_reset=False: environments whose episode ended, and the status it ended with.
         self._frozen = np.zeros(b, bool)
+        self._any_frozen = False
         self._final_status = np.zeros(b, np.int8)
+        self._none_frozen = np.zeros(b, bool)  # StepOut.frozen when nothing is frozen
+        self._none_frozen.setflags(write=False)
         self._fused = _FusedStepper(self) if backend == "fused" else None
 
     # ------------------------------------------------------------------ scenes
@@ -684,6 +687,7 @@ class BatchedWorld:
         self.velocities[idx] = 0.0
         self.t[idx] = 0
         self._frozen[idx] = False
+        self._any_frozen = bool(self._frozen.any())
         self._final_status[idx] = _RUNNING
         self._return[idx] = 0.0
         self._violation[idx] = 0.0
@@ -758,14 +762,15 @@ class BatchedWorld:
             raise RuntimeError("BatchedWorld: call reset() before step()")
         a = self._check_actions(actions)
         prev_obs = self._obs
-        frozen = self._frozen.copy() if self._frozen.any() else None
+        frozen = self._frozen.copy() if self._any_frozen else None
         held = self._hold(frozen) if frozen is not None else None
         if self._fused is not None:
-            fresh, terms, status, collided, done, truncated = self._fused.step(a)
+            fresh, terms, status, collided, done, truncated, any_done = self._fused.step(a)
         else:
             fresh, terms, status, collided = self._core_step(a)
             done = status != _RUNNING
             truncated = status == _TIMEOUT
+            any_done = bool(done.any())
         if frozen is not None:
             self._restore(frozen, held)
             terms = {k: np.where(frozen, v.dtype.type(0), v) for k, v in terms.items()}
@@ -773,7 +778,8 @@ class BatchedWorld:
             collided = collided & ~frozen
             done = done | frozen
             truncated = np.where(frozen, self._final_status == _TIMEOUT, truncated)
-        return self._finish(fresh, terms, status, collided, done, truncated, frozen, prev_obs)
+        return self._finish(fresh, terms, status, collided, done, truncated, any_done, frozen,
+                            prev_obs)
 
     def _core_step(self, a: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray,
                                                  np.ndarray]:
@@ -822,10 +828,11 @@ class BatchedWorld:
         return hit
 
     def _finish(self, fresh: np.ndarray, terms: dict[str, np.ndarray], status: np.ndarray,
-                collided: np.ndarray, done: np.ndarray, truncated: np.ndarray,
+                collided: np.ndarray, done: np.ndarray, truncated: np.ndarray, any_done: bool,
                 frozen: np.ndarray | None, prev_obs: np.ndarray) -> StepOut:
         """Latency FIFO, episode statistics, automatic resets or freezing; build the StepOut.
 
+        ``any_done``: whether the batched step finished any episode (frozen ones aside).
         ``frozen`` (None: none) marks the environments frozen before this step; their
         observation stays ``prev_obs``.
         """
@@ -836,18 +843,19 @@ class BatchedWorld:
         else:
             obs = fresh
         if frozen is None:
-            frozen = np.zeros(self.n_envs, bool)
+            frozen = self._none_frozen
             ended = done
         else:
             obs[frozen] = prev_obs[frozen]
             ended = done & ~frozen
+            any_done = bool(ended.any())
         self._obs = obs
         b = self.n_envs
         ep_ret, vsum, start, conn, eff = np.full((5, b), np.nan)
         ep_len = np.zeros(b, np.int32)
         terminal = obs
         terminal_pos = self.positions.copy()
-        if ended.any():
+        if any_done:
             idx = np.flatnonzero(ended)
             ep_ret[idx] = self._return[idx]
             ep_len[idx] = self.t[idx]
@@ -860,6 +868,7 @@ class BatchedWorld:
                 self._reset_envs(idx, None)
             else:
                 self._frozen[idx] = True
+                self._any_frozen = True
                 self._final_status[idx] = status[idx]
         return StepOut(obs=obs, reward=terms["total"], terms=terms, status=status, done=done,
                        truncated=truncated, terminal_obs=terminal,
@@ -929,10 +938,10 @@ class _FusedStepper:
         self.none_mask = np.zeros((0, 0, 0), np.bool_)
 
     def step(self, a: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray,
-                                            np.ndarray, np.ndarray, np.ndarray]:
+                                            np.ndarray, np.ndarray, np.ndarray, bool]:
         """Steps 1-6 of every environment (actions already checked).
 
-        Returns ``(fresh obs, terms, status, collided, done, truncated)``.
+        Returns ``(fresh obs, terms, status, collided, done, truncated, any done)``.
         """
         w = self.world
         spec = w.spec
@@ -959,7 +968,7 @@ class _FusedStepper:
         status = np.empty(b, np.int8)
         flags = np.empty((3, b), np.bool_)  # collided, done, truncated
         table = w._bank.table
-        self.kernel(
+        n_done = self.kernel(
             a, w.positions, w.headings, w._cos_h, w._sin_h, w.velocities, w.goal, w.t,
             w._horizon_steps, w.scene_of, table.segments, table.groups, table.group_circle,
             table.group_poly, table.n_groups, w._beams, self.params, w.lidar, move, range_noise,
@@ -967,4 +976,5 @@ class _FusedStepper:
             w._return, w._violation, flags[1], flags[2], self.clear, self.pair)
         w.positions = new_pos
         w.velocities = new_vel
-        return obs, dict(zip(_TERM_NAMES, terms)), status, flags[0], flags[1], flags[2]
+        return (obs, dict(zip(_TERM_NAMES, terms)), status, flags[0], flags[1], flags[2],
+                n_done > 0)
