@@ -23,7 +23,7 @@ train:
   vf_coef: 0.5              # CleanRL default
   max_grad_norm: 0.5        # CleanRL default; policy and value clipped separately
   reward_scale: 0.01        # team reward x this before GAE: value targets of order 1 (ours)
-  smoothness_warmup: 0.3    # w_p ramps 0 -> 5 over this budget fraction (ours; see PPOConfig)
+  smoothness_warmup: 0.5    # w_p ramps 0 -> 5 over the first half (ours; see PPOConfig)
   norm_adv: true            # per-minibatch advantage normalisation (CleanRL)
   init_std: 0.5             # initial action sigma / v_max (ours)
   torch_threads: 2

@@ -142,7 +142,7 @@ class PPOConfig:
     iterations). With advantage normalisation the policy update does not depend on this factor.
     Logged returns and reward terms are unscaled.
     """
-    smoothness_warmup: float = 0.3
+    smoothness_warmup: float = 0.5
     """Fraction of the budget over which the smoothness weight ramps from 0 to w_p (ours).
 
     Measured: with the paper's w_p = 5 from the start, the random initial policy pays about
