@@ -8,6 +8,8 @@
   episode's JSON result and trajectory figure.
 - :mod:`mrnav_ros.nodes.watchdog`: the policy node's decisions as pure functions (no rclpy).
 - :mod:`mrnav_ros.nodes.qos`: every topic's QoS profile, defined once.
+- :mod:`mrnav_ros.nodes.lifecycle`: the nodes' shared ``main()``: start-up errors (exit code 2),
+  SIGINT/SIGTERM-aware spin, clean shutdown.
 - :mod:`mrnav_ros.nodes.benchmark`: per-tick processing time and scan-to-cmd_vel latency.
 
 Importing this package imports nothing else: each node module is loaded on its own.

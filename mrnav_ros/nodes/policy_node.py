@@ -32,25 +32,22 @@ the runtime module) and the numpy-only core; never torch or numba.
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import LaserScan
 
 from mrnav_ros.core.observation import body_to_world, clip_action, observe_robot
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.nodes.lifecycle import StartupError, run_node
 from mrnav_ros.nodes.qos import COMMAND_QOS, GOAL_QOS, SENSOR_QOS, STATUS_QOS
 from mrnav_ros.nodes.watchdog import (
     Decision,
@@ -68,13 +65,9 @@ from mrnav_ros.nodes.watchdog import (
 )
 from mrnav_ros.resources import ResourceNotFound, model_path
 
-__all__ = ["PolicyNode", "StartupError", "declare_parameters", "main", "spin_until_signal"]
+__all__ = ["PolicyNode", "StartupError", "declare_parameters", "main"]
 
 NODE_NAME = "mrnav_policy"
-
-
-class StartupError(RuntimeError):
-    """The node cannot start (model missing/corrupt/mismatched, bad parameter)."""
 
 
 def declare_parameters(node: Node, defaults: dict[str, Any]) -> dict[str, Any]:
@@ -465,57 +458,9 @@ class PolicyNode(Node):
                   file=sys.stderr)
 
 
-class _StopRequest:
-    """SIGINT/SIGTERM handler that asks the spin loop to end (so zero can still be sent)."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, signum: int, frame: Any) -> None:
-        self.requested = True
-
-
-def spin_until_signal(node: Node, on_stop: Any = None, until: Any = None) -> None:
-    """Spin ``node`` until SIGINT/SIGTERM, ``until()`` or context shutdown; then ``on_stop()``.
-
-    rclpy must have been initialised with ``SignalHandlerOptions.NO``: rclpy's own handlers
-    shut the context down before any callback could publish a final zero command.
-    """
-    stop = _StopRequest()
-    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    try:
-        while not stop.requested and node.context.ok():
-            executor.spin_once(timeout_sec=0.1)
-            if until is not None and until():
-                break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if on_stop is not None and node.context.ok():
-            on_stop()
-        executor.shutdown(timeout_sec=0.5)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def main(args: list[str] | None = None) -> int:
     """Console entry point; returns 2 when the node cannot start."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        try:
-            node = PolicyNode()
-        except StartupError as exc:
-            print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
-            return 2
-        try:
-            spin_until_signal(node, node.stop)
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, PolicyNode, args, on_stop=PolicyNode.stop)
 
 
 if __name__ == "__main__":

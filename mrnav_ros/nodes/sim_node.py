@@ -43,7 +43,6 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (
     Point,
@@ -56,7 +55,6 @@ from geometry_msgs.msg import (
 )
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
@@ -70,7 +68,8 @@ from mrnav_ros.core.observation import body_to_world, clip_action
 from mrnav_ros.core.scan import emulate_rplidar_scan
 from mrnav_ros.core.scenarios import ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
-from mrnav_ros.nodes.policy_node import StartupError, declare_parameters, spin_until_signal
+from mrnav_ros.nodes.lifecycle import StartupError, run_node
+from mrnav_ros.nodes.policy_node import declare_parameters
 from mrnav_ros.nodes.qos import (
     COMMAND_QOS,
     GOAL_QOS,
@@ -545,20 +544,7 @@ class SimNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Console entry point; runs until SIGINT/SIGTERM (exit code 2 if it cannot start)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        try:
-            node = SimNode()
-        except StartupError as exc:
-            print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
-            return 2
-        try:
-            spin_until_signal(node)
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
-    return 0
+    return run_node(NODE_NAME, SimNode, args)
 
 
 if __name__ == "__main__":

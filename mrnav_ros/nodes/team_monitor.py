@@ -28,17 +28,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 
 from mrnav_ros.core.metrics import EpisodeAccumulator, EpisodeStatus, centroid
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
-from mrnav_ros.nodes.policy_node import StartupError, declare_parameters, spin_until_signal
+from mrnav_ros.nodes.lifecycle import StartupError, run_node
+from mrnav_ros.nodes.policy_node import declare_parameters
 from mrnav_ros.nodes.qos import COMMAND_QOS, LATCHED_QOS
 from mrnav_ros.resources import ResourceNotFound
 
@@ -279,21 +278,11 @@ class TeamMonitor(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Console entry point; the exit code says how the episode ended (see EXIT_CODES)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        try:
-            node = TeamMonitor()
-        except StartupError as exc:
-            print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
-            return 2
-        try:
-            spin_until_signal(node, until=lambda: node.exit_code == EXIT_NO_GROUND_TRUTH or (
-                node.exit_code is not None and node.exit_on_done))
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.try_shutdown()
-    return 130 if node.exit_code is None else node.exit_code
+    return run_node(
+        NODE_NAME, TeamMonitor, args,
+        until=lambda node: node.exit_code == EXIT_NO_GROUND_TRUTH or (
+            node.exit_code is not None and node.exit_on_done),
+        exit_code=lambda node: 130 if node.exit_code is None else node.exit_code)
 
 
 if __name__ == "__main__":
