@@ -47,14 +47,19 @@ class ResampledScan(NamedTuple):
     -inf "too close"; not an invalid NaN/zero/below-range_min value) fell in the sector."""
 
 
-def _finite_float(value: Any, name: str) -> float:
-    """Convert a scalar to a finite float or raise ScanError naming it."""
+def _real(value: Any, name: str) -> float:
+    """Convert a real scalar (not a string or bool) to float or raise ScanError naming it."""
     if isinstance(value, (str, bytes, bool, np.bool_)):
         raise ScanError(f"{name} must be a real number, got {value!r}")
     try:
-        out = float(value)
+        return float(value)
     except (TypeError, ValueError):
         raise ScanError(f"{name} must be a real number, got {value!r}") from None
+
+
+def _finite_float(value: Any, name: str) -> float:
+    """Convert a scalar to a finite float or raise ScanError naming it."""
+    out = _real(value, name)
     if not math.isfinite(out):
         raise ScanError(f"{name} must be finite, got {value!r}")
     return out
@@ -62,12 +67,7 @@ def _finite_float(value: Any, name: str) -> float:
 
 def _float_or(value: Any, name: str, fallback: float, lower: float | None = None) -> float:
     """Convert a scalar to float; NaN (or below ``lower``) becomes ``fallback``."""
-    if isinstance(value, (str, bytes, bool, np.bool_)):
-        raise ScanError(f"{name} must be a real number, got {value!r}")
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ScanError(f"{name} must be a real number, got {value!r}") from None
+    out = _real(value, name)
     if math.isnan(out) or (lower is not None and out < lower):
         return fallback
     return out
