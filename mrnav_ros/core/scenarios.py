@@ -654,14 +654,6 @@ def _point_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return np.where(_inside(points, poly), 0.0, dist)
 
 
-def _polygon_gap(a: np.ndarray, b: np.ndarray) -> float:
-    """Distance between two polygon regions (0 if they overlap or touch)."""
-    d = float(np.min(geometry.segment_segment_distance(a, np.roll(a, -1, axis=0), _edges(b))))
-    if d == 0.0 or _inside(a[:1], b)[0] or _inside(b[:1], a)[0]:
-        return 0.0
-    return d
-
-
 # ---- shapes: unit diameter, centred at the vertex mean
 
 
