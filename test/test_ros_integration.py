@@ -95,6 +95,19 @@ class RemoteRig:
                 if time.monotonic() >= deadline:
                     break
 
+    def run_until_driving(self, max_seconds: float = 30.0) -> None:
+        """Advance simulated time until the node commands a non-zero velocity.
+
+        The node's start-up (discovery, first /clock, first tick) takes a varying amount of
+        wall time on a loaded machine, so tests that start from a driving robot wait here
+        instead of assuming a fixed delay.
+        """
+        for _ in range(int(round(max_seconds / STEP))):
+            if self.harness.commands and speeds(self.harness.commands)[-1] > 0.0:
+                return
+            self.run(STEP)
+        raise AssertionError(f"the policy node never started driving:\n{self.proc.log()}")
+
     def close(self) -> int:
         self.executor.shutdown(timeout_sec=0.5)
         code = self.proc.stop()
@@ -133,7 +146,8 @@ def test_best_effort_mocap_and_reliable_scan_both_connect(remote: Any,
         assert subs and subs[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT, topic
     goal_sub = node.get_subscriptions_info_by_topic("/team/goal")[0].qos_profile
     assert goal_sub.reliability == ReliabilityPolicy.RELIABLE
-    rig.run(2.0)
+    rig.run_until_driving()
+    rig.run(1.0)
     # Data flowed on both kinds of publisher: the node drives (0.1 * o_g = 0.6 m/s along +x).
     assert rig.harness.commands, rig.proc.log()
     last = rig.harness.commands[-1]
@@ -144,7 +158,8 @@ def test_best_effort_mocap_and_reliable_scan_both_connect(remote: Any,
 def test_killed_stream_zeroes_cmd_vel_within_timeout(remote: Any, models: dict[str, Path],
                                                      stream: str) -> None:
     rig = remote(models["goal"])
-    rig.run(2.0)
+    rig.run_until_driving()
+    rig.run(1.0)
     assert speeds(rig.harness.commands)[-1] > 0.5, rig.proc.log()
     t_kill = rig.harness.t
     rig.harness.kill(stream)
@@ -178,6 +193,7 @@ def test_malformed_scans_never_give_nan_or_overspeed(remote: Any,
                                                      models: dict[str, Path]) -> None:
     # action = 5 * sum(beams): far over v_max, and NaN if any NaN reached a beam.
     rig = remote(models["lidar"])
+    rig.run_until_driving()
     for name, msg, drives in MALFORMED:
         rig.harness.scan_override = msg
         start = rig.harness.t
@@ -198,7 +214,8 @@ def test_malformed_scans_never_give_nan_or_overspeed(remote: Any,
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_sends_zero_then_exits(remote: Any, models: dict[str, Path], sig: int) -> None:
     rig = remote(models["goal"])
-    rig.run(1.5)
+    rig.run_until_driving()
+    rig.run(0.5)
     assert speeds(rig.harness.commands)[-1] > 0.5
     n = len(rig.harness.commands)
     os.kill(rig.proc.proc.pid, sig)
