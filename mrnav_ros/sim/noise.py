@@ -28,7 +28,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from mrnav_ros.core.spec import ConfigError, load_yaml_mapping
+from mrnav_ros.core.spec import ConfigError, dataclass_from_mapping, load_yaml_mapping
 
 __all__ = ["SimNoise", "load_sim_config"]
 
@@ -74,16 +74,7 @@ class SimNoise:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "SimNoise":
         """Build from a mapping; unknown keys and bad values raise ConfigError naming source."""
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{source}: noise must be a mapping, got {type(data).__name__}")
-        known = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise ConfigError(f"{source}: unknown noise key(s) {unknown}; known keys: {known}")
-        try:
-            return cls(**dict(data))
-        except ConfigError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
+        return dataclass_from_mapping(cls, data, source, "noise")
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "SimNoise":
