@@ -26,6 +26,7 @@ from mrnav_ros.core.spec import TeamSpec
 
 __all__ = [
     "ObsSlices",
+    "broadcasts_to",
     "body_to_world",
     "clip_action",
     "obs_slices",
@@ -174,6 +175,14 @@ def teammate_indices(n_robots: int) -> np.ndarray:
     return idx
 
 
+def broadcasts_to(shape: tuple[int, ...], batch: tuple[int, ...]) -> bool:
+    """Whether an array of leading shape ``shape`` broadcasts to ``batch`` without growing it."""
+    try:
+        return np.broadcast_shapes(batch, shape) == batch
+    except ValueError:
+        return False
+
+
 def observe_robot(
     pos: Any,
     heading: Any,
@@ -229,11 +238,7 @@ def observe_robot(
                     "teammates": teammates.shape[:-2], "goal": goal.shape[:-1],
                     "ranges": ranges.shape[:-1]}
     for name, shape in batch_shapes.items():
-        try:
-            ok = np.broadcast_shapes(batch, shape) == batch
-        except ValueError:
-            ok = False
-        if not ok:
+        if not broadcasts_to(shape, batch):
             raise ValueError(f"{where}: {name} has leading (batch) dimensions {shape}, which do "
                              f"not broadcast to those of pos {batch}")
     dtype = _float_dtype(*named.values())

@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mrnav_ros.core.metrics import centroid, connectivity_violation
+from mrnav_ros.core.observation import broadcasts_to
 from mrnav_ros.core.spec import TeamSpec
 
 __all__ = ["SPEED_EPS", "RewardTerms", "goal_distance", "team_reward", "turn_angles"]
@@ -127,11 +128,7 @@ def team_reward(
     if hit.dtype.kind not in "biu":
         raise ValueError(f"team_reward: collided must be bool, got dtype {hit.dtype}")
     for name, sub in (("goal", goal.shape[:-1]), ("collided", hit.shape)):
-        try:
-            ok = np.broadcast_shapes(batch, sub) == batch
-        except ValueError:
-            ok = False
-        if not ok:
+        if not broadcasts_to(sub, batch):
             raise ValueError(f"team_reward: {name} has batch shape {sub}, which does not "
                              f"broadcast to {batch}")
     dtype = np.result_type(np.float32, goal.dtype, *(a.dtype for a in arrays.values()))
