@@ -24,6 +24,10 @@ train:
   max_grad_norm: 0.5        # CleanRL default; policy and value clipped separately
   reward_scale: 0.01        # team reward x this before GAE: value targets of order 1 (ours)
   smoothness_warmup: 0.5    # w_p ramps 0 -> 5 over the first half (ours; see PPOConfig)
+  goal_curriculum: 0.3       # goals pulled towards the start, fraction 0.2 -> 1 over the
+  goal_curriculum_start: 0.2 #   first 30 % of the budget, then the paper's scenes (ours)
+  collision_bootstrap: true # a crash ends the episode but the learner bootstraps V after it:
+                            #   never an escape from per-step penalties (ours; see PPOConfig)
   norm_adv: true            # per-minibatch advantage normalisation (CleanRL)
   init_std: 0.5             # initial action sigma / v_max (ours)
   torch_threads: 2

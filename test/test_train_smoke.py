@@ -37,6 +37,7 @@ class StandInWorld:
         self.velocities = np.zeros((n_envs, n, 2), np.float32)
         self.goal = np.zeros((n_envs, 2), np.float32)
         self.t = np.zeros(n_envs, np.int64)
+        self.goal_fraction = 1.0  # the goal curriculum scales the goal offset
 
     def _obs(self):
         ranges = np.full((self.n, self.spec.n_robots, self.spec.n_beams), self.spec.lidar_range,
@@ -52,7 +53,8 @@ class StandInWorld:
         self.positions[mask] = centre + offsets
         self.headings[mask] = self.rng.uniform(-np.pi, np.pi, size=(k, n))
         self.velocities[mask] = 0.0
-        self.goal[mask] = centre[:, 0] + self.rng.uniform(-2.0, 2.0, size=(k, 2))
+        self.goal[mask] = centre[:, 0] + self.goal_fraction * self.rng.uniform(-2.0, 2.0,
+                                                                                size=(k, 2))
         self.t[mask] = 0
 
     def reset(self, seed=None):
@@ -274,3 +276,30 @@ def test_resume_refuses_problem_changes(tmp_path):
         PPOTrainer.resume(tmp_path, make_world=stand_in, gamma=0.9)
     trainer = PPOTrainer.resume(tmp_path, make_world=stand_in, total_steps=32)
     assert trainer.cfg.total_steps == 32 and trainer.iteration == 1
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_collisions_are_bootstrapped_like_timeouts_unless_disabled(tmp_path, bootstrap):
+    """collision_bootstrap: a COLLISION end is marked for the V(terminal_obs) bootstrap."""
+    cfg = tiny_cfg(num_envs=4, num_steps=16, collision_bootstrap=bootstrap, seed=2,
+                   init_std=3.0)  # wide actions: robots 1.2 m apart soon collide
+    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=stand_in)
+    statuses = []
+    step = trainer.world.step
+
+    def recording_step(actions):
+        out = step(actions)
+        statuses.append(np.asarray(out.status).copy())
+        return out
+
+    trainer.world.step = recording_step
+    trainer.collect_rollout()
+    status = torch.as_tensor(np.array(statuses))
+    collided = status == EpisodeStatus.COLLISION
+    timeout = status == EpisodeStatus.TIMEOUT
+    assert collided.any() and timeout.any()
+    buf = trainer.buffer
+    assert torch.equal(buf.truncated, timeout | collided if bootstrap else timeout)
+    assert torch.equal(buf.dones, status != EpisodeStatus.RUNNING)
+    # The terminal observation is stored for every bootstrapped end.
+    assert (buf.terminal_obs[buf.truncated].abs().sum(dim=(-1, -2)) > 0).all()

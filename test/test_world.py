@@ -346,6 +346,36 @@ def test_robots_colliding_with_each_other():
     assert out.collided[0] and out.status[0] == EpisodeStatus.COLLISION
 
 
+def test_goal_curriculum_pulls_goals_towards_the_start_into_free_space(scenes, obstacle_sets):
+    ref = make(scenes, n_envs=32, seed=4)
+    ref.reset()
+    full = ref.goal
+    assert ref.goal_fraction == 1.0
+    w = make(scenes, n_envs=32, seed=4)
+    w.goal_fraction = 0.3
+    w.reset()  # the same scenes and starts as ref, goals pulled
+    np.testing.assert_array_equal(w.positions, ref.positions)
+    c0 = w.positions.mean(axis=1)
+    # Every goal lies on its start-goal segment at a grid fraction, in free space.
+    frac = np.linalg.norm(w.goal - c0, axis=1) / np.linalg.norm(full - c0, axis=1)
+    np.testing.assert_allclose(frac * 20, np.round(frac * 20), atol=1e-3)
+    cross = (w.goal - c0)[:, 0] * (full - c0)[:, 1] - (w.goal - c0)[:, 1] * (full - c0)[:, 0]
+    np.testing.assert_allclose(cross, 0.0, atol=1e-3)
+    pulled = frac < 0.999
+    assert pulled.mean() > 0.5 and np.median(frac[pulled]) <= 0.3 + 1e-6
+    for b in np.flatnonzero(pulled):
+        obst = obstacle_sets[w.scenario(b).name]
+        assert not geometry.circle_hits_obstacles(w.goal[b].astype(float),
+                                                  world_mod.PULLED_GOAL_CLEARANCE - 1e-6, obst)
+        assert (w.goal[b] >= world_mod.PULLED_GOAL_CLEARANCE - 1e-4).all()
+        assert (w.goal[b] <= SPEC.arena_size - world_mod.PULLED_GOAL_CLEARANCE + 1e-4).all()
+    # Statistics use the pulled goal: efficiency's lower bound is the shorter distance.
+    np.testing.assert_allclose(w._start_dist, np.linalg.norm(w.goal - c0, axis=1), rtol=1e-5)
+    for bad in (0.0, 1.5, -0.2):
+        with pytest.raises(ValueError, match="goal_fraction"):
+            w.goal_fraction = bad
+
+
 def test_success_episode_rewards_and_statistics():
     """Team moves +x at 0.6 m/s: centroid 0.3 m per step, goal 0.6 m away -> success at t=2."""
     starts = np.array([[4.0, 4.5], [4.0, 5.7], [5.1, 5.1]])

@@ -26,6 +26,14 @@ each episode is reported once, on the step it ends, and :meth:`StepOut.records` 
 ``horizon=None`` means no timeout (an episode ends only on success or collision), e.g. for the
 ROS sim node, which steps one never-ending episode.
 
+Goal curriculum (:attr:`BatchedWorld.goal_fraction`, training only; 1.0 by default and in
+evaluation): with ``f < 1`` every reset pulls the scene's goal towards the start centroid
+``c_0``, to ``c_0 + f' (g - c_0)`` for the ``f'`` of the grid ``0.05, 0.10, ..., 1`` nearest to
+``f`` whose point keeps :data:`PULLED_GOAL_CLEARANCE` from every obstacle and wall (room for the
+team around it); the scene's own goal (``f' = 1``) is the fallback. The trainer raises ``f`` to 1 over the first part of
+its budget (``PPOConfig.goal_curriculum``): a random policy reaches a goal 1-2 m away often
+enough to learn that reaching pays, long before it could cross a cluttered arena.
+
 Observation, reward, termination and metrics are the core's functions, called on the batch;
 the compiled kernels do only geometry, and ``test/test_sim_kernels.py`` holds them to the
 float64 reference ``core.geometry`` within 1e-5 m. There is no second definition in this
@@ -101,6 +109,11 @@ __all__ = [
 ]
 
 DEFAULT_HORIZON = 256
+PULLED_GOAL_CLEARANCE = 1.0
+"""[m] clearance a pulled goal (goal curriculum) keeps from obstacles and walls: room for the
+team's discs (R = 0.5) in a line or a tight triangle around it."""
+GOAL_FRACTIONS = np.arange(1, 21, dtype=np.float32) / 20
+"""The goal curriculum's grid of fractions (0.05 ... 1), tried nearest to the target first."""
 """Episode length limit [steps] (128 s at dt = 0.5 s); see the module docstring."""
 
 POOL_SEED_BASE = 2_000_000
@@ -575,6 +588,19 @@ class BatchedWorld:
         self._none_frozen = np.zeros(b, bool)  # StepOut.frozen when nothing is frozen
         self._none_frozen.setflags(write=False)
         self._fused = _FusedStepper(self) if backend == "fused" else None
+        self._goal_fraction = 1.0
+
+    @property
+    def goal_fraction(self) -> float:
+        """Goal curriculum: the share of the start-goal distance kept at reset (module doc)."""
+        return self._goal_fraction
+
+    @goal_fraction.setter
+    def goal_fraction(self, value: float) -> None:
+        f = float(value)
+        if not 0.0 < f <= 1.0:
+            raise ValueError(f"BatchedWorld.goal_fraction must be in (0, 1], got {value!r}")
+        self._goal_fraction = f
 
     # ------------------------------------------------------------------ scenes
 
@@ -674,6 +700,8 @@ class BatchedWorld:
         bank = self._bank
         self.positions[idx] = bank.starts[sc]
         self.goal[idx] = bank.goal[sc]
+        if self._goal_fraction < 1.0:
+            self._pull_goals(idx)
         heads = bank.headings[sc]
         free = np.isnan(heads)
         if free.any():
@@ -697,6 +725,20 @@ class BatchedWorld:
         self._obs[idx] = fresh
         if self._fifo is not None:
             self._fifo[:, idx] = fresh
+
+    def _pull_goals(self, idx: np.ndarray) -> None:
+        """Goal curriculum: move the goals of the environments idx towards their start."""
+        order = np.argsort(np.abs(GOAL_FRACTIONS - self._goal_fraction), kind="stable")
+        fractions = GOAL_FRACTIONS[order]  # (K,), nearest first; 1.0 is among them
+        c0 = self.positions[idx].mean(axis=1)  # (k, 2)
+        g = self.goal[idx]
+        cand = np.ascontiguousarray(
+            c0[:, None, :] + fractions[None, :, None] * (g - c0)[:, None, :], dtype=np.float32)
+        clear = kernels.swept_clearance(cand, cand, np.ascontiguousarray(self.scene_of[idx]),
+                                        self._bank.table, PULLED_GOAL_CLEARANCE, self._arena)
+        ok = clear >= PULLED_GOAL_CLEARANCE
+        ok[:, fractions == 1.0] = True  # the scene's own goal
+        self.goal[idx] = cand[np.arange(len(idx)), ok.argmax(axis=1)]
 
     @property
     def obs(self) -> np.ndarray:

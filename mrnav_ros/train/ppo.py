@@ -19,8 +19,12 @@ Modes (``--mode``), all with the same shared robot-level policy pi_hat (paramete
   (de Witt et al. 2020, "Is independent learning all you need in the StarCraft challenge?").
 
 Episode ends: the world reports ``done`` (any end) and ``truncated`` (TIMEOUT). On TIMEOUT the
-bootstrap value is V(terminal_obs) (the pre-reset observation); on SUCCESS/COLLISION there is
-no bootstrap (a true terminal state, value 0).
+bootstrap value is V(terminal_obs) (the pre-reset observation); on SUCCESS there is no
+bootstrap (a true terminal state, value 0). On COLLISION the world ends the episode (the
+paper's rule, so training and evaluation see the same episodes), but by default
+(``collision_bootstrap``) the learner bootstraps it like a timeout: the target is
+``r_collision + gamma * V(terminal_obs)``, the crash costs -100 *on top of* the value of going
+on, so it is never an escape from the per-step penalties (see ``collision_bootstrap``).
 
 Checkpoints hold the model, optimizer, torch and numpy RNG states, the torch generator, the
 last observation and the world state (when the world has ``get_state``/``set_state``); a world
@@ -153,6 +157,32 @@ class PPOConfig:
     then the paper's reward unchanged. 0 disables the warm-up. Logged returns and terms are the
     paper's (unshaped) reward.
     """
+    goal_curriculum: float = 0.3
+    """Fraction of the budget over which the goal curriculum runs (ours; 0 = off).
+
+    The world's ``goal_fraction`` (``mrnav_ros.sim.world``) rises linearly from
+    ``goal_curriculum_start`` to 1 over this fraction of the budget (steps or time, whichever
+    is further), then stays at 1: the paper's scenes unchanged. Early goals lie that share of
+    the way from the start to the scene's goal. Measured without it (joint, 1M team-steps):
+    the policy first learns to avoid collisions by barely moving (77 % timeouts, centroid
+    progress 0.08 m per 10 steps) and never sees a success, so the +100 goal reward never
+    enters the value.
+    """
+    goal_curriculum_start: float = 0.2
+    """The goal fraction at the start of the goal curriculum (ours)."""
+    collision_bootstrap: bool = True
+    """Bootstrap V(terminal_obs) after a COLLISION instead of treating it as terminal (ours).
+
+    The paper's reward pays ``r_e = -0.5`` plus ``w_p * R_p`` (up to -5 pi) every step and
+    ``r_collision = -100`` once. If a collision is a terminal state (value 0), a policy whose
+    expected future per-step reward is below about -1 (gamma = 0.99) is better off crashing:
+    measured with ``collision_bootstrap=false``, the joint run's episodes shrank to 7 steps
+    with 98 % collisions after 7M team-steps (success 1-4 %), the policy crashing on purpose
+    as the smoothness weight ramped up. With the bootstrap a crash is worth
+    ``-100 + gamma V(s_T)``: the penalty is paid and the future is not forfeited, as if the
+    team had to go on from where it hit. The world still ends the episode (new scene), so
+    every collision is one penalised event and the data stay the paper's episodes.
+    """
     norm_adv: bool = True
     """Normalize advantages per minibatch to zero mean, unit std (CleanRL; Schulman baselines)."""
     init_std: float = 0.5
@@ -194,6 +224,8 @@ class PPOConfig:
             "vf_coef": self.vf_coef >= 0,
             "reward_scale": math.isfinite(self.reward_scale) and self.reward_scale > 0,
             "smoothness_warmup": 0 <= self.smoothness_warmup <= 1,
+            "goal_curriculum": 0 <= self.goal_curriculum <= 1,
+            "goal_curriculum_start": 0 < self.goal_curriculum_start <= 1,
             "max_grad_norm": self.max_grad_norm > 0,
             "init_std": self.init_std > 0,
             "torch_threads": self.torch_threads >= 1,
@@ -282,14 +314,15 @@ def compute_gae(
         values: ``(T, W)`` V(o_t), or ``(T, W, N)`` per-robot values (IPPO).
         dones: ``(T, W)`` the episode ended at step t (any reason); o_{t+1} is then the
             first observation of the next episode.
-        truncated: ``(T, W)`` the episode ended by TIMEOUT at step t.
+        truncated: ``(T, W)`` the episode ended at step t and is bootstrapped from its terminal
+            observation (TIMEOUT; and COLLISION with ``PPOConfig.collision_bootstrap``).
         terminal_values: same shape as ``values``: V(terminal_obs_t), read where truncated.
         last_value: ``(W)`` or ``(W, N)``: V(o_T) after the last step.
 
     Returns ``(advantages, returns)`` shaped like ``values``; returns = advantages + values.
     The one-step target is ``r_t + gamma * V(o_{t+1})`` while running,
-    ``r_t + gamma * V(terminal_obs_t)`` on TIMEOUT and ``r_t`` on SUCCESS/COLLISION; the
-    lambda-recursion never crosses an episode end.
+    ``r_t + gamma * V(terminal_obs_t)`` where truncated and ``r_t`` at other ends (SUCCESS);
+    the lambda-recursion never crosses an episode end.
     """
     extra = values.dim() - rewards.dim()
     if extra not in (0, 1) or values.shape[:2] != rewards.shape:
@@ -310,7 +343,7 @@ def compute_gae(
     last_gae = torch.zeros_like(last_value, dtype=values.dtype)
     for t in reversed(range(n_steps)):
         next_value = last_value if t == n_steps - 1 else values[t + 1]
-        # Where done: bootstrap from the terminal observation only on TIMEOUT.
+        # Where done: bootstrap from the terminal observation only where truncated.
         next_value = torch.where(d[t] > 0, tr[t] * terminal_values[t], next_value)
         delta = r[t] + gamma * next_value - values[t]
         last_gae = delta + gamma * gae_lambda * (1.0 - d[t]) * last_gae
@@ -463,7 +496,7 @@ def budget_progress(cfg: PPOConfig, iteration: int, elapsed: float) -> float:
 
 LOG_KEYS = (
     "iteration", "global_step", "time/elapsed", "charts/learning_rate",
-    "charts/smoothness_factor",
+    "charts/smoothness_factor", "charts/goal_fraction",
     "charts/episodes", "charts/episode_return", "charts/episode_length",
     "charts/success_rate", "charts/collision_rate", "charts/timeout_rate",
     "charts/connectivity", "charts/efficiency",
@@ -690,9 +723,23 @@ class PPOTrainer:
         progress = budget_progress(self.cfg, self.iteration, self.elapsed)
         return min(1.0, progress / self.cfg.smoothness_warmup)
 
+    def goal_fraction(self) -> float:
+        """The world's goal fraction now (see ``goal_curriculum``); 1 when it is off."""
+        cfg = self.cfg
+        if cfg.goal_curriculum <= 0:
+            return 1.0
+        progress = budget_progress(cfg, self.iteration, self.elapsed)
+        share = min(1.0, progress / cfg.goal_curriculum)
+        return cfg.goal_curriculum_start + (1.0 - cfg.goal_curriculum_start) * share
+
     def collect_rollout(self) -> dict[str, float]:
         """Step the W worlds T times with the shared policy (all robots in one batch)."""
         cfg, buf = self.cfg, self.buffer
+        if cfg.goal_curriculum > 0:
+            if not hasattr(self.world, "goal_fraction"):
+                raise ConfigError("goal_curriculum needs a world with a goal_fraction "
+                                  "attribute (BatchedWorld); set goal_curriculum: 0")
+            self.world.goal_fraction = self.goal_fraction()
         term_sums = dict.fromkeys(REWARD_TERMS, 0.0)
         ended: list[tuple[float, int, int]] = []
         quality: dict[str, list[float]] = {"connectivity": [], "efficiency": []}
@@ -709,6 +756,9 @@ class PPOTrainer:
             reward = np.asarray(out.reward, dtype=np.float64)
             done = np.asarray(out.done, dtype=bool)
             truncated = np.asarray(out.truncated, dtype=bool) & done
+            if cfg.collision_bootstrap:
+                # Bootstrapped like a timeout (see PPOConfig.collision_bootstrap).
+                truncated |= done & (np.asarray(out.status) == EpisodeStatus.COLLISION)
             buf.obs[t] = obs
             buf.actions[t] = action
             buf.logprobs[t] = logprob
@@ -834,6 +884,7 @@ class PPOTrainer:
                     break
                 lr = self.learning_rate()
                 smoothness = self.smoothness_factor()
+                goal_fraction = self.goal_fraction()
                 t0 = time.perf_counter()
                 stats = self.collect_rollout()
                 t1 = time.perf_counter()
@@ -849,6 +900,7 @@ class PPOTrainer:
                     "iteration": self.iteration, "global_step": self.global_step,
                     "time/elapsed": self.elapsed, "charts/learning_rate": lr,
                     "charts/smoothness_factor": smoothness,
+                    "charts/goal_fraction": goal_fraction,
                     "time/sps": cfg.batch_size / (t2 - t0),
                     "time/env_sps": cfg.batch_size / max(env_s, 1e-9),
                     "time/env_s": env_s, "time/learn_s": learn_s,
