@@ -17,7 +17,13 @@ one robot's observation -> ``FEATURES`` features:
   and the results are averaged over teammates (order-insensitive, paper Sec. III-B). With
   N = 1 there are no teammates and this part is a zero vector.
 - goal: ``o_g / arena_size`` and ``log(1 + |o_g|)`` (3 numbers: direction and distance on a
-  scale that stays informative both near the goal and across the arena).
+  scale that stays informative both near the goal and across the arena), and the same two for
+  the goal seen from the team's centroid, ``o_g - (sum_k o_m^k) / N`` (the robot's own relative
+  position is 0). This derived input (ours; a fixed function of the observation, inside the
+  graph) is what the team objective is about: the paper's goal is reached by the *centroid*.
+  Without it the simplest policy the gradient finds first, every robot heading for ``o_g``,
+  drives the three robots into one point and into each other; measured: after 300k
+  team-steps the joint policy had learned to stand still (mean |a| 0.01 m/s, cos(a, goal) 0).
 - velocity: ``o_v / v_max`` (2 numbers).
 - the four parts are concatenated and pass FC(128)+ReLU.
 
@@ -59,8 +65,9 @@ FEATURES = 128
 """Width of the encoder output, i.e. of the layer after the concatenation."""
 HEAD_HIDDEN = 128
 """Width of the value head's hidden layer (the paper's unshared "subsequent modules")."""
-GOAL_FEATURES = 3
-"""Goal features: o_g / arena_size (2) and log(1 + |o_g|) (1)."""
+GOAL_FEATURES = 6
+"""Goal features: o_g / arena_size (2), log(1 + |o_g|) (1), and the same for the goal seen from
+the team centroid, o_g - sum(o_m) / N (3)."""
 
 
 class ObsLayout(NamedTuple):
@@ -150,6 +157,11 @@ class RobotEncoder(nn.Module):
         self.mate_fc = layer_init(nn.Linear(2, MATE_FC))
         self.fc = layer_init(nn.Linear(LIDAR_FC + MATE_FC + GOAL_FEATURES + 2, FEATURES))
 
+    def _goal_features(self, goal: torch.Tensor) -> torch.Tensor:
+        """``(B, 2)`` goal vector -> ``(B, 3)``: scaled direction and log distance."""
+        dist = torch.sqrt((goal * goal).sum(dim=-1, keepdim=True))
+        return torch.cat([goal * self.goal_scale, torch.log1p(dist)], dim=-1)
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Features ``(..., FEATURES)`` of observations ``(..., obs_dim)``."""
         lead = obs.shape[:-1]
@@ -167,8 +179,13 @@ class RobotEncoder(nn.Module):
         else:
             mates = x.new_zeros(x.shape[0], MATE_FC)
         goal = x[:, self.layout.goal]
-        dist = torch.sqrt((goal * goal).sum(dim=-1, keepdim=True))
-        goal_feat = torch.cat([goal * self.goal_scale, torch.log1p(dist)], dim=-1)
+        if self.layout.n_mates > 0:
+            rel = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)
+            team_goal = goal - rel.sum(dim=1) / (self.layout.n_mates + 1)
+        else:
+            team_goal = goal
+        goal_feat = torch.cat([self._goal_features(goal), self._goal_features(team_goal)],
+                              dim=-1)
         vel = x[:, self.layout.vel] * self.vel_scale
         out = relu(self.fc(torch.cat([scan, mates, goal_feat, vel], dim=-1)))
         return out.reshape(*lead, FEATURES) if obs.dim() != 2 else out
