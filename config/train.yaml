@@ -29,7 +29,7 @@ train:
   collision_bootstrap: true # a crash ends the episode but the learner bootstraps V after it:
                             #   never an escape from per-step penalties (ours; see PPOConfig)
   norm_adv: true            # per-minibatch advantage normalisation (CleanRL)
-  init_std: 0.5             # initial action sigma / v_max (ours)
+  init_std: 0.2             # initial action sigma / v_max (ours; see PPOConfig)
   torch_threads: 2
   checkpoint_every: 50      # iterations
   export_at_end: true       # <run_dir>/policy.onnx + policy.json

@@ -53,7 +53,7 @@ def test_shapes_and_size():
     # Same order of size as the platform note's paper-shaped policy (95k) -- not a toy.
     assert 80_000 < count_parameters(policy) < 150_000
     assert policy.log_std.shape == (2,)
-    assert torch.allclose(torch.exp(policy.log_std), torch.full((2,), 0.5 * SPEC.v_max))
+    assert torch.allclose(torch.exp(policy.log_std), torch.full((2,), 0.2 * SPEC.v_max))
 
 
 def test_policy_batch_matches_single():

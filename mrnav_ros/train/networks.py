@@ -194,7 +194,7 @@ class RobotEncoder(nn.Module):
 class RobotPolicy(nn.Module):
     """Robot-level policy pi_hat_theta: Gaussian over the body-frame velocity command [m/s]."""
 
-    def __init__(self, spec: TeamSpec, init_std: float = 0.5) -> None:
+    def __init__(self, spec: TeamSpec, init_std: float = 0.2) -> None:
         """``init_std``: the initial sigma as a fraction of ``v_max`` (same for both axes)."""
         super().__init__()
         if not init_std > 0:

@@ -185,8 +185,13 @@ class PPOConfig:
     """
     norm_adv: bool = True
     """Normalize advantages per minibatch to zero mean, unit std (CleanRL; Schulman baselines)."""
-    init_std: float = 0.5
-    """Initial action sigma as a fraction of v_max (ours; paper: sigma is learned)."""
+    init_std: float = 0.2
+    """Initial action sigma as a fraction of v_max (ours; paper: sigma is learned).
+
+    Measured (joint, goal curriculum, 0.9M team-steps): 0.2 reached training success 0.87-0.90
+    where 0.5 reached 0.74-0.78; with 0.5 the random early motion (0.35 m/s per axis) makes the
+    robots, which start 0.3-1 m apart, collide with each other within about 7 steps.
+    """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
 
