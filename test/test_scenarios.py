@@ -586,3 +586,17 @@ def test_named_suite_and_unknown_suite() -> None:
     assert [s.name for s in evaluation_suite("named", SPEC)] == list(named_scenarios())
     with pytest.raises(ScenarioError, match="'random1000'.*random100"):
         evaluation_suite("random1000", SPEC)
+
+
+def test_validation_suite_is_disjoint_from_the_benchmark_and_the_training_pools() -> None:
+    from mrnav_ros.core.scenarios import RANDOM100_SEEDS, VALIDATION200_SEEDS
+    from mrnav_ros.sim.world import POOL_SEED_BASE
+
+    assert len(set(VALIDATION200_SEEDS)) == 200
+    assert not set(VALIDATION200_SEEDS) & set(RANDOM100_SEEDS)
+    assert max(VALIDATION200_SEEDS) < POOL_SEED_BASE
+    suite = evaluation_suite("validation200", SPEC)
+    assert [s.name for s in suite[:3]] == ["random_20000", "random_20001", "random_20002"]
+    assert suite[5] == random_scenario(20_005, SPEC, RandomSceneParams())
+    benchmark = {s.fingerprint() for s in evaluation_suite("random100", SPEC)}
+    assert len({s.fingerprint() for s in suite} - benchmark) == 200

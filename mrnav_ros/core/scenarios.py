@@ -59,6 +59,7 @@ __all__ = [
     "CONCAVE_KINDS",
     "NAMED_SCENARIOS",
     "RANDOM100_SEEDS",
+    "VALIDATION200_SEEDS",
     "SHAPE_KINDS",
     "SUITES",
     "RandomSceneParams",
@@ -88,7 +89,12 @@ NAMED_SCENARIOS: tuple[str, ...] = (
 RANDOM100_SEEDS: tuple[int, ...] = tuple(10_000 + i for i in range(100))
 """Seeds of the ``random100`` evaluation suite (paper Sec. IV-C: 100 random scenarios)."""
 
-SUITES: tuple[str, ...] = ("random100", "named")
+VALIDATION200_SEEDS: tuple[int, ...] = tuple(20_000 + i for i in range(200))
+"""Seeds of the ``validation200`` suite: the same distribution as ``random100``, disjoint from it
+and from the training pools (``mrnav_ros.sim.world.POOL_SEED_BASE`` = 2,000,000 upwards), for
+choosing among checkpoints without touching the benchmark."""
+
+SUITES: tuple[str, ...] = ("random100", "named", "validation200")
 """Names accepted by :func:`evaluation_suite`."""
 
 SHAPE_KINDS: tuple[str, ...] = (
@@ -1019,11 +1025,14 @@ def _suite(name: str, spec: TeamSpec) -> tuple[Scenario, ...]:
         return tuple(random_scenario(seed, spec, params) for seed in RANDOM100_SEEDS)
     if name == "named":
         return tuple(load_scenario(n, spec) for n in NAMED_SCENARIOS)
+    if name == "validation200":
+        params = RandomSceneParams()
+        return tuple(random_scenario(seed, spec, params) for seed in VALIDATION200_SEEDS)
     raise ScenarioError(f"evaluation suite {name!r}: unknown suite; known: {list(SUITES)}")
 
 
 def evaluation_suite(name: str, spec: TeamSpec) -> list[Scenario]:
-    """The fixed scenes of a benchmark suite: ``"random100"`` or ``"named"`` (see SUITES)."""
+    """The fixed scenes of a suite: ``"random100"``, ``"named"`` or ``"validation200"``."""
     if name not in SUITES:
         raise ScenarioError(f"evaluation suite {name!r}: unknown suite; known: {list(SUITES)}")
     return list(_suite(name, spec))
