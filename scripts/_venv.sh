@@ -141,9 +141,13 @@ PY
     fi
 
     export VIRTUAL_ENV="$venv"
+    # The venv's bin first, even when it is already on PATH behind another python (pyenv).
     case ":$PATH:" in
-        *":$venv/bin:"*) ;;
-        *) export PATH="$venv/bin:$PATH" ;;
+        ":$venv/bin:"*) ;;
+        *) local rest=":$PATH:"
+           rest="${rest//:$venv\/bin:/:}"
+           rest="${rest#:}"
+           export PATH="$venv/bin:${rest%:}" ;;
     esac
     case ":${AMENT_PREFIX_PATH:-}:" in
         *":$venv:"*) ;;
