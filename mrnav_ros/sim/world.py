@@ -30,9 +30,10 @@ Goal curriculum (:attr:`BatchedWorld.goal_fraction`, training only; 1.0 by defau
 evaluation): with ``f < 1`` every reset pulls the scene's goal towards the start centroid
 ``c_0``, to ``c_0 + f' (g - c_0)`` for the ``f'`` of the grid ``0.05, 0.10, ..., 1`` nearest to
 ``f`` whose point keeps :data:`PULLED_GOAL_CLEARANCE` from every obstacle and wall (room for the
-team around it); the scene's own goal (``f' = 1``) is the fallback. The trainer raises ``f`` to 1 over the first part of
-its budget (``PPOConfig.goal_curriculum``): a random policy reaches a goal 1-2 m away often
-enough to learn that reaching pays, long before it could cross a cluttered arena.
+team around it); the scene's own goal (``f' = 1``) is the fallback. The trainer raises ``f``
+to 1 over the first part of its budget (``PPOConfig.goal_curriculum``): a random policy
+reaches a goal 1-2 m away often enough to learn that reaching pays, long before it could cross
+a cluttered arena.
 
 Observation, reward, termination and metrics are the core's functions, called on the batch;
 the compiled kernels do only geometry, and ``test/test_sim_kernels.py`` holds them to the
