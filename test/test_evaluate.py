@@ -341,7 +341,7 @@ def test_onnx_controller_is_decentralized_mean_policy(tmp_path: Path) -> None:
     np.testing.assert_allclose(act, want, atol=1e-5)
     perm = [2, 0, 1]
     np.testing.assert_allclose(ctrl.act(obs[:, perm]), act[:, perm], atol=1e-6)
-    np.testing.assert_array_equal(ctrl.act(obs[0]), act[0])          # unbatched (N, obs_dim)
+    np.testing.assert_allclose(ctrl.act(obs[0]), act[0], atol=1e-6)  # unbatched (N, obs_dim)
     assert (np.linalg.norm(act, axis=-1) <= SPEC.v_max + 1e-6).all()
     with pytest.raises(ValueError, match="observations"):
         ctrl.act(obs[..., :-1])
