@@ -6,8 +6,8 @@
 - The process refuses a bad model with a clear message and sends zero on SIGTERM / SIGINT.
 - The demo script (simulator, three policy nodes, monitor) runs faster than real time: with a
   plumbing policy it succeeds on an open scene and fails (non-zero) on a collision; Ctrl-C
-  leaves no process behind; with the trained model (models/mrnav_policy.onnx) it reaches the
-  goal on two named scenes (skipped, with the reason, while no trained model exists).
+  leaves no process behind; with the shipped model (models/mrnav_policy.onnx) it reaches the
+  goal on block (skipped, with the reason, when no model is shipped; see the test's comment).
 
 Times asserted are simulated times (stamps of TwistStamped commands), never wall time.
 """
