@@ -110,12 +110,13 @@ __all__ = [
 ]
 
 DEFAULT_HORIZON = 256
+"""Episode length limit [steps] (128 s at dt = 0.5 s); see the module docstring."""
+
 PULLED_GOAL_CLEARANCE = 1.0
 """[m] clearance a pulled goal (goal curriculum) keeps from obstacles and walls: room for the
 team's discs (R = 0.5) in a line or a tight triangle around it."""
 GOAL_FRACTIONS = np.arange(1, 21, dtype=np.float32) / 20
 """The goal curriculum's grid of fractions (0.05 ... 1), tried nearest to the target first."""
-"""Episode length limit [steps] (128 s at dt = 0.5 s); see the module docstring."""
 
 POOL_SEED_BASE = 2_000_000
 """Pool scene j of pool seed s is ``random_scenario(POOL_SEED_BASE + s * size + j)``.
