@@ -30,6 +30,8 @@ train:
                             #   never an escape from per-step penalties (ours; see PPOConfig)
   norm_adv: true            # per-minibatch advantage normalisation (CleanRL)
   init_std: 0.2             # initial action sigma / v_max (ours; see PPOConfig)
+  policy_frame: goal        # goal: networks turn each observation so the team goal is along +x
+                            #   (ours; see PPOConfig) | body: the observation as it is (paper)
   torch_threads: 2
   checkpoint_every: 50      # iterations
   export_at_end: true       # <run_dir>/policy.onnx + policy.json

@@ -353,12 +353,13 @@ def test_checkpoint_controller_loads_policy_and_checks_spec(tmp_path: Path) -> N
     from mrnav_ros.core.observation import clip_action
     from mrnav_ros.core.spec import ConfigError
     from mrnav_ros.evaluation.controllers import CheckpointController
+    from mrnav_ros.train.ppo import PPOConfig
 
     policy = _random_policy(SPEC)
     run = tmp_path / "run1"
     run.mkdir()
     state = {"format": "mrnav_ros.train.checkpoint", "team_spec": SPEC.to_dict(),
-             "policy": policy.state_dict()}
+             "config": PPOConfig().to_dict(), "policy": policy.state_dict()}
     torch.save(state, run / "checkpoint.pt")
     ctrl = CheckpointController(run, SPEC)
     assert ctrl.name == "run1"

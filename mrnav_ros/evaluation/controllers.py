@@ -144,7 +144,7 @@ class CheckpointController(_RowPolicyController):
         from mrnav_ros.core.spec import ConfigError
         from mrnav_ros.runtime.policy import SPEC_FIELDS_CHECKED, spec_differences
         from mrnav_ros.train.networks import RobotPolicy
-        from mrnav_ros.train.ppo import CHECKPOINT_NAME, load_checkpoint
+        from mrnav_ros.train.ppo import CHECKPOINT_NAME, checkpoint_config, load_checkpoint
 
         self._torch = torch
         self.path = Path(path)
@@ -156,7 +156,7 @@ class CheckpointController(_RowPolicyController):
         if diff:
             raise ConfigError(f"{self.path}: checkpoint was trained for another team: "
                               + "; ".join(diff))
-        self.policy = RobotPolicy(trained)
+        self.policy = RobotPolicy(trained, frame=checkpoint_config(state)["policy_frame"])
         self.policy.load_state_dict(state["policy"])
         self.policy.eval()
         self.name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME

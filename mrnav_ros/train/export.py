@@ -41,7 +41,7 @@ from mrnav_ros.runtime.policy import (
     sidecar_path,
 )
 from mrnav_ros.train.networks import RobotPolicy
-from mrnav_ros.train.ppo import CHECKPOINT_NAME, load_checkpoint
+from mrnav_ros.train.ppo import CHECKPOINT_NAME, checkpoint_config, load_checkpoint
 
 OPSET = 17
 """ONNX opset of the exported graph."""
@@ -125,8 +125,8 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         checkpoint = checkpoint / CHECKPOINT_NAME
     state = load_checkpoint(checkpoint)
     spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
-    cfg = state["config"]
-    policy = RobotPolicy(spec, init_std=cfg["init_std"])
+    cfg = checkpoint_config(state)
+    policy = RobotPolicy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"])
     policy.load_state_dict(state["policy"])
     training = {
         "command": state["command"],

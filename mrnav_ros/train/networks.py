@@ -65,6 +65,9 @@ FEATURES = 128
 """Width of the encoder output, i.e. of the layer after the concatenation."""
 HEAD_HIDDEN = 128
 """Width of the value head's hidden layer (the paper's unshared "subsequent modules")."""
+FRAMES = ("body", "goal")
+"""Input frames of :class:`RobotEncoder`: ``body`` (the paper's: the observation as it comes)
+and ``goal`` (ours: first rotated about the robot so that the team's goal lies along +x)."""
 GOAL_FEATURES = 6
 """Goal features: o_g / arena_size (2), log(1 + |o_g|) (1), and the same for the goal seen from
 the team centroid, o_g - sum(o_m) / N (3)."""
@@ -138,10 +141,24 @@ def circular_conv1d(x: torch.Tensor, conv: nn.Conv1d, windows: torch.Tensor) -> 
 class RobotEncoder(nn.Module):
     """Observation feature extraction module: one raw SI observation -> ``FEATURES`` features."""
 
-    def __init__(self, spec: TeamSpec) -> None:
-        """Build the layers and the fixed input scales for ``spec``'s observation layout."""
+    def __init__(self, spec: TeamSpec, frame: str = "goal") -> None:
+        """Build the layers and the fixed input scales for ``spec``'s observation layout.
+
+        ``frame``: one of :data:`FRAMES` (see the module doc).
+        """
         super().__init__()
+        if frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+        self.frame = frame
         self.layout = obs_layout(spec)
+        lay = self.layout
+        if not (lay.vel.start == 0 and lay.vel.stop == lay.goal.start
+                and lay.goal.stop == lay.mates.start and lay.mates.stop == lay.lidar.start
+                and lay.lidar.stop == lay.obs_dim):
+            raise ValueError(f"RobotEncoder expects the layout [vel, goal, mates, lidar], got {lay}")
+        self.register_buffer("beam_index", torch.arange(spec.n_beams, dtype=torch.float32),
+                             persistent=False)
+        self.register_buffer("beams_per_rad", torch.tensor(1.0 / spec.beam_spacing))
         self.register_buffer("lidar_scale", torch.tensor(1.0 / spec.lidar_range))
         self.register_buffer("vel_scale", torch.tensor(1.0 / spec.v_max))
         self.register_buffer("goal_scale", torch.tensor(1.0 / spec.arena_size))
@@ -162,10 +179,77 @@ class RobotEncoder(nn.Module):
         dist = torch.sqrt((goal * goal).sum(dim=-1, keepdim=True))
         return torch.cat([goal * self.goal_scale, torch.log1p(dist)], dim=-1)
 
+    def team_goal(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, obs_dim) -> (B, 2)``: the goal seen from the team centroid, ``o_g - sum(o_m)/N``."""
+        goal = x[:, self.layout.goal]
+        if self.layout.n_mates == 0:
+            return goal
+        rel = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)
+        return goal - rel.sum(dim=1) / (self.layout.n_mates + 1)
+
+    def goal_frame(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(cos, sin)`` ``(B, 1)`` each of the angle from body +x to the team's goal.
+
+        With the goal frame off (``frame="body"``), or where the team goal is the zero vector,
+        the angle is 0.
+        """
+        if self.frame == "body":
+            ones = x.new_ones(x.shape[0], 1)
+            return ones, x.new_zeros(x.shape[0], 1)
+        tg = self.team_goal(x)
+        norm = torch.sqrt((tg * tg).sum(dim=-1, keepdim=True))
+        safe = norm > 1e-6
+        denom = torch.where(safe, norm, torch.ones_like(norm))
+        cos = torch.where(safe, tg[:, :1] / denom, torch.ones_like(norm))
+        sin = torch.where(safe, tg[:, 1:] / denom, torch.zeros_like(norm))
+        return cos, sin
+
+    def to_goal_frame(self, x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+        """Observations ``(B, obs_dim)`` in the frame rotated by the angle ``(cos, sin)``.
+
+        Every 2-vector ``v`` becomes ``R(-phi) v``; the lidar becomes the scan that a robot
+        turned by ``phi`` would read, beam ``j`` taking the range at body angle ``phi + j *
+        spacing``, linearly interpolated between the two neighbouring beams (circularly). A
+        turn by a multiple of the beam spacing is an exact circular shift.
+        """
+        lay = self.layout
+        n_vec = (lay.lidar.start - lay.vel.start) // 2  # vel, goal, mates are 2-vectors
+        vec = x[:, lay.vel.start:lay.lidar.start].reshape(-1, n_vec, 2)
+        c, s = cos.unsqueeze(-1), sin.unsqueeze(-1)  # (B, 1, 1)
+        vx, vy = vec[..., :1], vec[..., 1:]
+        rot = torch.cat([c * vx + s * vy, c * vy - s * vx], dim=-1).flatten(1)
+        # Fractional beam index of body angle phi + j * spacing (atan2 via the half-angle form,
+        # 2 atan(s / (1 + c)), which exports to ONNX as plain arithmetic and Atan).
+        half = torch.where(c.squeeze(-1) > -0.999999,
+                           torch.atan(s.squeeze(-1) / (1.0 + c.squeeze(-1)).clamp_min(1e-6)),
+                           x.new_full((x.shape[0], 1), math.pi / 2))
+        shift = 2.0 * half * self.beams_per_rad  # (B, 1), beams
+        pos = self.beam_index + shift  # (B, n_beams)
+        n = float(lay.n_beams)
+        pos = pos - torch.floor(pos / n) * n  # in [0, n)
+        lo = torch.floor(pos)
+        frac = pos - lo
+        lo_i = lo.long().clamp(0, lay.n_beams - 1)
+        hi_i = torch.where(lo_i + 1 >= lay.n_beams, lo_i + 1 - lay.n_beams, lo_i + 1)
+        scan = x[:, lay.lidar]
+        turned = (1.0 - frac) * torch.gather(scan, 1, lo_i) + frac * torch.gather(scan, 1, hi_i)
+        return torch.cat([rot, turned], dim=-1)  # the layout is [vel, goal, mates | lidar]
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Features ``(..., FEATURES)`` of observations ``(..., obs_dim)``."""
+        return self.encode(obs)[0]
+
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Features ``(..., FEATURES)`` and the goal frame ``(cos, sin)`` ``(..., 1)`` each.
+
+        With ``frame="goal"`` the features describe the observation turned into the goal frame
+        (:meth:`to_goal_frame`); the caller turns vectors it derives back by ``(cos, sin)``.
+        """
         lead = obs.shape[:-1]
         x = obs.reshape(-1, self.layout.obs_dim) if obs.dim() != 2 else obs
+        cos, sin = self.goal_frame(x)
+        if self.frame == "goal":
+            x = self.to_goal_frame(x, cos, sin)
         relu = torch.relu
         # Lidar: (B, n_beams, 1) channels-last -> two circular strided convolutions -> FC.
         scan = (x[:, self.layout.lidar] * self.lidar_scale).unsqueeze(-1)
@@ -179,45 +263,55 @@ class RobotEncoder(nn.Module):
         else:
             mates = x.new_zeros(x.shape[0], MATE_FC)
         goal = x[:, self.layout.goal]
-        if self.layout.n_mates > 0:
-            rel = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)
-            team_goal = goal - rel.sum(dim=1) / (self.layout.n_mates + 1)
-        else:
-            team_goal = goal
+        team_goal = self.team_goal(x)
         goal_feat = torch.cat([self._goal_features(goal), self._goal_features(team_goal)],
                               dim=-1)
         vel = x[:, self.layout.vel] * self.vel_scale
         out = relu(self.fc(torch.cat([scan, mates, goal_feat, vel], dim=-1)))
-        return out.reshape(*lead, FEATURES) if obs.dim() != 2 else out
+        if obs.dim() != 2:
+            return (out.reshape(*lead, FEATURES), cos.reshape(*lead, 1), sin.reshape(*lead, 1))
+        return out, cos, sin
 
 
 class RobotPolicy(nn.Module):
     """Robot-level policy pi_hat_theta: Gaussian over the body-frame velocity command [m/s]."""
 
-    def __init__(self, spec: TeamSpec, init_std: float = 0.2) -> None:
-        """``init_std``: the initial sigma as a fraction of ``v_max`` (same for both axes)."""
+    def __init__(self, spec: TeamSpec, init_std: float = 0.2, frame: str = "goal") -> None:
+        """``init_std``: the initial sigma as a fraction of ``v_max`` (same for both axes);
+        ``frame``: the encoder's input frame (:data:`FRAMES`)."""
         super().__init__()
         if not init_std > 0:
             raise ValueError(f"init_std must be > 0, got {init_std!r}")
-        self.encoder = RobotEncoder(spec)
+        self.encoder = RobotEncoder(spec, frame=frame)
         self.mean_head = layer_init(nn.Linear(FEATURES, 2), std=0.01)
         self.register_buffer("v_max", torch.tensor(float(spec.v_max)))
+        self.register_buffer("swap", torch.tensor([1, 0]), persistent=False)
+        self.register_buffer("perp", torch.tensor([-1.0, 1.0]), persistent=False)
         self.log_std = nn.Parameter(torch.full((2,), math.log(init_std * spec.v_max)))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """Deterministic action = Gaussian mean ``(..., 2)`` [m/s, body frame] (unclipped)."""
-        return self.v_max * self.mean_head(self.encoder(obs))
+        """Deterministic action = Gaussian mean ``(..., 2)`` [m/s, body frame] (unclipped).
+
+        In the goal frame the head's output is turned back into the body frame by ``R(phi)``.
+        """
+        features, cos, sin = self.encoder.encode(obs)
+        out = self.v_max * self.mean_head(features)
+        if self.encoder.frame == "body":
+            return out
+        # R(phi) a = cos a + sin (-a_y, a_x); the form keeps the ONNX output shape (batch, 2).
+        return cos * out + sin * out.index_select(-1, self.swap) * self.perp
 
 
 class TeamValue(nn.Module):
     """Value function V_phi: centralized team value (joint, MAPPO) or per-robot value (IPPO)."""
 
-    def __init__(self, spec: TeamSpec, centralized: bool = True) -> None:
-        """Encoder shared across robots; ``centralized`` averages features over robots first."""
+    def __init__(self, spec: TeamSpec, centralized: bool = True, frame: str = "goal") -> None:
+        """Encoder shared across robots; ``centralized`` averages features over robots first;
+        ``frame``: the encoder's input frame (:data:`FRAMES`)."""
         super().__init__()
         self.centralized = bool(centralized)
         self.n_robots = spec.n_robots
-        self.encoder = RobotEncoder(spec)
+        self.encoder = RobotEncoder(spec, frame=frame)
         self.fc = layer_init(nn.Linear(FEATURES, HEAD_HIDDEN))
         self.out = layer_init(nn.Linear(HEAD_HIDDEN, 1), std=1.0)
 

@@ -66,6 +66,7 @@ from mrnav_ros.core.spec import (
     load_yaml_mapping,
 )
 from mrnav_ros.train.networks import (
+    FRAMES,
     RobotPolicy,
     TeamValue,
     gaussian_entropy,
@@ -192,6 +193,16 @@ class PPOConfig:
     where 0.5 reached 0.74-0.78; with 0.5 the random early motion (0.35 m/s per axis) makes the
     robots, which start 0.3-1 m apart, collide with each other within about 7 steps.
     """
+    policy_frame: str = "goal"
+    """Input frame of both networks' encoders: goal (ours) or body (paper), see networks.FRAMES.
+
+    ``goal``: inside the network each robot's observation is first turned about the robot so
+    that the team's goal (seen from the centroid) lies along +x, and the action is turned
+    back. The world is the same in every direction, so the policy's job is the same at every
+    heading; in the body frame the network must learn that from data. Measured with ``body``:
+    a shipped-quality checkpoint reached the goal in 55 % of 20 heading draws on scenes it
+    solved at other headings. Checkpoints written before this field existed are ``body``.
+    """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
 
@@ -233,6 +244,7 @@ class PPOConfig:
             "goal_curriculum_start": 0 < self.goal_curriculum_start <= 1,
             "max_grad_norm": self.max_grad_norm > 0,
             "init_std": self.init_std > 0,
+            "policy_frame": self.policy_frame in FRAMES,
             "torch_threads": self.torch_threads >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,
         }
@@ -609,8 +621,8 @@ class PPOTrainer:
         self.git_revision = git_revision()
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        self.policy = RobotPolicy(spec, init_std=cfg.init_std)
-        self.value = TeamValue(spec, centralized=cfg.mode != "ippo")
+        self.policy = RobotPolicy(spec, init_std=cfg.init_std, frame=cfg.policy_frame)
+        self.value = TeamValue(spec, centralized=cfg.mode != "ippo", frame=cfg.policy_frame)
         self.optimizer = torch.optim.Adam(
             [*self.policy.parameters(), *self.value.parameters()],
             lr=cfg.learning_rate, eps=cfg.adam_eps,
@@ -684,11 +696,12 @@ class PPOTrainer:
         allowed = {"total_steps", "time_budget", "checkpoint_every", "export_at_end",
                    "tensorboard", "progress_bar", "torch_threads"}
         refused = sorted(k for k, v in overrides.items()
-                         if k not in allowed and v != state["config"].get(k))
+                         if k not in allowed and v != checkpoint_config(state).get(k))
         if refused:
             raise ConfigError(f"{ckpt_path}: cannot change {refused} when resuming "
                               f"(allowed: {sorted(allowed)})")
-        cfg = PPOConfig.from_dict({**state["config"], **overrides}, source=str(ckpt_path))
+        cfg = PPOConfig.from_dict({**checkpoint_config(state), **overrides},
+                                  source=str(ckpt_path))
         spec = TeamSpec.from_dict(state["team_spec"], source=str(ckpt_path))
         self = cls(cfg, spec, ckpt_path.parent, make_world=make_world, command=state["command"])
         self.resume_commands = [*state["resume_commands"],
@@ -930,6 +943,12 @@ class PPOTrainer:
             onnx_path = export_checkpoint(self.checkpoint_path, self.run_dir / "policy.onnx")
         return TrainSummary(self.run_dir, self.iteration, self.iteration - start_iteration,
                             self.global_step, self.elapsed, env_total, learn_total, onnx_path)
+
+
+def checkpoint_config(state: Mapping[str, Any]) -> dict[str, Any]:
+    """The PPOConfig dict of a loaded checkpoint; fields added since it was written get the
+    value that reproduces its networks (``policy_frame``: ``body``)."""
+    return {"policy_frame": "body", **state["config"]}
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
