@@ -155,7 +155,8 @@ class RobotEncoder(nn.Module):
         if not (lay.vel.start == 0 and lay.vel.stop == lay.goal.start
                 and lay.goal.stop == lay.mates.start and lay.mates.stop == lay.lidar.start
                 and lay.lidar.stop == lay.obs_dim):
-            raise ValueError(f"RobotEncoder expects the layout [vel, goal, mates, lidar], got {lay}")
+            raise ValueError(f"RobotEncoder expects the layout [vel, goal, mates, lidar], "
+                             f"got {lay}")
         self.register_buffer("beam_index", torch.arange(spec.n_beams, dtype=torch.float32),
                              persistent=False)
         self.register_buffer("beams_per_rad", torch.tensor(1.0 / spec.beam_spacing))
@@ -180,7 +181,7 @@ class RobotEncoder(nn.Module):
         return torch.cat([goal * self.goal_scale, torch.log1p(dist)], dim=-1)
 
     def team_goal(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, obs_dim) -> (B, 2)``: the goal seen from the team centroid, ``o_g - sum(o_m)/N``."""
+        """``(B, obs_dim) -> (B, 2)``: the goal seen from the team centroid, o_g - sum(o_m)/N."""
         goal = x[:, self.layout.goal]
         if self.layout.n_mates == 0:
             return goal
@@ -277,8 +278,11 @@ class RobotPolicy(nn.Module):
     """Robot-level policy pi_hat_theta: Gaussian over the body-frame velocity command [m/s]."""
 
     def __init__(self, spec: TeamSpec, init_std: float = 0.2, frame: str = "goal") -> None:
-        """``init_std``: the initial sigma as a fraction of ``v_max`` (same for both axes);
-        ``frame``: the encoder's input frame (:data:`FRAMES`)."""
+        """Build the network.
+
+        ``init_std``: the initial sigma as a fraction of ``v_max`` (same for both axes);
+        ``frame``: the encoder's input frame (:data:`FRAMES`).
+        """
         super().__init__()
         if not init_std > 0:
             raise ValueError(f"init_std must be > 0, got {init_std!r}")
@@ -306,8 +310,10 @@ class TeamValue(nn.Module):
     """Value function V_phi: centralized team value (joint, MAPPO) or per-robot value (IPPO)."""
 
     def __init__(self, spec: TeamSpec, centralized: bool = True, frame: str = "goal") -> None:
-        """Encoder shared across robots; ``centralized`` averages features over robots first;
-        ``frame``: the encoder's input frame (:data:`FRAMES`)."""
+        """Encoder shared across robots; ``centralized`` averages features over robots first.
+
+        ``frame``: the encoder's input frame (:data:`FRAMES`).
+        """
         super().__init__()
         self.centralized = bool(centralized)
         self.n_robots = spec.n_robots

@@ -946,8 +946,11 @@ class PPOTrainer:
 
 
 def checkpoint_config(state: Mapping[str, Any]) -> dict[str, Any]:
-    """The PPOConfig dict of a loaded checkpoint; fields added since it was written get the
-    value that reproduces its networks (``policy_frame``: ``body``)."""
+    """The PPOConfig dict of a loaded checkpoint.
+
+    Fields added since it was written get the value that reproduces its networks
+    (``policy_frame``: ``body``).
+    """
     return {"policy_frame": "body", **state["config"]}
 
 
