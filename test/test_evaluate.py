@@ -372,6 +372,31 @@ def test_checkpoint_controller_loads_policy_and_checks_spec(tmp_path: Path) -> N
         CheckpointController(run / "other.pt", SPEC)
 
 
+def test_checkpoint_from_before_policy_frame_loads_as_body_frame(tmp_path: Path) -> None:
+    """A checkpoint whose config has no policy_frame (older runs) rebuilds its body-frame net."""
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.core.observation import clip_action
+    from mrnav_ros.evaluation.controllers import CheckpointController
+    from mrnav_ros.train.networks import RobotPolicy
+    from mrnav_ros.train.ppo import PPOConfig, checkpoint_config
+
+    torch.manual_seed(0)
+    body = RobotPolicy(SPEC, frame="body")
+    with torch.no_grad():
+        body.mean_head.weight.normal_(0.0, 0.5)
+    old = {k: v for k, v in PPOConfig().to_dict().items() if k != "policy_frame"}
+    state = {"format": "mrnav_ros.train.checkpoint", "team_spec": SPEC.to_dict(),
+             "config": old, "policy": body.state_dict()}
+    assert checkpoint_config(state)["policy_frame"] == "body"
+    assert checkpoint_config({"config": PPOConfig().to_dict()})["policy_frame"] == "goal"
+    torch.save(state, tmp_path / "old.pt")
+    obs = _observations(2)
+    with torch.no_grad():
+        want = clip_action(body(torch.as_tensor(obs)).numpy(), SPEC.v_max)
+    np.testing.assert_allclose(CheckpointController(tmp_path / "old.pt", SPEC).act(obs), want,
+                               atol=1e-6)
+
+
 def test_cli_reports_spread_over_several_models(tmp_path: Path) -> None:
     """Two ONNX models of one method + the APF: per-model metrics and their mean/std/min/max."""
     pytest.importorskip("onnx")

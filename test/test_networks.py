@@ -203,3 +203,91 @@ def test_policy_rejects_bad_init_std():
     with pytest.raises(ValueError, match="init_std"):
         RobotPolicy(SPEC, init_std=0.0)
     assert np.isfinite(count_parameters(TeamValue(SPEC)))
+
+
+def turn_robot(obs, k, spec=SPEC):
+    """The observation of the same robot turned by k beam spacings (counter-clockwise).
+
+    Body-frame vectors turn by -k * spacing; the new beam j reads what old beam j + k read.
+    """
+    lay = obs_layout(spec)
+    d = k * spec.beam_spacing
+    c, s = math.cos(d), math.sin(d)
+    out = obs.clone()
+    vec = obs[..., :lay.lidar.start].reshape(*obs.shape[:-1], -1, 2)
+    rot = torch.stack([c * vec[..., 0] + s * vec[..., 1], c * vec[..., 1] - s * vec[..., 0]],
+                      dim=-1)
+    out[..., :lay.lidar.start] = rot.reshape(*obs.shape[:-1], -1)
+    out[..., lay.lidar] = torch.roll(obs[..., lay.lidar], -k, dims=-1)
+    return out, c, s
+
+
+def nontrivial_policy(frame, seed=9):
+    torch.manual_seed(seed)
+    policy = RobotPolicy(SPEC, frame=frame)
+    with torch.no_grad():
+        policy.mean_head.weight.normal_(0.0, 0.5)
+    return policy
+
+
+@pytest.mark.parametrize("k", [1, 7, 15, 29])
+def test_goal_frame_policy_turns_with_the_robot(k):
+    """frame=goal: a robot turned by k beams gets the same command, turned by -k beams."""
+    policy = nontrivial_policy("goal")
+    obs = random_obs((16,), seed=k)
+    turned, c, s = turn_robot(obs, k)
+    a, b = policy(obs), policy(turned)
+    want = torch.stack([c * a[:, 0] + s * a[:, 1], c * a[:, 1] - s * a[:, 0]], dim=-1)
+    assert a.abs().mean() > 0.05  # not a trivially zero command
+    assert torch.allclose(b, want, atol=2e-5)
+
+
+def test_body_frame_policy_is_not_turn_equivariant():
+    """The paper's body frame does not have the property (the test above can fail)."""
+    policy = nontrivial_policy("body")
+    obs = random_obs((16,), seed=3)
+    turned, c, s = turn_robot(obs, 7)
+    a, b = policy(obs), policy(turned)
+    want = torch.stack([c * a[:, 0] + s * a[:, 1], c * a[:, 1] - s * a[:, 0]], dim=-1)
+    assert not torch.allclose(b, want, atol=1e-3)
+
+
+def test_goal_frame_value_ignores_robot_headings():
+    """The team value does not change when each robot is turned by its own multiple of 12 deg."""
+    torch.manual_seed(10)
+    value = TeamValue(SPEC, frame="goal")
+    team = random_obs((6, 3), seed=11)
+    turned = torch.stack([turn_robot(team[:, i], k)[0] for i, k in enumerate((3, 11, 26))],
+                         dim=1)
+    assert torch.allclose(value(team), value(turned), atol=2e-5)
+    assert not torch.allclose(TeamValue(SPEC, frame="body")(team),
+                              TeamValue(SPEC, frame="body")(turned), atol=1e-4)
+
+
+def test_goal_frame_interpolates_the_scan_and_handles_degenerate_goals():
+    """Half a beam of turn averages two neighbouring beams; a zero or behind goal is finite."""
+    enc = RobotEncoder(SPEC, frame="goal")
+    lay = enc.layout
+    x = torch.zeros(4, SPEC.obs_dim)
+    x[:, lay.lidar] = torch.arange(SPEC.n_beams, dtype=torch.float32)
+    half = SPEC.beam_spacing / 2
+    x[0, lay.goal] = torch.tensor([math.cos(half), math.sin(half)]) * 3.0  # teammates at 0
+    x[1, lay.goal] = torch.tensor([-2.0, 0.0])  # straight behind: turn by pi = 15 beams
+    # rows 2, 3: the team goal is the zero vector (goal at the centroid): no turn
+    x[3, lay.mates] = torch.tensor([1.0, 0.0, -1.0, 0.0])
+    cos, sin = enc.goal_frame(x)
+    turned = enc.to_goal_frame(x, cos, sin)
+    beams = torch.arange(SPEC.n_beams, dtype=torch.float32)
+    assert torch.allclose(turned[0, lay.lidar][:-1], beams[:-1] + 0.5, atol=1e-4)
+    assert turned[0, lay.lidar][-1] == pytest.approx(29 * 0.5 + 0 * 0.5, abs=1e-4)
+    assert torch.allclose(turned[0, lay.goal], torch.tensor([3.0, 0.0]), atol=1e-5)
+    assert torch.allclose(turned[1, lay.lidar], torch.roll(beams, -15), atol=1e-3)
+    assert torch.allclose(turned[1, lay.goal], torch.tensor([2.0, 0.0]), atol=1e-5)
+    assert torch.equal(turned[2:], x[2:])
+    policy = RobotPolicy(SPEC)
+    assert torch.isfinite(policy(x)).all()
+
+
+def test_frame_is_validated():
+    with pytest.raises(ValueError, match="frame"):
+        RobotEncoder(SPEC, frame="world")

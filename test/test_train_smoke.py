@@ -274,8 +274,18 @@ def test_resume_refuses_problem_changes(tmp_path):
     PPOTrainer(tiny_cfg(total_steps=16), SPEC, tmp_path, make_world=stand_in).train()
     with pytest.raises(ConfigError, match="gamma"):
         PPOTrainer.resume(tmp_path, make_world=stand_in, gamma=0.9)
+    with pytest.raises(ConfigError, match="policy_frame"):
+        PPOTrainer.resume(tmp_path, make_world=stand_in, policy_frame="body")
     trainer = PPOTrainer.resume(tmp_path, make_world=stand_in, total_steps=32)
     assert trainer.cfg.total_steps == 32 and trainer.iteration == 1
+
+
+@pytest.mark.parametrize("frame", ["body", "goal"])
+def test_trainer_builds_both_networks_in_the_configured_frame(tmp_path, frame):
+    trainer = PPOTrainer(tiny_cfg(policy_frame=frame), SPEC, tmp_path, make_world=stand_in)
+    assert trainer.policy.encoder.frame == frame == trainer.value.encoder.frame
+    with pytest.raises(ConfigError, match="policy_frame"):
+        tiny_cfg(policy_frame="world")
 
 
 @pytest.mark.parametrize("bootstrap", [True, False])
