@@ -5,7 +5,17 @@ Both networks take each robot's *raw SI* observation ``[o_v, o_g, o_m, o_e]``
 exported ONNX graph contains it and the robot feeds its observation unchanged.
 
 Observation feature extraction module (:class:`RobotEncoder`, the red/blue boxes of Figs. 4-5),
-one robot's observation -> ``FEATURES`` features:
+one robot's observation -> ``FEATURES`` features. First the input frame (``frame``, ours; the
+default ``"goal"``): the observation is turned about the robot by the angle ``phi`` of the
+team's goal ``o_g - (sum_k o_m^k) / N`` in the body frame, so that this goal lies along +x.
+Every 2-vector ``v`` becomes ``R(-phi) v`` and beam ``j`` reads the range at body angle
+``phi + j * spacing`` (linear interpolation between neighbouring beams, circularly); the
+policy turns its output back by ``R(phi)``. The world looks the same in every direction, so
+this makes the policy exactly equivariant to the robot's heading for turns by a multiple of
+the beam spacing (and nearly so in between), instead of leaving that symmetry to be learned
+from data. The robot's observation and the ONNX interface are unchanged: the turn is part of
+the graph. ``frame="body"`` skips it (the paper's network, and checkpoints trained before it).
+Then:
 
 - lidar ``o_e / lidar_range`` (in [0, 1]) -> Conv1D(32, k5, s2)+ReLU -> Conv1D(32, k3, s2)+ReLU
   -> FC(256)+ReLU. The paper gives "two 1-D convolutional layers with ReLU"; the sizes are those
