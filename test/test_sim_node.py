@@ -261,6 +261,32 @@ def test_mocap_pose_ground_truth_and_markers(rig: Any) -> None:
     assert "goal" in ns and "walls" in ns
 
 
+def test_sensor_readings_go_out_before_the_clock(rig: Any) -> None:
+    """At a step where scan, mocap and odom are due, /clock is the last message published."""
+    r = rig()
+    sim = r.sim
+    order: list[str] = []
+
+    def recorder(name: str, publish: Any) -> Any:
+        def wrapped(msg: Any) -> None:
+            order.append(name)
+            publish(msg)
+        return wrapped
+
+    sim.clock_pub.publish = recorder("clock", sim.clock_pub.publish)
+    sim.truth_pub.publish = recorder("truth", sim.truth_pub.publish)
+    for i in range(len(sim.team)):
+        for kind, pubs in (("scan", sim.scan_pubs), ("mocap", sim.pose_pubs),
+                           ("odom", sim.odom_pubs)):
+            pubs[i].publish = recorder(kind, pubs[i].publish)
+    r.steps(2)  # 0.1 s: scan, mocap and odom (10 Hz) are due at the second step
+    assert order.count("clock") == 2
+    second = order[order.index("clock") + 1:]
+    assert second[-1] == "clock"
+    assert {"scan", "mocap", "odom", "truth"} <= set(second[:-1])
+    assert second.count("scan") == second.count("mocap") == len(sim.team)
+
+
 def test_collision_reported_and_team_frozen(rig: Any) -> None:
     # Drive robot1 straight at robot2 at v_max: the gap between their discs closes after
     # gap / (v_max * dt) steps, and the swept check catches the first step that crosses it.

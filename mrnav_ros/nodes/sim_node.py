@@ -363,11 +363,14 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ outputs
     def _publish(self, what: set[str]) -> None:
+        """Publish the outputs named in ``what``, stamped now; ``/clock`` goes out last.
+
+        Sensor readings of time t are sent before the clock reaches t, so a controller whose
+        timer fires at t already holds them, as on a robot whose sensors run ahead of its
+        control loop. With the clock first, a policy ticking at t could read the scan and
+        poses of t - 1/scan_rate (0.1 s, up to 0.07 m behind at v_max).
+        """
         stamp = time_msg(self.sim_time)
-        if "clock" in what and self.params["publish_clock"]:
-            self.clock_pub.publish(Clock(clock=stamp))
-        if "truth" in what:
-            self.truth_pub.publish(self.ground_truth(stamp))
         for i in range(len(self.team)):
             if "scan" in what:
                 self.scan_pubs[i].publish(self.scan(i, stamp))
@@ -388,6 +391,10 @@ class SimNode(Node):
             self.marker_pub.publish(self.markers(stamp))
         if "status" in what:
             self.status_pub.publish(self.status(stamp))
+        if "truth" in what:
+            self.truth_pub.publish(self.ground_truth(stamp))
+        if "clock" in what and self.params["publish_clock"]:
+            self.clock_pub.publish(Clock(clock=stamp))
 
     def ground_truth(self, stamp: Any) -> PoseArray:
         """The true poses of the team (frame world), in team order."""
