@@ -330,10 +330,9 @@ def _group_members(pgid: int) -> list[str]:
     f"no trained policy at {TRAINED.relative_to(REPO)} yet: goal reaching needs the trained "
     "model (train, then export with mrnav-export into models/); the plumbing tests above use "
     "a fixed linear test policy instead"))
-# Only block: the shipped policy (below the paper's bar, see models/README.md) reached the goal
-# in 3 of 3 ROS demo runs there, but in 1 of 3 on narrow_passageway and 1 of 2 on gear, where
-# a test would be flaky. Add scenes here when a better policy ships.
-@pytest.mark.parametrize("scene", ["block"])
+# The scenes the shipped policy passes (models/README.md): 3 of 3 ROS demo runs each, and 20 of
+# 20 heading draws each in the batched world. It fails groove and corridor_with_corners.
+@pytest.mark.parametrize("scene", ["narrow_passageway", "block", "gear"])
 def test_demo_reaches_goal_with_trained_policy(tmp_path: Path, scene: str) -> None:
     proc, out = run_demo(tmp_path, scene, TRAINED, rtf=3.0, timeout=170.0)
     assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
