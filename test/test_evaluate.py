@@ -385,8 +385,10 @@ def test_checkpoint_from_before_policy_frame_loads_as_body_frame(tmp_path: Path)
     with torch.no_grad():
         body.mean_head.weight.normal_(0.0, 0.5)
     old = {k: v for k, v in PPOConfig().to_dict().items() if k != "policy_frame"}
+    # The state dict as the networks wrote it before the goal frame existed.
+    weights = {k: v for k, v in body.state_dict().items() if not k.endswith("beams_per_rad")}
     state = {"format": "mrnav_ros.train.checkpoint", "team_spec": SPEC.to_dict(),
-             "config": old, "policy": body.state_dict()}
+             "config": old, "policy": weights}
     assert checkpoint_config(state)["policy_frame"] == "body"
     assert checkpoint_config({"config": PPOConfig().to_dict()})["policy_frame"] == "goal"
     torch.save(state, tmp_path / "old.pt")

@@ -185,6 +185,16 @@ class RobotEncoder(nn.Module):
         self.mate_fc = layer_init(nn.Linear(2, MATE_FC))
         self.fc = layer_init(nn.Linear(LIDAR_FC + MATE_FC + GOAL_FEATURES + 2, FEATURES))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN202
+        """Accept state dicts written before the goal frame (no ``beams_per_rad``).
+
+        The buffer is a constant of the spec, so the freshly built value is the right one.
+        """
+        key = prefix + "beams_per_rad"
+        if key not in state_dict:
+            state_dict[key] = self.beams_per_rad.detach().clone()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def _goal_features(self, goal: torch.Tensor) -> torch.Tensor:
         """``(B, 2)`` goal vector -> ``(B, 3)``: scaled direction and log distance."""
         dist = torch.sqrt((goal * goal).sum(dim=-1, keepdim=True))
