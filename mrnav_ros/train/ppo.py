@@ -199,9 +199,12 @@ class PPOConfig:
     ``goal``: inside the network each robot's observation is first turned about the robot so
     that the team's goal (seen from the centroid) lies along +x, and the action is turned
     back. The world is the same in every direction, so the policy's job is the same at every
-    heading; in the body frame the network must learn that from data. Measured with ``body``:
-    a shipped-quality checkpoint reached the goal in 55 % of 20 heading draws on scenes it
-    solved at other headings. Checkpoints written before this field existed are ``body``.
+    heading; in the body frame the network must learn that from data. Measured (joint PPO,
+    seed 2, the same recipe otherwise): validation200 success 0.73 after 12.1M team-steps
+    with ``goal``, against 0.28 for the best ``body`` checkpoint (6.55M team-steps). Block and
+    narrow_passageway passed in 20 of 20 heading draws with the shipped ``goal`` policy (seed
+    3), in 55 % with a ``body`` checkpoint (seed 1). Checkpoints written before this field
+    existed are ``body``.
     """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
