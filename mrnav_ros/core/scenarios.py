@@ -1020,14 +1020,12 @@ def random_scenario(seed: int, spec: TeamSpec,
 @functools.lru_cache(maxsize=8)
 def _suite(name: str, spec: TeamSpec) -> tuple[Scenario, ...]:
     """Build a suite once per (name, spec)."""
-    if name == "random100":
+    seeds = {"random100": RANDOM100_SEEDS, "validation200": VALIDATION200_SEEDS}.get(name)
+    if seeds is not None:
         params = RandomSceneParams()
-        return tuple(random_scenario(seed, spec, params) for seed in RANDOM100_SEEDS)
+        return tuple(random_scenario(seed, spec, params) for seed in seeds)
     if name == "named":
         return tuple(load_scenario(n, spec) for n in NAMED_SCENARIOS)
-    if name == "validation200":
-        params = RandomSceneParams()
-        return tuple(random_scenario(seed, spec, params) for seed in VALIDATION200_SEEDS)
     raise ScenarioError(f"evaluation suite {name!r}: unknown suite; known: {list(SUITES)}")
 
 

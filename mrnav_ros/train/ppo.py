@@ -698,13 +698,13 @@ class PPOTrainer:
         state = load_checkpoint(ckpt_path)
         allowed = {"total_steps", "time_budget", "checkpoint_every", "export_at_end",
                    "tensorboard", "progress_bar", "torch_threads"}
+        saved = checkpoint_config(state)
         refused = sorted(k for k, v in overrides.items()
-                         if k not in allowed and v != checkpoint_config(state).get(k))
+                         if k not in allowed and v != saved.get(k))
         if refused:
             raise ConfigError(f"{ckpt_path}: cannot change {refused} when resuming "
                               f"(allowed: {sorted(allowed)})")
-        cfg = PPOConfig.from_dict({**checkpoint_config(state), **overrides},
-                                  source=str(ckpt_path))
+        cfg = PPOConfig.from_dict({**saved, **overrides}, source=str(ckpt_path))
         spec = TeamSpec.from_dict(state["team_spec"], source=str(ckpt_path))
         self = cls(cfg, spec, ckpt_path.parent, make_world=make_world, command=state["command"])
         self.resume_commands = [*state["resume_commands"],
