@@ -230,6 +230,14 @@ def test_cli_metrics_equal_hand_computation(cli_run: tuple[Path, dict]) -> None:
                                                   rel=1e-5)
         final = math.dist(traj[-1].mean(axis=0), sc.goal)
         assert row["final_centroid_dist"] == pytest.approx(final, abs=1e-5)
+        cents = traj.mean(axis=1)
+        length = sum(math.dist(cents[t], cents[t + 1]) for t in range(steps))
+        assert row["centroid_speed"] == pytest.approx(
+            length / (steps * SPEC.dt * SPEC.v_max), rel=1e-5)
+        if length > 0:
+            assert row["directness"] == pytest.approx(start / length, rel=1e-5)
+            assert row["centroid_speed"] * row["directness"] == pytest.approx(
+                row["efficiency"], rel=1e-5)
         if row["status"] == "SUCCESS":
             assert final <= SPEC.goal_eps + 1e-6
             wins.append(row)

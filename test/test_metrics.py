@@ -13,6 +13,7 @@ from mrnav_ros.core.metrics import (
     EpisodeStatus,
     centroid,
     connectivity_violation,
+    efficiency_factors,
     episode_connectivity,
     episode_efficiency,
     episode_status,
@@ -175,6 +176,27 @@ def test_vectorised_episode_scores():
     np.testing.assert_allclose(episode_connectivity([2.0, 0.0, 1.0], [4, 5, 0]),
                                [-0.5, 0.0, np.nan])
     np.testing.assert_allclose(episode_efficiency([1.4, 0.7], [4, 0], SPEC), [1.0, np.nan])
+
+
+def test_efficiency_factors_hand_values():
+    """An L-shaped centroid path: 0.3 + 0.3 m along x, then 0.4 m along y, in 3 steps."""
+    offsets = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]])
+    offsets -= offsets.mean(axis=0)  # the centroid is the path point itself
+    path = np.array([[0.0, 0.0], [0.3, 0.0], [0.6, 0.0], [0.6, 0.4]])
+    traj = path[:, None, :] + offsets[None]
+    goal = np.array([0.6, 0.4])
+    speed, direct = efficiency_factors(traj, goal, SPEC)
+    assert speed == pytest.approx(1.0 / (3 * 0.5 * 0.7))
+    assert direct == pytest.approx(math.hypot(0.6, 0.4) / 1.0)
+    assert speed * direct == pytest.approx(float(episode_efficiency(math.hypot(0.6, 0.4), 3,
+                                                                    SPEC)))
+    still = np.repeat(traj[:1], 3, axis=0)
+    speed, direct = efficiency_factors(still, goal, SPEC)
+    assert speed == 0.0 and math.isnan(direct)
+    speed, direct = efficiency_factors(traj[:1], goal, SPEC)
+    assert math.isnan(speed) and math.isnan(direct)
+    with pytest.raises(ValueError, match="efficiency_factors"):
+        efficiency_factors(traj[None], goal, SPEC)
 
 
 def test_accumulator_equals_batch_computation():

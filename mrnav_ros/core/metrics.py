@@ -13,6 +13,10 @@ One definition, used by the simulator, the evaluation CLI and the ROS team monit
 - Efficiency of an episode: ``t_lb / t_travel`` with ``t_lb = |c_0 - g| / v_max`` (start
   centroid to goal) and ``t_travel = T' * dt``. It can slightly exceed 1 because the episode
   ends once the centroid is within ``eps_g`` of the goal.
+- Efficiency factors (ours, a diagnostic; :func:`efficiency_factors`): efficiency is the
+  product of the centroid's mean speed as a fraction of ``v_max``, ``L / (T' dt v_max)``, and
+  the directness of its path, ``|c_0 - g| / L``, where ``L`` is the length of the centroid's
+  path ``c_0 .. c_T'``.
 - :func:`summarize`: success rate over all episodes; connectivity and efficiency averaged over
   successful episodes only (failures are neglected, as in the paper). With no successful
   episode those two are ``NaN``.
@@ -43,6 +47,7 @@ __all__ = [
     "episode_connectivity",
     "episode_efficiency",
     "episode_status",
+    "efficiency_factors",
     "pair_distances",
     "pair_indices",
     "summarize",
@@ -171,6 +176,26 @@ def episode_efficiency(start_centroid_dist: Any, steps: Any, spec: TeamSpec) -> 
     steps = np.asarray(steps, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(steps > 0, (dist / spec.v_max) / (steps * spec.dt), np.nan)
+
+
+def efficiency_factors(positions: Any, goal: Any, spec: TeamSpec) -> tuple[float, float]:
+    """Split an episode's efficiency into ``(centroid speed / v_max, directness)``.
+
+    ``positions`` is the trajectory ``(T'+1, N, 2)``, ``p_0 .. p_T'``. The speed factor is
+    ``L / (T' dt v_max)`` and the directness ``|c_0 - g| / L``, with ``L`` the length of the
+    centroid's path; their product is :func:`episode_efficiency`. NaN where undefined
+    (``T' = 0``, or a centroid that never moved).
+    """
+    pos = _positions(positions, "efficiency_factors")
+    if pos.ndim != 3:
+        raise ValueError(f"efficiency_factors: positions must be (T'+1, N, 2), got {pos.shape}")
+    c = centroid(pos)
+    steps = pos.shape[0] - 1
+    length = float(np.sqrt(((c[1:] - c[:-1]) ** 2).sum(axis=-1)).sum())
+    start = float(np.linalg.norm(c[0] - np.asarray(goal, dtype=np.float64)))
+    speed = length / (steps * spec.dt * spec.v_max) if steps > 0 else math.nan
+    direct = start / length if length > 0 else math.nan
+    return speed, direct
 
 
 @dataclasses.dataclass(frozen=True)

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
-from mrnav_ros.core.metrics import EpisodeRecord, summarize
+from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
 from mrnav_ros.core.scenarios import (
     SUITES,
     Scenario,
@@ -117,12 +117,14 @@ class EpisodeResult:
         """JSON-ready summary of the episode (no trajectory)."""
         rec = self.record
         final = float(np.linalg.norm(self.trajectory[-1].mean(axis=0) - self.goal))
+        speed, directness = efficiency_factors(self.trajectory, self.goal, spec)
         return {
             "scene": self.scene, "set": self.scene_set, "status": rec.status.name,
             "steps": rec.steps, "return": self.episode_return,
             "start_centroid_dist": rec.start_centroid_dist,
             "final_centroid_dist": final, "violation_sum": rec.violation_sum,
             "connectivity": rec.connectivity, "efficiency": rec.efficiency(spec),
+            "centroid_speed": speed, "directness": directness,
         }
 
 
