@@ -260,8 +260,14 @@ def demo_log(out: Path) -> str:
 
 
 def test_demo_plumbing_succeeds_on_open_scene(tmp_path: Path, models: dict[str, Path]) -> None:
-    """sim + 3 policy processes + monitor: the centroid-seeking test policy reaches the goal."""
-    scene = write_scenario(tmp_path / "open_field.yaml", goal=(5.0, 5.0))
+    """sim + 3 policy processes + monitor: the centroid-seeking test policy reaches the goal.
+
+    The test policy avoids nothing, so the start formation leaves at least 0.4 m between any two
+    bodies: with the default starts (0.13 m between robot1 and robot3) one CI run of about ten
+    ended in a robot1-robot3 contact 0.15 s after the start, under load.
+    """
+    scene = write_scenario(tmp_path / "open_field.yaml", goal=(5.0, 5.0),
+                           starts=((2.0, 5.0), (1.0, 6.0), (1.0, 4.0)))
     proc, out = run_demo(tmp_path, scene, models["centroid"])
     assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
     json_path, png_path = out / "open_field.json", out / "open_field.png"
