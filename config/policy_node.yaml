@@ -35,3 +35,6 @@
     base_frame: base_link         # frame_id of TwistStamped
     tick_on_scan: false           # true: run a control step on a scan arrival (rate-limited)
     warn_period: 2.0              # [s] between repeated stale-input warnings
+    safety_filter: model          # lidar speed cap after the policy (not in the paper):
+                                  #   model = as the model was trained (its sidecar), off,
+                                  #   or a margin in metres (mrnav_ros.core.safety)

@@ -447,6 +447,41 @@ def test_cli_reports_spread_over_several_models(tmp_path: Path) -> None:
     assert (out / "figures" / "traj_learned_seed1_gear.png").is_file()
 
 
+def test_cli_safety_filter_option(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """--safety-filter: 'model' follows the sidecar, a margin overrides it, and it is recorded.
+
+    A policy that drives straight forward at full speed hits the block scene's obstacle or a
+    wall; behind the filter it cannot collide (it may time out instead)."""
+    pytest.importorskip("onnx")
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.core.safety import SafetyFilter
+    from mrnav_ros.train.export import export_policy
+    from mrnav_ros.train.networks import RobotPolicy
+
+    policy = RobotPolicy(SPEC, frame="body").eval()
+    with torch.no_grad():
+        policy.mean_head.weight.zero_()
+        policy.mean_head.bias.copy_(torch.tensor([1.0, 0.0]))
+    path = str(export_policy(policy, SPEC, tmp_path / "fwd.onnx", {"note": "test"},
+                             safety=SafetyFilter(margin=0.05, teammates=True)))
+    results = {}
+    for choice in ("model", "off", "0.1"):
+        out = tmp_path / choice
+        assert main(["--policy", path, "--suite", "random100", "--out", str(out),
+                     "--horizon", "40", "--no-figures", "--safety-filter", choice]) == 0
+        doc = json.loads((out / "results.json").read_text())
+        results[choice] = doc["methods"][0]
+        assert "lidar safety filter" in (out / "results.md").read_text()
+    assert results["model"]["safety_filter"] == SafetyFilter(0.05, 4, True).to_dict()
+    assert results["off"]["safety_filter"] is None
+    assert results["0.1"]["safety_filter"]["margin"] == 0.1
+    rate = {k: v["aggregate"]["random100"]["collision_rate"]["mean"] for k, v in results.items()}
+    assert rate["off"] > 0.5 and rate["model"] == 0.0 and rate["0.1"] == 0.0
+    assert main(["--policy", path, "--scenes", "block", "--out", str(tmp_path / "x"),
+                 "--safety-filter", "sometimes"]) == 2
+    assert "safety filter" in capsys.readouterr().err
+
+
 def test_cli_rejects_bad_apf_gains(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """--apf-gains with an unknown key or a bad value: exit status 2 naming the problem."""
     assert main(["--apf", "--apf-gains", "speed=2", "--scenes", "block", "--out",

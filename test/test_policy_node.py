@@ -362,6 +362,29 @@ def test_mount_yaw_rotates_the_scan(ctx: Any, models: dict[str, Path]) -> None:
         node.destroy_node()
 
 
+@pytest.mark.parametrize(("choice", "expected"), [("model", 0.5), ("off", 0.5), ("0.05", 0.3)])
+def test_safety_filter_parameter_caps_the_approach(ctx: Any, models: dict[str, Path],
+                                                   choice: str, expected: float) -> None:
+    """Obstacle 0.7 m ahead: (0.7 - R - 0.05) / dt = 0.3 m/s with the filter; the test model
+    records no filter, so ``model`` leaves the policy's 0.5 m/s (0.1 * goal offset)."""
+    node = PolicyNode(context=ctx, parameter_overrides=params(models["goal"],
+                                                              safety_filter=choice))
+    try:
+        ranges = np.full(720, np.inf)
+        angles = -math.pi + np.arange(720) * (2 * math.pi / 719)
+        ranges[np.abs(angles) < math.radians(3)] = 0.7
+        node._scan = scan_msg(ranges)
+        node._poses = {"robot1": (0.0, 0.0, 0.0), "robot2": (0.0, 3.0, 0.0),
+                       "robot3": (-3.0, 0.0, 0.0)}
+        node._goal = np.array([5.0, 0.0])
+        action, problem = node._compute_action()
+        assert problem is None
+        assert action == pytest.approx((expected, 0.0), abs=1e-5)
+        assert (node.safety_name == "off") == (choice != "0.05")
+    finally:
+        node.destroy_node()
+
+
 def test_twist_mode_and_velocity_from_command(rig_factory: Any,
                                               models: dict[str, Path]) -> None:
     rig = rig_factory(models["goal"], harness_kwargs={"stamped": False}, cmd_vel_stamped=False,
@@ -422,6 +445,8 @@ def test_bad_model_refuses_to_start(ctx: Any, models: dict[str, Path], tmp_path:
     ("goal_type", "polygon", "goal_type"),
     ("pose_topic_format", "/mocap/pose", "name"),
     ("pose_topic_format", "/mocap/{robot}/pose", "name"),
+    ("safety_filter", "sometimes", "safety_filter"),
+    ("safety_filter", "-0.2", "safety_filter"),
 ])
 def test_bad_parameters_refuse_to_start(ctx: Any, models: dict[str, Path], name: str,
                                         value: Any, match: str) -> None:

@@ -194,3 +194,37 @@ def test_runtime_imports_neither_torch_nor_numba():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=60)
     assert out.stdout.strip() == "[]"
+
+
+def test_safety_filter_recorded_in_the_sidecar_is_applied_by_default(tmp_path):
+    from mrnav_ros.core.safety import SafetyFilter
+
+    policy = make_policy(gain=1.0)
+    with torch.no_grad():  # a constant 0.6 m/s towards +x
+        policy.mean_head.weight.zero_()
+        policy.mean_head.bias.copy_(torch.tensor([0.6 / SPEC.v_max, 0.0]))
+    sf = SafetyFilter(margin=0.05, teammates=True)
+    path = export_policy(policy, SPEC, tmp_path / "sf.onnx", {"note": "test"}, safety=sf)
+    assert json.loads(sidecar_path(path).read_text())["safety_filter"] == sf.to_dict()
+    obs = np.zeros(SPEC.obs_dim, np.float32)
+    obs[obs_slices(SPEC).lidar] = SPEC.lidar_range
+    obs[obs_slices(SPEC).lidar][0] = 0.7  # wall ahead: at most 0.3 m/s towards +x
+    obs[obs_slices(SPEC).mates] = [0.0, 3.0, 0.0, -3.0]
+    obs[obs_slices(SPEC).goal] = [5.0, 0.0]  # goal frame = body frame here
+    raw = OnnxPolicy.load(path, SPEC, safety=None).act(obs)
+    assert raw[0] == pytest.approx(0.6, abs=1e-4)
+    loaded = OnnxPolicy.load(path, SPEC)
+    assert loaded.safety == sf
+    assert loaded.act(obs) == pytest.approx([0.3, 0.0], abs=1e-5)
+    other = OnnxPolicy.load(path, SPEC, safety=SafetyFilter(margin=0.15))
+    assert other.act(obs)[0] == pytest.approx(0.1, abs=1e-5)
+    # Models exported without one (every older sidecar) run unfiltered.
+    plain = tmp_path / "plain.onnx"
+    export_policy(make_policy(), SPEC, plain, {"note": "test"})
+    assert OnnxPolicy.load(plain, SPEC).safety is None
+    # A broken record is refused like any other sidecar defect.
+    side = json.loads(sidecar_path(path).read_text())
+    side["safety_filter"] = {"margin": -1.0}
+    sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="margin"):
+        OnnxPolicy.load(path, SPEC)

@@ -313,3 +313,58 @@ def test_collisions_are_bootstrapped_like_timeouts_unless_disabled(tmp_path, boo
     assert torch.equal(buf.dones, status != EpisodeStatus.RUNNING)
     # The terminal observation is stored for every bootstrapped end.
     assert (buf.terminal_obs[buf.truncated].abs().sum(dim=(-1, -2)) > 0).all()
+
+
+def test_safety_filter_in_the_loop_filters_what_the_world_executes(tmp_path):
+    """The world gets SafetyFilter.apply(sampled, obs); the buffer keeps the sampled action."""
+    from mrnav_ros.core.safety import SafetyFilter
+
+    cfg = tiny_cfg(num_envs=4, num_steps=8, seed=2, init_std=3.0, safety_margin=0.05)
+    assert cfg.safety_filter() == SafetyFilter(margin=0.05, n_project=4, teammates=True)
+    assert tiny_cfg().safety_filter() is None
+    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=stand_in)
+    executed, seen = [], []
+    step = trainer.world.step
+
+    def recording_step(actions):
+        executed.append(np.array(actions))
+        seen.append(trainer.next_obs.numpy().copy())
+        return step(actions)
+
+    trainer.world.step = recording_step
+    stats = trainer.collect_rollout()
+    sampled = trainer.buffer.actions.numpy()
+    want = np.stack([SafetyFilter(margin=0.05, teammates=True).apply(a, o, SPEC)
+                     for a, o in zip(sampled, seen, strict=True)])
+    np.testing.assert_allclose(np.stack(executed), want, atol=1e-6)
+    assert not np.allclose(np.stack(executed), sampled)  # wide actions: the filter acted
+    assert 0.0 < stats["charts/safety_filtered"] <= 1.0
+    with pytest.raises(ConfigError, match="safety_margin"):
+        tiny_cfg(safety_margin=float("inf"))
+
+
+def test_init_from_copies_the_weights_and_refuses_what_does_not_fit(tmp_path):
+    src = PPOTrainer(tiny_cfg(total_steps=16, seed=5), SPEC, tmp_path / "src",
+                     make_world=stand_in)
+    src.train()
+    fine = PPOTrainer(tiny_cfg(seed=6, init_from=str(tmp_path / "src")), SPEC,
+                      tmp_path / "fine", make_world=stand_in)
+    assert torch.equal(params(fine), params(src))
+    assert fine.iteration == 0
+    fresh = PPOTrainer(tiny_cfg(seed=6), SPEC, tmp_path / "fresh", make_world=stand_in)
+    assert not torch.equal(params(fresh), params(src))
+    # Resume keeps the run's own weights (init_from is read only at the start).
+    fine.train()
+    trained = params(fine)
+    (tmp_path / "src" / CHECKPOINT_NAME).unlink()
+    again = PPOTrainer.resume(tmp_path / "fine", make_world=stand_in)
+    assert torch.equal(params(again), trained)
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        PPOTrainer(tiny_cfg(init_from=str(tmp_path / "src")), SPEC, tmp_path / "x",
+                   make_world=stand_in)
+    with pytest.raises(ConfigError, match="policy_frame"):
+        PPOTrainer(tiny_cfg(policy_frame="body", init_from=str(tmp_path / "fine")), SPEC,
+                   tmp_path / "y", make_world=stand_in)
+    with pytest.raises(ConfigError, match="mode"):
+        PPOTrainer(tiny_cfg(mode="ippo", init_from=str(tmp_path / "fine")), SPEC,
+                   tmp_path / "z", make_world=stand_in)

@@ -8,6 +8,9 @@ for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
 - :class:`OnnxController` and :class:`CheckpointController` run the learned robot-level policy
   decentralized: each robot's action depends on its own observation row only, and the
   *deterministic* action (the Gaussian mean) is used. They ignore ``state``.
+  Both take ``safety``: ``"model"`` (default) runs the lidar safety filter the model was
+  trained behind, if any (:mod:`mrnav_ros.core.safety`), ``None`` none, a ``SafetyFilter``
+  that one; the filter in use is :attr:`safety`.
 - :class:`ApfController` is the paper's rule-based comparison with global environment
   knowledge: it reads the obstacle polygons of the scenario at ``reset`` and the team's
   positions, headings and goal from ``state`` at every step (not the lidar), as in Sec. IV-C.
@@ -26,6 +29,7 @@ import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
 from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.safety import SafetyFilter, resolve_safety
 from mrnav_ros.core.spec import TeamSpec
 
 __all__ = [
@@ -96,6 +100,7 @@ class _RowPolicyController:
 
     def __init__(self, spec: TeamSpec) -> None:
         self.spec = spec
+        self.safety: SafetyFilter | None = None
 
     def reset(self, scenarios: Any) -> None:
         """Nothing to reset: the learned policy is memoryless."""
@@ -117,13 +122,15 @@ class _RowPolicyController:
 class OnnxController(_RowPolicyController):
     """The learned policy from an ONNX file via ``mrnav_ros.runtime.policy.OnnxPolicy``."""
 
-    def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None) -> None:
+    def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
+                 safety: str | SafetyFilter | None = "model") -> None:
         """Load ``path`` (checked against ``spec``); ``name`` defaults to the file stem."""
         super().__init__(spec)
         from mrnav_ros.runtime.policy import OnnxPolicy
 
         self.path = Path(path)
-        self.policy = OnnxPolicy.load(self.path, spec)
+        self.policy = OnnxPolicy.load(self.path, spec, safety=safety)
+        self.safety = self.policy.safety
         self.name = name or self.path.stem
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
@@ -136,7 +143,8 @@ class CheckpointController(_RowPolicyController):
     The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's.
     """
 
-    def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None) -> None:
+    def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
+                 safety: str | SafetyFilter | None = "model") -> None:
         """Load the policy network from ``path`` via ``mrnav_ros.train``."""
         super().__init__(spec)
         import torch
@@ -144,7 +152,12 @@ class CheckpointController(_RowPolicyController):
         from mrnav_ros.core.spec import ConfigError
         from mrnav_ros.runtime.policy import SPEC_FIELDS_CHECKED, spec_differences
         from mrnav_ros.train.networks import RobotPolicy
-        from mrnav_ros.train.ppo import CHECKPOINT_NAME, checkpoint_config, load_checkpoint
+        from mrnav_ros.train.ppo import (
+            CHECKPOINT_NAME,
+            PPOConfig,
+            checkpoint_config,
+            load_checkpoint,
+        )
 
         self._torch = torch
         self.path = Path(path)
@@ -156,8 +169,11 @@ class CheckpointController(_RowPolicyController):
         if diff:
             raise ConfigError(f"{self.path}: checkpoint was trained for another team: "
                               + "; ".join(diff))
-        self.policy = RobotPolicy(trained, frame=checkpoint_config(state)["policy_frame"])
+        cfg = checkpoint_config(state)
+        self.policy = RobotPolicy(trained, frame=cfg["policy_frame"])
         self.policy.load_state_dict(state["policy"])
+        own = PPOConfig.from_dict(cfg, source=str(self.path)).safety_filter()
+        self.safety = resolve_safety(safety, None if own is None else own.to_dict())
         self.policy.eval()
         self.name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                              else self.path.stem)
@@ -165,7 +181,10 @@ class CheckpointController(_RowPolicyController):
     def _rows(self, rows: np.ndarray) -> np.ndarray:
         with self._torch.no_grad():
             mean = self.policy(self._torch.as_tensor(rows, dtype=self._torch.float32))
-        return clip_action(mean.cpu().numpy(), self.spec.v_max)
+        action = clip_action(mean.cpu().numpy(), self.spec.v_max)
+        if self.safety is not None:
+            action = self.safety.apply(action, rows, self.spec)
+        return action
 
 
 class ApfController:

@@ -55,6 +55,7 @@ import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
+from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import (
     SUITES,
     Scenario,
@@ -278,7 +279,13 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
              f"- horizon: {header['horizon']} steps ({header['horizon'] * spec.dt:g} s), "
              f"seed: {header['seed']} (headings of random-heading scenes)",
              "- success rate over all episodes; connectivity and efficiency over successful "
-             "episodes only; with several models: mean ± std [min, max] over models", ""]
+             "episodes only; with several models: mean ± std [min, max] over models"]
+    for m in methods:
+        if m.kind in ("onnx", "checkpoint"):
+            sf = m.info.get("safety_filter")
+            lines.append(f"- {m.name}: lidar safety filter (not in the paper) "
+                         + ("off" if sf is None else json.dumps(sf, sort_keys=True)))
+    lines.append("")
     sets: list[str] = []
     for m in methods:
         for s in m.aggregate(spec):
@@ -398,6 +405,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--curves", nargs="+", default=[], metavar="[NAME=]CSV",
                         help="trainer progress.csv files to plot (same NAME: one band)")
     parser.add_argument("--no-figures", action="store_true", help="skip all figures")
+    parser.add_argument("--safety-filter", default="model", metavar="MODE",
+                        help="lidar safety filter behind the learned policies (not in the "
+                        "paper; mrnav_ros.core.safety): 'model' = the one each model was "
+                        "trained behind, if any (default); 'off'; or a margin in metres")
     return parser
 
 
@@ -424,14 +435,21 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
                                                                            dict[str, Any]]]:
     """(name, kind, controllers, info) per method, in policy/checkpoint/APF order."""
     groups: list[tuple[str, str, list[Any], dict[str, Any]]] = []
+    safety = parse_safety_choice(args.safety_filter)
+
+    def info(ctrls: list[Any]) -> dict[str, Any]:
+        filters = [None if c.safety is None else c.safety.to_dict() for c in ctrls]
+        return {"safety_filter": filters[0] if all(f == filters[0] for f in filters)
+                else filters}
+
     for k, paths in enumerate(args.policy):
-        ctrls = [OnnxController(p, spec) for p in paths]
+        ctrls = [OnnxController(p, spec, safety=safety) for p in paths]
         groups.append((f"policy{k + 1}" if len(args.policy) > 1 else "policy", "onnx", ctrls,
-                       {}))
+                       info(ctrls)))
     for k, paths in enumerate(args.checkpoint):
-        ctrls = [CheckpointController(p, spec) for p in paths]
+        ctrls = [CheckpointController(p, spec, safety=safety) for p in paths]
         groups.append((f"checkpoint{k + 1}" if len(args.checkpoint) > 1 else "checkpoint",
-                       "checkpoint", ctrls, {}))
+                       "checkpoint", ctrls, info(ctrls)))
     if args.apf:
         ctrl = ApfController(spec, parse_apf_gains(args.apf_gains), seed=args.seed)
         groups.append(("apf", "apf", [ctrl], {"apf_gains": ctrl.gains.to_dict()}))

@@ -13,7 +13,9 @@ Each control tick (``control_rate``, default 2 Hz = the trained dt) it
    and teammates' mocap poses (geometry_msgs/PoseStamped, ``vrpn_mocap`` topic names by
    default), the velocity from ``odom`` (nav_msgs/Odometry, twist in ``base_link``) and the
    team goal (PointStamped or PoseStamped, reliable + transient-local);
-3. runs the ONNX policy (:class:`mrnav_ros.runtime.policy.OnnxPolicy`);
+3. runs the ONNX policy (:class:`mrnav_ros.runtime.policy.OnnxPolicy`), then the lidar safety
+   filter (:mod:`mrnav_ros.core.safety`; not in the paper) if the model was trained behind
+   one, or as parameter ``safety_filter`` says (``model`` | ``off`` | a margin in metres);
 4. publishes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``):
    holonomic ``linear.x``/``linear.y`` in ``base_link``, ``angular.z = 0``, norm <= v_max.
 
@@ -46,6 +48,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
 from mrnav_ros.core.observation import body_to_world, clip_action, observe_robot
+from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
 from mrnav_ros.nodes.qos import COMMAND_QOS, GOAL_QOS, SENSOR_QOS, STATUS_QOS
@@ -161,8 +164,16 @@ class PolicyNode(Node):
         self.base_frame = p["base_frame"]
         self.tick_on_scan = bool(p["tick_on_scan"])
 
-        self.policy = policy if policy is not None else self._load_policy(p["model_path"])
+        try:
+            safety = parse_safety_choice(p["safety_filter"])
+        except SafetyFilterError as exc:
+            raise StartupError(f"parameter safety_filter: {exc}") from None
+        self.policy = policy if policy is not None else \
+            self._load_policy(p["model_path"], safety)
         self.model_name = str(getattr(self.policy, "path", p["model_path"]))
+        sf = getattr(self.policy, "safety", None)
+        self.safety_name = "off" if sf is None else \
+            f"margin {sf.margin:g} m, {sf.n_project} projections, teammates {sf.teammates}"
 
         # Inputs: watchdog names, latest values.
         timeout = self._positive(p, "input_timeout")
@@ -219,7 +230,8 @@ class PolicyNode(Node):
         self.get_logger().info(
             f"{self.robot_name}: model {self.model_name}, team {team}, control "
             f"{1.0 / self.control_period:g} Hz, input timeout {timeout:g} s, v_max "
-            f"{self.v_max:g} m/s, cmd_vel {'TwistStamped' if self.stamped else 'Twist'}")
+            f"{self.v_max:g} m/s, cmd_vel {'TwistStamped' if self.stamped else 'Twist'}, "
+            f"safety filter {self.safety_name}")
 
     # ----------------------------------------------------------------------------- setup
     def _declare_parameters(self) -> dict[str, Any]:
@@ -249,6 +261,7 @@ class PolicyNode(Node):
             "base_frame": "base_link",
             "tick_on_scan": False,
             "warn_period": 2.0,
+            "safety_filter": "model",
         }
         return declare_parameters(self, defaults)
 
@@ -266,7 +279,7 @@ class PolicyNode(Node):
         except (ConfigError, ResourceNotFound) as exc:
             raise StartupError(f"team spec: {exc}") from None
 
-    def _load_policy(self, name: str) -> Any:
+    def _load_policy(self, name: str, safety: Any = "model") -> Any:
         from mrnav_ros.runtime.policy import ModelError, OnnxPolicy
 
         try:
@@ -275,7 +288,7 @@ class PolicyNode(Node):
             raise StartupError(f"model not found: {exc}. Train and export one "
                                "(models/mrnav_policy.onnx) or set model_path.") from None
         try:
-            return OnnxPolicy.load(Path(path), self.spec)
+            return OnnxPolicy.load(Path(path), self.spec, safety=safety)
         except ModelError as exc:
             raise StartupError(f"model {path} cannot be used: {exc}") from None
 
@@ -440,6 +453,7 @@ class PolicyNode(Node):
             "processing_ms_median": f"{self.processing.median * ms:.3f}",
             "processing_ms_p99": f"{self.processing.p99 * ms:.3f}",
             "model": self.model_name,
+            "safety_filter": self.safety_name,
         }
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray()

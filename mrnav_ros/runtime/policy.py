@@ -13,6 +13,10 @@ input width is not ``obs_dim``. :meth:`OnnxPolicy.act` norm-clips the output to 
 ``core.observation.clip_action`` (the same function the simulator applies in training) and
 never returns NaN: a non-finite output row becomes a zero command and is flagged in
 :attr:`OnnxPolicy.last_nonfinite`.
+
+If the sidecar records a lidar safety filter (``safety_filter``: the model was trained
+behind :class:`mrnav_ros.core.safety.SafetyFilter`), :meth:`OnnxPolicy.act` applies it after
+the clip by default; ``OnnxPolicy.load(..., safety=...)`` turns it off or sets another one.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, resolve_safety
 from mrnav_ros.core.spec import TeamSpec
 
 SIDECAR_FORMAT = "mrnav_ros.policy"
@@ -92,7 +97,8 @@ class OnnxPolicy:
     """The robot-level policy's deterministic mean, run by onnxruntime on one CPU thread."""
 
     def __init__(self, session: Any, sidecar: dict[str, Any], spec: TeamSpec, path: Path,
-                 spec_differences_ignored: list[str]) -> None:
+                 spec_differences_ignored: list[str],
+                 safety: SafetyFilter | None = None) -> None:
         """Use :meth:`load`; this only stores an already checked session."""
         self._session = session
         self.sidecar = sidecar
@@ -105,10 +111,17 @@ class OnnxPolicy:
         """Differences in team-spec fields that do not affect observation or action."""
         self.last_nonfinite = np.zeros(0, dtype=bool)
         """Per row of the last :meth:`act` call: the network gave NaN/inf (zero was returned)."""
+        self.safety = safety
+        """The lidar safety filter :meth:`act` applies after the clip (None: off)."""
 
     @classmethod
-    def load(cls, path_onnx: str | Path, spec: TeamSpec) -> "OnnxPolicy":
-        """Load and check ``path_onnx`` and its sidecar against ``spec``; ``ModelError`` if bad."""
+    def load(cls, path_onnx: str | Path, spec: TeamSpec,
+             safety: str | SafetyFilter | None = "model") -> "OnnxPolicy":
+        """Load and check ``path_onnx`` and its sidecar against ``spec``; ``ModelError`` if bad.
+
+        ``safety``: ``"model"`` applies the safety filter the sidecar records (none if it
+        records none), ``None`` none, a :class:`SafetyFilter` that one.
+        """
         path = Path(path_onnx)
         if not path.is_file():
             raise ModelError(f"{path}: model file not found")
@@ -157,7 +170,11 @@ class OnnxPolicy:
         out_shape = outputs[0].shape
         if len(out_shape) != 2 or out_shape[1] != 2:
             raise ModelError(f"{path}: ONNX output shape {out_shape}, expected (batch, 2)")
-        return cls(session, sidecar, spec, path, ignored)
+        try:
+            chosen = resolve_safety(safety, sidecar.get("safety_filter"))
+        except SafetyFilterError as exc:
+            raise ModelError(f"{side}: {exc}") from None
+        return cls(session, sidecar, spec, path, ignored, chosen)
 
     @staticmethod
     def _session_for(path: Path) -> Any:
@@ -192,4 +209,6 @@ class OnnxPolicy:
                          dtype=np.float32)
         self.last_nonfinite = ~np.isfinite(raw).all(axis=-1)
         action = clip_action(raw, self.v_max).astype(np.float32, copy=False)
+        if self.safety is not None:
+            action = self.safety.apply(action, batch, self.spec)
         return action[0] if x.ndim == 1 else action

@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from mrnav_ros.core.observation import obs_slices
+from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.runtime.policy import (
     FORMAT_VERSION,
@@ -41,7 +42,7 @@ from mrnav_ros.runtime.policy import (
     sidecar_path,
 )
 from mrnav_ros.train.networks import RobotPolicy
-from mrnav_ros.train.ppo import CHECKPOINT_NAME, checkpoint_config, load_checkpoint
+from mrnav_ros.train.ppo import CHECKPOINT_NAME, PPOConfig, checkpoint_config, load_checkpoint
 
 OPSET = 17
 """ONNX opset of the exported graph."""
@@ -77,8 +78,12 @@ def obs_spec(spec: TeamSpec) -> dict[str, Any]:
 
 
 def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
-                  training: dict[str, Any]) -> Path:
-    """Write ``onnx_path`` and its sidecar (each atomically); returns ``onnx_path``."""
+                  training: dict[str, Any], safety: SafetyFilter | None = None) -> Path:
+    """Write ``onnx_path`` and its sidecar (each atomically); returns ``onnx_path``.
+
+    ``safety``: the lidar safety filter the policy was trained behind (sidecar key
+    ``safety_filter``; null when none). The runtime applies it by default.
+    """
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
     model = _DeterministicPolicy(policy).eval()
@@ -109,6 +114,7 @@ def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
             "clip": "the runtime norm-clips to v_max (core.observation.clip_action)",
         },
         "team_spec": spec.to_dict(),
+        "safety_filter": None if safety is None else safety.to_dict(),
         "training": training,
     }
     side = sidecar_path(onnx_path)
@@ -142,7 +148,8 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         "action_std": torch.exp(policy.log_std.detach()).tolist(),
     }
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
-    return export_policy(policy, spec, out, training)
+    safety = PPOConfig.from_dict(cfg, source=str(checkpoint)).safety_filter()
+    return export_policy(policy, spec, out, training, safety)
 
 
 def main(argv: list[str] | None = None) -> int:

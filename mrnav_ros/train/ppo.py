@@ -59,6 +59,8 @@ import numpy as np
 import torch
 
 from mrnav_ros.core.metrics import EpisodeStatus
+from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import (
     ConfigError,
     TeamSpec,
@@ -206,6 +208,25 @@ class PPOConfig:
     3), in 55 % with a ``body`` checkpoint (seed 1). Checkpoints written before this field
     existed are ``body``.
     """
+    safety_margin: float = -1.0
+    """Lidar safety filter in the loop: its margin [m]; < 0 = off (ours; not in the paper).
+
+    When on, every command the policy samples passes through
+    :class:`mrnav_ros.core.safety.SafetyFilter` before the world executes it, as it will on the
+    robot. PPO's ratios still use the sampled action: the filter is part of the environment
+    the policy learns in. A policy trained with it should be run with it (the export sidecar
+    records it and the runtime applies it by default).
+    """
+    safety_project: int = 4
+    """Safety filter: sliding projections on the tightest constraints (SafetyFilter.n_project)."""
+    safety_teammates: bool = True
+    """Safety filter: also cap the approach speed towards teammates (SafetyFilter.teammates)."""
+    init_from: str = ""
+    """Checkpoint (file or run directory) whose policy and value weights start this run (ours).
+
+    "" = a fresh initialisation. The optimizer, schedules and curricula start anew; the
+    checkpoint's team spec and policy frame must match this run's. For fine-tuning.
+    """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
 
@@ -248,6 +269,8 @@ class PPOConfig:
             "max_grad_norm": self.max_grad_norm > 0,
             "init_std": self.init_std > 0,
             "policy_frame": self.policy_frame in FRAMES,
+            "safety_margin": math.isfinite(self.safety_margin),
+            "safety_project": self.safety_project >= 0,
             "torch_threads": self.torch_threads >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,
         }
@@ -256,6 +279,13 @@ class PPOConfig:
                 extra = f" (one of {list(MODES)})" if name == "mode" else ""
                 raise ConfigError(f"train config: invalid value {name}={getattr(self, name)!r}"
                                   f"{extra}")
+
+    def safety_filter(self) -> SafetyFilter | None:
+        """The safety filter the rollout applies, or None when ``safety_margin < 0``."""
+        if self.safety_margin < 0:
+            return None
+        return SafetyFilter(margin=self.safety_margin, n_project=self.safety_project,
+                            teammates=self.safety_teammates)
 
     # Derived sizes, computed once and named (CleanRL).
     @property
@@ -524,6 +554,7 @@ LOG_KEYS = (
     "losses/pg_loss", "losses/v_loss", "losses/entropy", "losses/approx_kl",
     "losses/clipfrac", "losses/explained_variance", "charts/action_std",
     "time/sps", "time/env_sps", "time/env_s", "time/learn_s",
+    "charts/safety_filtered",
 )
 """Columns of progress.csv, which are also the TensorBoard tags (x-axis: global_step)."""
 
@@ -606,8 +637,13 @@ class PPOTrainer:
         run_dir: str | Path,
         make_world: WorldFactory | None = None,
         command: list[str] | None = None,
+        load_init: bool = True,
     ) -> None:
-        """Build networks, optimizer and world for a new run in ``run_dir``."""
+        """Build networks, optimizer and world for a new run in ``run_dir``.
+
+        ``load_init``: take the starting weights from ``cfg.init_from`` when it is set
+        (:meth:`resume` passes False: it loads the run's own weights).
+        """
         self.cfg, self.spec = cfg, spec
         self.run_dir = Path(run_dir)
         self.sim_config: dict[str, Any] | None = None
@@ -626,6 +662,10 @@ class PPOTrainer:
         torch.manual_seed(cfg.seed)
         self.policy = RobotPolicy(spec, init_std=cfg.init_std, frame=cfg.policy_frame)
         self.value = TeamValue(spec, centralized=cfg.mode != "ippo", frame=cfg.policy_frame)
+        if cfg.init_from and load_init:
+            self._load_initial_weights(cfg.init_from)
+        self.safety = cfg.safety_filter()
+        """The lidar safety filter between sampled and executed actions (None: off)."""
         self.optimizer = torch.optim.Adam(
             [*self.policy.parameters(), *self.value.parameters()],
             lr=cfg.learning_rate, eps=cfg.adam_eps,
@@ -641,6 +681,33 @@ class PPOTrainer:
         self.episode_length = np.zeros(cfg.num_envs, dtype=np.int64)
         self.recent_success: deque[float] = deque(maxlen=100)
         self.buffer = RolloutBuffer(cfg, spec)
+
+    def _load_initial_weights(self, source: str) -> None:
+        """Copy policy and value weights from the checkpoint ``source`` (``init_from``)."""
+        path = Path(source)
+        path = path / CHECKPOINT_NAME if path.is_dir() else path
+        if not path.is_file():
+            raise ConfigError(f"init_from: {path}: no checkpoint there")
+        state = load_checkpoint(path)
+        theirs = TeamSpec.from_dict(state["team_spec"], source=str(path))
+        if theirs != self.spec:
+            raise ConfigError(f"init_from: {path} was trained for another team spec")
+        saved = checkpoint_config(state)
+        for key in ("policy_frame", "mode"):
+            mine = getattr(self.cfg, key)
+            if key == "mode":
+                # ippo's value sees one robot, the others' see the team: shapes differ.
+                if (saved.get(key) == "ippo") != (mine == "ippo"):
+                    raise ConfigError(f"init_from: {path} has mode {saved.get(key)!r}, its "
+                                      f"value network does not fit mode {mine!r}")
+            elif saved.get(key, "body") != mine:
+                raise ConfigError(f"init_from: {path} has {key}={saved.get(key, 'body')!r}, "
+                                  f"this run {mine!r}")
+        try:
+            self.policy.load_state_dict(state["policy"])
+            self.value.load_state_dict(state["value"])
+        except (KeyError, RuntimeError) as exc:
+            raise ConfigError(f"init_from: {path}: weights do not fit ({exc})") from None
 
     # --- checkpoints -------------------------------------------------------------------------
     @property
@@ -706,7 +773,8 @@ class PPOTrainer:
                               f"(allowed: {sorted(allowed)})")
         cfg = PPOConfig.from_dict({**saved, **overrides}, source=str(ckpt_path))
         spec = TeamSpec.from_dict(state["team_spec"], source=str(ckpt_path))
-        self = cls(cfg, spec, ckpt_path.parent, make_world=make_world, command=state["command"])
+        self = cls(cfg, spec, ckpt_path.parent, make_world=make_world, command=state["command"],
+                   load_init=False)
         self.resume_commands = [*state["resume_commands"],
                                 list(command) if command is not None else list(sys.argv)]
         self.git_revision = state["git_revision"]
@@ -767,13 +835,20 @@ class PPOTrainer:
         log_std = self.policy.log_std.detach()
         std = torch.exp(log_std)
         smooth_cut = 1.0 - self.smoothness_factor()
+        filtered = 0.0
         for t in range(cfg.num_steps):
             obs = self.next_obs
             with torch.no_grad():
                 mean = self.policy(obs)
                 action = mean + std * torch.randn(mean.shape, generator=self.gen)
                 logprob = gaussian_log_prob(mean, log_std, action)
-            out = self.world.step(action.numpy())
+            executed = action.numpy()
+            if self.safety is not None:
+                executed = self.safety.apply(executed, obs.numpy(), self.spec)
+                filtered += float(np.count_nonzero(
+                    np.abs(executed - clip_action(action.numpy(), self.spec.v_max)).max(-1)
+                    > 1e-6))
+            out = self.world.step(executed)
             reward = np.asarray(out.reward, dtype=np.float64)
             done = np.asarray(out.done, dtype=bool)
             truncated = np.asarray(out.truncated, dtype=bool) & done
@@ -812,6 +887,8 @@ class PPOTrainer:
         stats = {f"reward/{k}": (v / n if k in out.terms else float("nan"))
                  for k, v in term_sums.items()}
         stats["charts/episodes"] = float(len(ended))
+        stats["charts/safety_filtered"] = (filtered / (n * self.spec.n_robots)
+                                           if self.safety is not None else float("nan"))
         nan = float("nan")
         if ended:
             returns, lengths, statuses = zip(*ended, strict=True)
