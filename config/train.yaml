@@ -32,6 +32,11 @@ train:
   init_std: 0.2             # initial action sigma / v_max (ours; see PPOConfig)
   policy_frame: goal        # goal: networks turn each observation so the team goal is along +x
                             #   (ours; see PPOConfig) | body: the observation as it is (paper)
+  safety_margin: -1.0       # lidar safety filter between sampled and executed actions, margin
+                            #   [m]; < 0 = off (ours, not in the paper; mrnav_ros.core.safety)
+  safety_project: 4         # filter: sliding projections on the tightest caps
+  safety_teammates: true    # filter: also cap the approach towards teammates
+  init_from: ""             # checkpoint whose weights start the run (fine-tuning); "" = fresh
   torch_threads: 2
   checkpoint_every: 50      # iterations
   export_at_end: true       # <run_dir>/policy.onnx + policy.json

@@ -336,8 +336,8 @@ def _group_members(pgid: int) -> list[str]:
     f"no trained policy at {TRAINED.relative_to(REPO)} yet: goal reaching needs the trained "
     "model (train, then export with mrnav-export into models/); the plumbing tests above use "
     "a fixed linear test policy instead"))
-# The scenes the shipped policy passes (models/README.md): 3 of 3 ROS demo runs each, and 20 of
-# 20 heading draws each in the batched world. It fails groove and corridor_with_corners.
+# The scenes the shipped policy passes in 20 of 20 heading draws in the batched world
+# (models/README.md); it passes corridor_with_corners 16 and groove 12 times in 20.
 @pytest.mark.parametrize("scene", ["narrow_passageway", "block", "gear"])
 def test_demo_reaches_goal_with_trained_policy(tmp_path: Path, scene: str) -> None:
     proc, out = run_demo(tmp_path, scene, TRAINED, rtf=3.0, timeout=170.0)
