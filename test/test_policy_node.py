@@ -362,7 +362,8 @@ def test_mount_yaw_rotates_the_scan(ctx: Any, models: dict[str, Path]) -> None:
         node.destroy_node()
 
 
-@pytest.mark.parametrize(("choice", "expected"), [("model", 0.5), ("off", 0.5), ("0.05", 0.3)])
+@pytest.mark.parametrize(("choice", "expected"), [("model", 0.5), ("off", 0.5), ("0.05", 0.3),
+                                                  (0.05, 0.3)])
 def test_safety_filter_parameter_caps_the_approach(ctx: Any, models: dict[str, Path],
                                                    choice: str, expected: float) -> None:
     """Obstacle 0.7 m ahead: (0.7 - R - 0.05) / dt = 0.3 m/s with the filter; the test model
@@ -380,7 +381,7 @@ def test_safety_filter_parameter_caps_the_approach(ctx: Any, models: dict[str, P
         action, problem = node._compute_action()
         assert problem is None
         assert action == pytest.approx((expected, 0.0), abs=1e-5)
-        assert (node.safety_name == "off") == (choice != "0.05")
+        assert (node.safety_name == "off") == (choice in ("model", "off"))
     finally:
         node.destroy_node()
 

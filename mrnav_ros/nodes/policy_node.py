@@ -73,11 +73,14 @@ __all__ = ["PolicyNode", "StartupError", "declare_parameters", "main"]
 NODE_NAME = "mrnav_policy"
 
 
-def declare_parameters(node: Node, defaults: dict[str, Any]) -> dict[str, Any]:
+def declare_parameters(node: Node, defaults: dict[str, Any],
+                       text_numbers: tuple[str, ...] = ()) -> dict[str, Any]:
     """Declare ``defaults`` on ``node`` and return the values, coerced to the defaults' types.
 
     Declared with dynamic typing so that ``-p rate:=4`` (an integer) sets a float parameter;
     a value of the wrong kind (a string for a number, ...) raises :class:`StartupError`.
+    String parameters named in ``text_numbers`` also take a number (``-p safety_filter:=0.05``
+    arrives as a double) and get its text.
     """
     from rcl_interfaces.msg import ParameterDescriptor
 
@@ -95,6 +98,9 @@ def declare_parameters(node: Node, defaults: dict[str, Any]) -> dict[str, Any]:
         elif kind is bool:
             ok = isinstance(value, bool)
         elif kind is str:
+            if name in text_numbers and isinstance(value, (int, float)) \
+                    and not isinstance(value, bool):
+                value = repr(value)
             ok = isinstance(value, str)
         elif kind is list:
             ok = isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
@@ -263,7 +269,7 @@ class PolicyNode(Node):
             "warn_period": 2.0,
             "safety_filter": "model",
         }
-        return declare_parameters(self, defaults)
+        return declare_parameters(self, defaults, text_numbers=("safety_filter",))
 
     @staticmethod
     def _positive(p: dict[str, Any], name: str) -> float:
