@@ -125,6 +125,7 @@ def test_choices_and_records():
     f = SafetyFilter(margin=0.07, n_project=2, teammates=True)
     assert SafetyFilter.from_dict(f.to_dict()) == f
     assert resolve_safety("model", f.to_dict()) == f
+    assert resolve_safety("model", f) is f
     assert resolve_safety("model", None) is None
     assert resolve_safety(None, f.to_dict()) is None
     other = SafetyFilter(margin=0.2)

@@ -2,7 +2,7 @@
 
 This is **not** part of the paper's method. It is a per-robot layer between the policy and
 the wheels, off unless asked for (``SafetyFilter(margin=...)``; ``mrnav-eval
---safety-margin``, the policy node's ``safety_margin`` parameter, ``mrnav-train
+--safety-filter``, the policy node's ``safety_filter`` parameter, ``mrnav-train
 --safety-margin``). It uses only what the robot itself observes (its 30-beam scan and, if
 ``teammates`` is on, its teammates' relative positions), so it keeps execution decentralized.
 
@@ -178,15 +178,15 @@ def parse_safety_choice(text: str) -> "str | SafetyFilter | None":
 
 
 def resolve_safety(choice: "str | SafetyFilter | None",
-                   trained: Mapping[str, Any] | None) -> SafetyFilter | None:
+                   trained: "SafetyFilter | Mapping[str, Any] | None") -> SafetyFilter | None:
     """The filter to run: ``choice`` itself, or with ``"model"`` the one the model records.
 
-    ``trained`` is the model's record (sidecar ``safety_filter`` / ``SafetyFilter.to_dict``;
-    None when it was trained without one).
+    ``trained`` is the model's filter, or its record (sidecar ``safety_filter`` /
+    ``SafetyFilter.to_dict``); None when it was trained without one.
     """
     if choice is None or isinstance(choice, SafetyFilter):
         return choice
     if choice == "model":
-        return SafetyFilter.from_dict(trained)
+        return trained if isinstance(trained, SafetyFilter) else SafetyFilter.from_dict(trained)
     raise SafetyFilterError(f"safety filter: expected {SAFETY_CHOICES} or a SafetyFilter, "
                             f"got {choice!r}")

@@ -172,8 +172,8 @@ class CheckpointController(_RowPolicyController):
         cfg = checkpoint_config(state)
         self.policy = RobotPolicy(trained, frame=cfg["policy_frame"])
         self.policy.load_state_dict(state["policy"])
-        own = PPOConfig.from_dict(cfg, source=str(self.path)).safety_filter()
-        self.safety = resolve_safety(safety, None if own is None else own.to_dict())
+        self.safety = resolve_safety(
+            safety, PPOConfig.from_dict(cfg, source=str(self.path)).safety_filter())
         self.policy.eval()
         self.name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                              else self.path.stem)
