@@ -37,6 +37,7 @@ train:
   safety_project: 4         # filter: sliding projections on the tightest caps
   safety_teammates: true    # filter: also cap the approach towards teammates
   init_from: ""             # checkpoint whose weights start the run (fine-tuning); "" = fresh
+                            # (its reward weights may differ from --team's; not its obs/action)
   torch_threads: 2
   checkpoint_every: 50      # iterations
   export_at_end: true       # <run_dir>/policy.onnx + policy.json

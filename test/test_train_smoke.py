@@ -7,6 +7,7 @@ bit-identical to an uninterrupted one.
 """
 
 import csv
+import dataclasses
 import functools
 import shutil
 from types import SimpleNamespace
@@ -368,3 +369,25 @@ def test_init_from_copies_the_weights_and_refuses_what_does_not_fit(tmp_path):
     with pytest.raises(ConfigError, match="mode"):
         PPOTrainer(tiny_cfg(mode="ippo", init_from=str(tmp_path / "fine")), SPEC,
                    tmp_path / "z", make_world=stand_in)
+    assert fine.init_spec_changes == []
+
+
+def test_init_from_may_change_the_reward_but_not_the_observation(tmp_path, capsys):
+    src = PPOTrainer(tiny_cfg(total_steps=16, seed=5), SPEC, tmp_path / "src",
+                     make_world=stand_in)
+    src.train()
+    faster = dataclasses.replace(SPEC, r_e=-2.0, w_p=2.5)
+    fine = PPOTrainer(tiny_cfg(seed=6, init_from=str(tmp_path / "src")), faster,
+                      tmp_path / "fine", make_world=stand_in)
+    assert torch.equal(params(fine), params(src))
+    assert fine.init_spec_changes == ["r_e: checkpoint=-0.5, this run=-2.0",
+                                      "w_p: checkpoint=5.0, this run=2.5"]
+    assert "team spec changes: r_e" in capsys.readouterr().err
+    fine.train()
+    again = PPOTrainer.resume(tmp_path / "fine", make_world=stand_in)
+    assert again.spec.r_e == -2.0  # the run keeps its own reward
+    for field, value in (("radius", 0.4), ("v_max", 0.5), ("lidar_range", 3.0)):
+        with pytest.raises(ConfigError, match=f"another team .*{field}: checkpoint="):
+            PPOTrainer(tiny_cfg(init_from=str(tmp_path / "src")),
+                       dataclasses.replace(SPEC, **{field: value}), tmp_path / field,
+                       make_world=stand_in)

@@ -143,6 +143,47 @@ class TeamSpec:
         return self.from_dict({**self.to_dict(), **changes}, source="<override>")
 
 
+SPEC_FIELDS_CHECKED = ("n_robots", "n_beams", "lidar_range", "beam_half_width_deg", "v_max",
+                       "radius")
+"""Team-spec fields that change what the observation means or what the action does.
+
+n_robots sets the teammate part of the vector; n_beams, lidar_range and beam_half_width_deg
+set the lidar part; v_max scales the network's output and the clip; radius is the size of the
+teammates in the lidar and the clearance the policy learned. Other fields (rewards, arena,
+dt, comm_range) only shaped training: the runtime loader lists differences in them
+(:attr:`mrnav_ros.runtime.policy.OnnxPolicy.spec_differences_ignored`), and a fine-tune
+(``init_from``) may change them.
+"""
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Field equality; floats within 1e-9 relative (JSON round trip is exact anyway)."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
+    return a == b
+
+
+def spec_differences(trained: Mapping[str, Any], current: TeamSpec,
+                     fields: tuple[str, ...] | None = None,
+                     labels: tuple[str, str] = ("model", "robot")) -> list[str]:
+    """``"field: model=X, robot=Y"`` for each of ``fields`` (default: all) whose values differ.
+
+    ``trained`` is a team-spec dict (a sidecar's or a checkpoint's), ``current`` the spec it is
+    compared with; ``labels`` name the two sides in the messages.
+    """
+    now = current.to_dict()
+    theirs, ours = labels
+    out = []
+    for name in (tuple(now) if fields is None else fields):
+        if name not in trained:
+            out.append(f"{name}: missing in the {theirs}'s team spec, {ours}={now[name]!r}")
+        elif not _same(trained[name], now[name]):
+            out.append(f"{name}: {theirs}={trained[name]!r}, {ours}={now[name]!r}")
+    return out
+
+
 def dataclass_from_mapping(cls: type, data: Any, source: str, label: str) -> Any:
     """Build the config dataclass ``cls`` from a mapping of its scalar fields.
 

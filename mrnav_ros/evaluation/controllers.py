@@ -149,8 +149,7 @@ class CheckpointController(_RowPolicyController):
         super().__init__(spec)
         import torch
 
-        from mrnav_ros.core.spec import ConfigError
-        from mrnav_ros.runtime.policy import SPEC_FIELDS_CHECKED, spec_differences
+        from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, spec_differences
         from mrnav_ros.train.networks import RobotPolicy
         from mrnav_ros.train.ppo import (
             CHECKPOINT_NAME,

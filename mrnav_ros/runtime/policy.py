@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -31,22 +30,12 @@ import numpy as np
 
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, resolve_safety
-from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, TeamSpec, spec_differences
 
 SIDECAR_FORMAT = "mrnav_ros.policy"
 """Value of the sidecar's ``format`` key."""
 FORMAT_VERSION = 1
 """Sidecar format version this loader reads (and ``mrnav-export`` writes)."""
-SPEC_FIELDS_CHECKED = ("n_robots", "n_beams", "lidar_range", "beam_half_width_deg", "v_max",
-                       "radius")
-"""Team-spec fields that change what the observation means or what the action does.
-
-n_robots sets the teammate part of the vector; n_beams, lidar_range and beam_half_width_deg
-set the lidar part; v_max scales the network's output and the clip; radius is the size of the
-teammates in the lidar and the clearance the policy learned. Other fields (rewards, arena,
-dt, comm_range) only shaped training; differences in them are listed in
-:attr:`OnnxPolicy.spec_differences_ignored`.
-"""
 INPUT_NAME = "obs"
 """Name of the ONNX graph's input."""
 OUTPUT_NAME = "action"
@@ -69,28 +58,6 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def _same(a: Any, b: Any) -> bool:
-    """Field equality; floats within 1e-9 relative (JSON round trip is exact anyway)."""
-    if isinstance(a, bool) or isinstance(b, bool):
-        return a is b
-    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
-        return math.isclose(float(a), float(b), rel_tol=1e-9, abs_tol=1e-12)
-    return a == b
-
-
-def spec_differences(trained: dict[str, Any], current: TeamSpec,
-                     fields: tuple[str, ...]) -> list[str]:
-    """``"field: model=X, robot=Y"`` for each of ``fields`` whose values differ."""
-    now = current.to_dict()
-    out = []
-    for name in fields:
-        if name not in trained:
-            out.append(f"{name}: missing in model sidecar, robot={now[name]!r}")
-        elif not _same(trained[name], now[name]):
-            out.append(f"{name}: model={trained[name]!r}, robot={now[name]!r}")
-    return out
 
 
 class OnnxPolicy:

@@ -62,10 +62,12 @@ from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import (
+    SPEC_FIELDS_CHECKED,
     ConfigError,
     TeamSpec,
     dataclass_from_mapping,
     load_yaml_mapping,
+    spec_differences,
 )
 from mrnav_ros.train.networks import (
     FRAMES,
@@ -224,8 +226,11 @@ class PPOConfig:
     init_from: str = ""
     """Checkpoint (file or run directory) whose policy and value weights start this run (ours).
 
-    "" = a fresh initialisation. The optimizer, schedules and curricula start anew; the
-    checkpoint's team spec and policy frame must match this run's. For fine-tuning.
+    "" = a fresh initialisation. The optimizer, schedules and curricula start anew. For
+    fine-tuning: the checkpoint's policy frame and the team-spec fields that define the
+    observation and action (``core.spec.SPEC_FIELDS_CHECKED``) must match this run's; the
+    others (reward weights, dt, arena, d) may differ; the differences are printed at the
+    start (the run's own team spec is in its checkpoints and sidecar).
     """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
@@ -662,6 +667,8 @@ class PPOTrainer:
         torch.manual_seed(cfg.seed)
         self.policy = RobotPolicy(spec, init_std=cfg.init_std, frame=cfg.policy_frame)
         self.value = TeamValue(spec, centralized=cfg.mode != "ippo", frame=cfg.policy_frame)
+        self.init_spec_changes: list[str] = []
+        """Team-spec fields this fine-tune changed from its ``init_from`` checkpoint."""
         if cfg.init_from and load_init:
             self._load_initial_weights(cfg.init_from)
         self.safety = cfg.safety_filter()
@@ -690,8 +697,16 @@ class PPOTrainer:
             raise ConfigError(f"init_from: {path}: no checkpoint there")
         state = load_checkpoint(path)
         theirs = TeamSpec.from_dict(state["team_spec"], source=str(path))
-        if theirs != self.spec:
-            raise ConfigError(f"init_from: {path} was trained for another team spec")
+        labels = ("checkpoint", "this run")
+        diffs = spec_differences(theirs.to_dict(), self.spec, SPEC_FIELDS_CHECKED, labels)
+        if diffs:
+            raise ConfigError(f"init_from: {path} was trained for another team (observation "
+                              f"or action): " + "; ".join(diffs))
+        # Reward weights, dt, arena or d may change: fine-tuning under another reward.
+        self.init_spec_changes = spec_differences(theirs.to_dict(), self.spec, labels=labels)
+        if self.init_spec_changes:
+            print(f"init_from: {path}: team spec changes: " + "; ".join(self.init_spec_changes),
+                  file=sys.stderr, flush=True)
         saved = checkpoint_config(state)
         for key in ("policy_frame", "mode"):
             mine = getattr(self.cfg, key)
