@@ -562,7 +562,7 @@ def test_grid_solvability_is_sandwiched_by_the_exact_free_space() -> None:
         rejected += not solvable
         if shapely_connected(s, R + margin + res / math.sqrt(2) + 1e-6):
             wide += 1
-            grid = sc._ClearanceGrid(s.obstacles, SPEC, res, margin)
+            grid = sc.ClearanceGrid(s.obstacles, SPEC, res, margin)
             reach = grid.component(s.starts)
             i, j = grid.cells(np.vstack([s.starts, s.goal[None]]))
             assert reach[i, j].all(), "exact free space connects but the grid does not"

@@ -57,6 +57,7 @@ from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
 
 __all__ = [
     "CONCAVE_KINDS",
+    "ClearanceGrid",
     "NAMED_SCENARIOS",
     "RANDOM100_SEEDS",
     "VALIDATION200_SEEDS",
@@ -729,8 +730,12 @@ def _formation(n: int, side: float) -> np.ndarray:
     return circum * np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
-class _ClearanceGrid:
-    """Cells whose centre is at least R + margin from every obstacle and the arena border."""
+class ClearanceGrid:
+    """Cells whose centre is at least R + margin from every obstacle and the arena border.
+
+    ``free[i, j]`` is the cell whose centre is ``((i + 0.5) res, (j + 0.5) res)``. Used by the
+    generator's solvability check and by the guide-point planner (:mod:`core.guide`).
+    """
 
     def __init__(self, polygons: Sequence[np.ndarray], spec: TeamSpec, resolution: float,
                  margin: float) -> None:
@@ -805,7 +810,7 @@ def team_can_reach_goal(scenario: Scenario, spec: TeamSpec, resolution: float = 
     sqrt(2)`` each such grid path is a continuous path along which a robot disc of radius R
     touches nothing, so the centroid can reach the goal with the team in line formation.
     """
-    grid = _ClearanceGrid(scenario.obstacles, spec, resolution, margin)
+    grid = ClearanceGrid(scenario.obstacles, spec, resolution, margin)
     reach = grid.component(scenario.starts)
     si, sj = grid.cells(scenario.starts)
     if not reach[si, sj].all():

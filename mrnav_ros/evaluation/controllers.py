@@ -11,6 +11,10 @@ for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
   Both take ``safety``: ``"model"`` (default) runs the lidar safety filter the model was
   trained behind, if any (:mod:`mrnav_ros.core.safety`), ``None`` none, a ``SafetyFilter``
   that one; the filter in use is :attr:`safety`.
+- :class:`GuidedController` wraps a learned controller with guide points from a planner that
+  knows the map (:mod:`mrnav_ros.core.guide`; the paper's remedy for dead ends, not its
+  learned method): every step it replaces each robot's goal observation by the team's guide
+  point, computed from ``state``.
 - :class:`ApfController` is the paper's rule-based comparison with global environment
   knowledge: it reads the obstacle polygons of the scenario at ``reset`` and the team's
   positions, headings and goal from ``state`` at every step (not the lidar), as in Sec. IV-C.
@@ -28,13 +32,16 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
+from mrnav_ros.core.guide import GuideConfig, GuidePlanner, with_goal
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.safety import SafetyFilter, resolve_safety
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 
 __all__ = [
     "ApfController",
     "CheckpointController",
+    "GuidedController",
     "OnnxController",
     "TeamController",
     "TeamState",
@@ -184,6 +191,51 @@ class CheckpointController(_RowPolicyController):
         if self.safety is not None:
             action = self.safety.apply(action, rows, self.spec)
         return action
+
+
+class GuidedController:
+    """A learned controller that heads for guide points instead of the goal (global map).
+
+    At :meth:`reset` it builds a :class:`core.guide.GuidePlanner` for the scenarios; at every
+    :meth:`act` it takes the team's guide point from ``state.positions`` and gives the inner
+    controller observations whose o_g points at it (:func:`core.guide.with_goal`). The episode,
+    its goal test and its metrics still use the scenario's goal.
+    """
+
+    def __init__(self, inner: _RowPolicyController, spec: TeamSpec,
+                 config: GuideConfig | None = None) -> None:
+        self.inner = inner
+        self.spec = spec
+        self.config = config or GuideConfig()
+        self.name = inner.name
+        self.deterministic = inner.deterministic
+        self.path = getattr(inner, "path", None)
+        self.safety = inner.safety
+        self.planner: GuidePlanner | None = None
+        self.last_guide: np.ndarray | None = None
+        """The guide points of the last :meth:`act` ``(B, 2)`` (or ``(2,)`` for one team)."""
+
+    def reset(self, scenarios: Any) -> None:
+        """Build the guide fields of the scenarios (one, or one per environment)."""
+        self._single = isinstance(scenarios, Scenario)
+        self.planner = GuidePlanner([scenarios] if self._single else list(scenarios),
+                                    self.spec, self.config)
+        self.inner.reset(scenarios)
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """The inner controller's actions on observations re-aimed at the guide points."""
+        if self.planner is None:
+            raise RuntimeError("GuidedController.act: call reset(scenarios) first")
+        if state is None:
+            raise ValueError("GuidedController.act: needs the team state (positions, headings)")
+        obs = _check_observations(observations, self.spec, "GuidedController")
+        pos, head = np.asarray(state.positions), np.asarray(state.headings)
+        if self._single:
+            obs, pos, head = obs[None], pos[None], head[None]
+        guide = self.planner.guide_points(pos)
+        actions = self.inner.act(with_goal(obs, pos, head, guide, self.spec))
+        self.last_guide = guide[0] if self._single else guide
+        return actions[0] if self._single else actions
 
 
 class ApfController:

@@ -24,6 +24,9 @@ Protocol (the same for every method and model, so their numbers compare):
 - Headings: scenes that leave them random get headings drawn from
   ``numpy.random.default_rng(--seed)`` in scene order before the run, so every model sees
   identical starts.
+- ``--guide-points``: the learned policies head for guide points from a grid planner with the
+  map (``core.guide``, ``--guide-lookahead``, ``--guide-margin``) instead of the goal; the
+  goal test and the metrics still use the goal. Off by default: the paper's method alone.
 - Actions are deterministic: the learned policy's Gaussian mean (no sampling), the APF's
   field (its optional noise schema is seeded with ``--seed``).
 - Metrics: ``core.metrics.summarize`` per scene set (success rate over all episodes;
@@ -54,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
+from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import (
@@ -67,6 +71,7 @@ from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.evaluation.controllers import (
     ApfController,
     CheckpointController,
+    GuidedController,
     OnnxController,
     TeamController,
     TeamState,
@@ -285,6 +290,10 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             sf = m.info.get("safety_filter")
             lines.append(f"- {m.name}: lidar safety filter (not in the paper) "
                          + ("off" if sf is None else json.dumps(sf, sort_keys=True)))
+            gp = m.info.get("guide_points")
+            lines.append(f"- {m.name}: guide points from a planner with the map (not the "
+                         "learned method alone) "
+                         + ("off" if gp is None else json.dumps(gp, sort_keys=True)))
     lines.append("")
     sets: list[str] = []
     for m in methods:
@@ -405,6 +414,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--curves", nargs="+", default=[], metavar="[NAME=]CSV",
                         help="trainer progress.csv files to plot (same NAME: one band)")
     parser.add_argument("--no-figures", action="store_true", help="skip all figures")
+    parser.add_argument("--guide-points", action="store_true",
+                        help="learned policies head for guide points from a grid planner that "
+                        "knows the map (mrnav_ros.core.guide; the paper's remedy for dead "
+                        "ends, not its learned method) instead of the goal")
+    parser.add_argument("--guide-lookahead", type=float, default=GuideConfig.lookahead,
+                        metavar="M", help="path length to the guide point [m] "
+                        "(default %(default)s)")
+    parser.add_argument("--guide-margin", type=float, default=GuideConfig.margin, metavar="M",
+                        help="clearance beyond R that the planned path keeps [m] "
+                        "(default %(default)s)")
     parser.add_argument("--safety-filter", default="model", metavar="MODE",
                         help="lidar safety filter behind the learned policies (not in the "
                         "paper; mrnav_ros.core.safety): 'model' = the one each model was "
@@ -437,17 +456,23 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     groups: list[tuple[str, str, list[Any], dict[str, Any]]] = []
     safety = parse_safety_choice(args.safety_filter)
 
+    guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin)
+             if args.guide_points else None)
+
     def info(ctrls: list[Any]) -> dict[str, Any]:
         filters = [None if c.safety is None else c.safety.to_dict() for c in ctrls]
         return {"safety_filter": filters[0] if all(f == filters[0] for f in filters)
-                else filters}
+                else filters, "guide_points": None if guide is None else guide.to_dict()}
+
+    def guided(ctrl: Any) -> Any:
+        return ctrl if guide is None else GuidedController(ctrl, spec, guide)
 
     for k, paths in enumerate(args.policy):
-        ctrls = [OnnxController(p, spec, safety=safety) for p in paths]
+        ctrls = [guided(OnnxController(p, spec, safety=safety)) for p in paths]
         groups.append((f"policy{k + 1}" if len(args.policy) > 1 else "policy", "onnx", ctrls,
                        info(ctrls)))
     for k, paths in enumerate(args.checkpoint):
-        ctrls = [CheckpointController(p, spec, safety=safety) for p in paths]
+        ctrls = [guided(CheckpointController(p, spec, safety=safety)) for p in paths]
         groups.append((f"checkpoint{k + 1}" if len(args.checkpoint) > 1 else "checkpoint",
                        "checkpoint", ctrls, info(ctrls)))
     if args.apf:
