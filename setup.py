@@ -54,6 +54,7 @@ setup(
             "mrnav-policy-node = mrnav_ros.nodes.policy_node:main",
             "mrnav-sim-node = mrnav_ros.nodes.sim_node:main",
             "mrnav-team-monitor = mrnav_ros.nodes.team_monitor:main",
+            "mrnav-guide-node = mrnav_ros.nodes.guide_node:main",
             "mrnav-bench-node = mrnav_ros.nodes.benchmark:main",
         ],
     },

@@ -3,10 +3,12 @@
 # the team monitor, on a private ROS domain, faster than real time on simulated time.
 #
 #   bash scripts/sim_demo.sh [--scenario NAME|PATH] [--model PATH] [--rtf X] [--out DIR]
-#                            [--wall-timeout S] [--domain ID]
-#
+#                            [--wall-timeout S] [--domain ID] [--guide]
+
 # Defaults: narrow_passageway, models/mrnav_policy.onnx, real-time factor 3, out/sim_demo,
-# 300 s. Prints progress; on success prints the paths of the result JSON and trajectory PNG.
+# 300 s. --guide also starts the guide-point node (map = the scenario) and points the policy
+# nodes at its /team/guide instead of /team/goal (not the paper's learned method alone).
+# Prints progress; on success prints the paths of the result JSON and trajectory PNG.
 # Exit codes: 0 success; 1 collision or timeout; 2 bad arguments / no model; 3 the simulator
 # never delivered ground truth; 4 a node died; 124 wall-clock timeout; 130/143 interrupted.
 # Ctrl-C (or SIGTERM) stops every node it started. Node logs: <out>/logs/.
@@ -24,8 +26,9 @@ rtf="3.0"
 out="out/sim_demo"
 wall_timeout="300"
 domain=""
+guide=0
 
-usage() { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,/^[^#]/{/^#/p}' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 say() { printf '[demo] %s\n' "$*"; }
 
 while [[ $# -gt 0 ]]; do
@@ -36,6 +39,7 @@ while [[ $# -gt 0 ]]; do
         --out) out="${2:?--out needs a value}"; shift 2 ;;
         --wall-timeout) wall_timeout="${2:?--wall-timeout needs a value}"; shift 2 ;;
         --domain) domain="${2:?--domain needs a value}"; shift 2 ;;
+        --guide) guide=1; shift ;;
         -h|--help) usage; exit 0 ;;
         *) say "unknown argument: $1"; usage >&2; exit 2 ;;
     esac
@@ -116,10 +120,17 @@ say "scenario $scenario, model $model, real-time factor $rtf, ROS_DOMAIN_ID=$dom
 say "logs in $out/logs/"
 start sim mrnav_ros.nodes.sim_node --ros-args --params-file config/sim_node.yaml \
     -p "scenario:=$scenario" -p "real_time_factor:=$rtf" -p wait_for_monitor:=true
+goal_topic="/team/goal"
+if [[ $guide -eq 1 ]]; then
+    start guide mrnav_ros.nodes.guide_node --ros-args --params-file config/guide_node.yaml \
+        -p "map:=$scenario" -p use_sim_time:=true
+    goal_topic="/team/guide"
+    say "guide points on $goal_topic (mrnav_guide, map $scenario)"
+fi
 for i in 1 2 3; do
     start "robot$i" mrnav_ros.nodes.policy_node --ros-args -r "__ns:=/robot$i" \
         --params-file config/policy_node.yaml -p "robot_name:=robot$i" \
-        -p "model_path:=$model" -p use_sim_time:=true
+        -p "model_path:=$model" -p use_sim_time:=true -p "goal_topic:=$goal_topic"
 done
 result_name="$(basename "${scenario%.yaml}")"
 # The monitor's progress lines (stdout) go to the terminal, its ROS log to its log file.
@@ -130,7 +141,7 @@ result_name="$(basename "${scenario%.yaml}")"
 monitor=$!
 pids+=("$monitor")
 names+=("monitor")
-say "started sim, robot1..3 and the monitor; waiting for the episode to end"
+say "started sim, robot1..3$([[ $guide -eq 1 ]] && echo ', guide') and the monitor; waiting for the episode to end"
 
 rc=""
 t0=$SECONDS

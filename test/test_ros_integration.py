@@ -242,14 +242,15 @@ def test_bad_model_refuses_to_start_with_a_message(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------ the demo
 def run_demo(tmp_path: Path, scenario: str | Path, model: Path, rtf: float = 3.0,
-             timeout: float = 150.0) -> tuple[subprocess.CompletedProcess, Path]:
+             timeout: float = 150.0, extra: tuple[str, ...] = ()
+             ) -> tuple[subprocess.CompletedProcess, Path]:
     out = tmp_path / "demo"
     env = dict(os.environ, MRNAV_PY=sys.executable)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     proc = subprocess.run(
         ["bash", str(REPO / "scripts" / "sim_demo.sh"), "--scenario", str(scenario),
          "--model", str(model), "--rtf", str(rtf), "--out", str(out),
-         "--wall-timeout", str(int(timeout - 20))],
+         "--wall-timeout", str(int(timeout - 20)), *extra],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
     return proc, out
 
@@ -344,6 +345,19 @@ def test_demo_reaches_goal_with_trained_policy(tmp_path: Path, scene: str) -> No
     assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
     result = json.loads((out / f"{scene}.json").read_text())
     assert result["success"] and result["final_centroid_dist"] <= SPEC.goal_eps
+
+
+@pytest.mark.skipif(not TRAINED.is_file(), reason="no trained policy in models/ yet")
+def test_demo_with_guide_points_passes_the_groove(tmp_path: Path) -> None:
+    """The groove's dead end traps the shipped policy alone (it times out there in the
+    batched world, models/README.md); with the guide-point node the team goes round it."""
+    proc, out = run_demo(tmp_path, "groove", TRAINED, rtf=3.0, timeout=170.0,
+                         extra=("--guide",))
+    assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
+    assert "guide points on /team/guide" in proc.stdout
+    result = json.loads((out / "groove.json").read_text())
+    assert result["success"] and result["final_centroid_dist"] <= SPEC.goal_eps
+    assert "Traceback" not in (out / "logs" / "guide.log").read_text()
 
 
 def test_benchmark_prints_processing_and_latency(models: dict[str, Path]) -> None:
