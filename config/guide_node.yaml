@@ -16,4 +16,5 @@ mrnav_guide:
     lookahead: 2.0                # [m] path length from the centroid to the guide point
     margin: 0.1                   # [m] clearance beyond R that the planned path keeps
     resolution: 0.1               # [m] grid cell
+    line_of_sight: true           # farthest point of the stretch seen in a straight line
     warn_period: 2.0              # [s] between repeated warnings

@@ -70,7 +70,7 @@ def test_groove_path_keeps_clearance_and_avoids_the_dead_end():
 
 def test_guide_point_is_lookahead_along_the_path_or_the_goal():
     sc = load_scenario("groove", SPEC)
-    cfg = GuideConfig(lookahead=2.0)
+    cfg = GuideConfig(lookahead=2.0, line_of_sight=False)
     field = GuideField(sc, SPEC, cfg)
     path = field.path_from(sc.start_centroid)
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -85,6 +85,27 @@ def test_guide_point_is_lookahead_along_the_path_or_the_goal():
     assert np.linalg.norm((np.array([i, j]) + 0.5) * field.res - inside) < 0.9
     with pytest.raises(ValueError, match="finite"):
         field.guide_point([np.nan, 1.0])
+
+
+def test_line_of_sight_guide_points_never_cut_a_corner():
+    sc = load_scenario("corridor_with_corners", SPEC)
+    seeing = GuideField(sc, SPEC)
+    blind = GuideField(sc, SPEC, GuideConfig(line_of_sight=False))
+    assert seeing.config.line_of_sight
+    path = seeing.path_from(sc.start_centroid, length=100.0)
+    cut = 0
+    for c in path[:-1:3]:
+        g = seeing.guide_point(c)
+        start = (np.array(seeing._start_cell(c)) + 0.5) * seeing.res
+        assert seeing.visible(start, g)
+        # It lies on the lookahead stretch of the path.
+        stretch = seeing.path_from(c)
+        assert np.min(np.linalg.norm(stretch - g, axis=1)) < 1e-9
+        cut += not blind.visible(start, blind.guide_point(c))
+    assert cut > 0  # without it, some guide points lie behind a corner
+    # visible() itself: through the corridor's wall is not visible, along free cells is.
+    assert not seeing.visible([1.4, 2.5], [8.5, 7.5])
+    assert seeing.visible(path[0], path[1])
 
 
 def test_unreachable_goal_falls_back_to_the_goal():
@@ -106,7 +127,8 @@ def test_unreachable_goal_falls_back_to_the_goal():
 
 def test_guide_config_refuses_bad_values():
     for kwargs in ({"lookahead": 0.0}, {"lookahead": math.nan}, {"margin": -0.1},
-                   {"resolution": 0.0}, {"resolution": 2.0}, {"lookahead": True}):
+                   {"resolution": 0.0}, {"resolution": 2.0}, {"lookahead": True},
+                   {"line_of_sight": 1}):
         with pytest.raises(ConfigError, match="guide points"):
             GuideConfig(**kwargs)
 
@@ -187,7 +209,7 @@ def test_eval_cli_records_guide_points(tmp_path):
     import json
     doc = json.loads((out / "results.json").read_text())
     assert doc["methods"][0]["guide_points"] == {"lookahead": 1.5, "margin": 0.1,
-                                                 "resolution": 0.1}
+                                                 "resolution": 0.1, "line_of_sight": True}
     assert "guide points from a planner" in (out / "results.md").read_text()
     assert main(["--policy", "models/mrnav_policy.onnx", "--scenes", "groove",
                  "--no-figures", "--out", str(tmp_path / "plain")]) == 0

@@ -132,6 +132,7 @@ def test_new_goal_rebuilds_the_field_and_nan_goal_is_refused(ctx: Any) -> None:
     ("team", ["a", "b"], "team"),
     ("pose_topic_format", "/{oops}/pose", "oops"),
     ("margin", "wide", "margin"),
+    ("line_of_sight", "yes", "line_of_sight"),
 ])
 def test_bad_parameters_refuse_to_start(ctx: Any, name: str, value: Any, match: str) -> None:
     with pytest.raises(StartupError, match=match):

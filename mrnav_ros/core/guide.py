@@ -11,7 +11,9 @@ the form the evaluator (``mrnav-eval --guide-points``) and any node that knows t
    8-connected free cells (Dijkstra by wavefront relaxation; a diagonal step needs both of the
    cells it cuts past to be free). The goal's own cell always counts as free.
 2. :meth:`GuideField.guide_point` starts from the free cell nearest the team centroid and
-   descends the cost-to-go for ``lookahead`` metres of path. Where the path reaches the goal
+   descends the cost-to-go for ``lookahead`` metres of path; of that stretch it takes the
+   farthest point seen from the start cell in a straight line over free cells
+   (``line_of_sight``), so heading for it does not cut corners. Where the path reaches the goal
    within that length, the guide point is the goal itself, so the last metres and the goal
    test are the paper's. Where that cell does not connect to the goal on the grid, the guide
    point is the goal too (the policy alone). Every random100 and named scene connects from
@@ -56,6 +58,9 @@ class GuideConfig:
     (the random-scene generator's solvability margin)."""
     resolution: float = 0.1
     """Grid cell size [m]."""
+    line_of_sight: bool = True
+    """Take the farthest point of the lookahead stretch that the start cell sees in a straight
+    line over free cells (False: the point at the full lookahead, which may cut corners)."""
 
     def __post_init__(self) -> None:
         """Reject non-finite or meaningless values with a message naming the field."""
@@ -73,8 +78,11 @@ class GuideConfig:
                               f"({self.resolution}), got {self.lookahead!r}")
         if self.margin < 0:
             raise ConfigError(f"guide points: margin must be >= 0, got {self.margin!r}")
+        if not isinstance(self.line_of_sight, bool):
+            raise ConfigError(f"guide points: line_of_sight must be true or false, got "
+                              f"{self.line_of_sight!r}")
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, Any]:
         """Plain dict (for results files)."""
         return dataclasses.asdict(self)
 
@@ -191,9 +199,28 @@ class GuideField:
             out[-1] = self.goal
         return out
 
+    def visible(self, a: Any, b: Any) -> bool:
+        """Whether the segment ``a -> b`` crosses free cells only (sampled every res / 4)."""
+        a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        n = max(2, int(math.ceil(np.linalg.norm(b - a) / (self.res / 4))) + 1)
+        pts = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+        idx = np.clip(np.floor(pts / self.res).astype(int), 0, self.free.shape[0] - 1)
+        return bool(self.free[idx[:, 0], idx[:, 1]].all())
+
     def guide_point(self, centroid: Any) -> np.ndarray:
-        """Where the team should head now: ``lookahead`` metres down the path, or the goal."""
-        return self.path_from(centroid)[-1]
+        """Where the team should head now: down the path from its centroid, or the goal.
+
+        The point ``lookahead`` metres down the path; with ``line_of_sight`` the farthest
+        point of that stretch whose straight segment from the start cell crosses free cells
+        only, so that heading for it never cuts a corner of the clearance map.
+        """
+        path = self.path_from(centroid)
+        if not self.config.line_of_sight or len(path) <= 2:
+            return path[-1]
+        for k in range(len(path) - 1, 1, -1):
+            if self.visible(path[0], path[k]):
+                return path[k]
+        return path[1]
 
 
 class GuidePlanner:

@@ -25,7 +25,8 @@ Protocol (the same for every method and model, so their numbers compare):
   ``numpy.random.default_rng(--seed)`` in scene order before the run, so every model sees
   identical starts.
 - ``--guide-points``: the learned policies head for guide points from a grid planner with the
-  map (``core.guide``, ``--guide-lookahead``, ``--guide-margin``) instead of the goal; the
+  map (``core.guide``, ``--guide-lookahead``, ``--guide-margin``,
+  ``--guide-no-line-of-sight``) instead of the goal; the
   goal test and the metrics still use the goal. Off by default: the paper's method alone.
 - Actions are deterministic: the learned policy's Gaussian mean (no sampling), the APF's
   field (its optional noise schema is seeded with ``--seed``).
@@ -424,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--guide-margin", type=float, default=GuideConfig.margin, metavar="M",
                         help="clearance beyond R that the planned path keeps [m] "
                         "(default %(default)s)")
+    parser.add_argument("--guide-no-line-of-sight", action="store_true",
+                        help="take the guide point at the full lookahead even where it lies "
+                        "behind a corner (GuideConfig.line_of_sight = False)")
     parser.add_argument("--safety-filter", default="model", metavar="MODE",
                         help="lidar safety filter behind the learned policies (not in the "
                         "paper; mrnav_ros.core.safety): 'model' = the one each model was "
@@ -456,7 +460,8 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     groups: list[tuple[str, str, list[Any], dict[str, Any]]] = []
     safety = parse_safety_choice(args.safety_filter)
 
-    guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin)
+    guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin,
+                         line_of_sight=not args.guide_no_line_of_sight)
              if args.guide_points else None)
 
     def info(ctrls: list[Any]) -> dict[str, Any]:

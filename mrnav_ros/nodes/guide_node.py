@@ -63,6 +63,7 @@ class GuideNode(Node):
             "lookahead": GuideConfig.lookahead,
             "margin": GuideConfig.margin,
             "resolution": GuideConfig.resolution,
+            "line_of_sight": GuideConfig.line_of_sight,
             "warn_period": 2.0,
         }
         try:
@@ -70,7 +71,8 @@ class GuideNode(Node):
             self.spec = TeamSpec.load(p["team_config"] or None)
             self.map = load_scenario(p["map"], self.spec)
             self.config = GuideConfig(lookahead=p["lookahead"], margin=p["margin"],
-                                      resolution=p["resolution"])
+                                      resolution=p["resolution"],
+                                      line_of_sight=p["line_of_sight"])
             rate, timeout = float(p["rate"]), float(p["input_timeout"])
             if not (math.isfinite(rate) and rate > 0 and math.isfinite(timeout)
                     and timeout > 0 and math.isfinite(p["goal_timeout"])):
