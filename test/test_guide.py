@@ -97,7 +97,10 @@ def test_line_of_sight_guide_points_never_cut_a_corner():
     for c in path[:-1:3]:
         g = seeing.guide_point(c)
         start = (np.array(seeing._start_cell(c)) + 0.5) * seeing.res
-        assert seeing.visible(start, g)
+        # Visible from the start cell, unless every visible point lay inside 2 eps_g of the
+        # centroid: then it is the first path point beyond that.
+        assert seeing.visible(start, g) or \
+            np.linalg.norm(g - c) < 2 * SPEC.goal_eps + R2 * seeing.res
         # It lies on the lookahead stretch of the path.
         stretch = seeing.path_from(c)
         assert np.min(np.linalg.norm(stretch - g, axis=1)) < 1e-9
@@ -106,6 +109,17 @@ def test_line_of_sight_guide_points_never_cut_a_corner():
     # visible() itself: through the corridor's wall is not visible, along free cells is.
     assert not seeing.visible([1.4, 2.5], [8.5, 7.5])
     assert seeing.visible(path[0], path[1])
+
+
+def test_guide_point_is_the_goal_or_outside_the_goal_zone():
+    rng = np.random.default_rng(0)
+    for name in ("corridor_with_corners", "gear", "narrow_passageway"):
+        sc = load_scenario(name, SPEC)
+        field = GuideField(sc, SPEC)
+        for c in rng.uniform(0.3, 9.7, (300, 2)):
+            g = field.guide_point(c)
+            assert np.array_equal(g, sc.goal) or \
+                np.linalg.norm(g - c) >= 2 * SPEC.goal_eps - 1e-12, (name, c, g)
 
 
 def test_unreachable_goal_falls_back_to_the_goal():

@@ -212,15 +212,22 @@ class GuideField:
 
         The point ``lookahead`` metres down the path; with ``line_of_sight`` the farthest
         point of that stretch whose straight segment from the start cell crosses free cells
-        only, so that heading for it never cuts a corner of the clearance map.
+        only, so that heading for it never cuts a corner of the clearance map. A point other
+        than the goal is at least ``2 goal_eps`` from the centroid (further down the path if
+        need be), so it cannot look like a reached goal.
         """
-        path = self.path_from(centroid)
-        if not self.config.line_of_sight or len(path) <= 2:
-            return path[-1]
-        for k in range(len(path) - 1, 1, -1):
-            if self.visible(path[0], path[k]):
-                return path[k]
-        return path[1]
+        c = self._point(centroid)
+        path = self.path_from(c)
+        k = len(path) - 1
+        if self.config.line_of_sight:
+            while k > 1 and not self.visible(path[0], path[k]):
+                k -= 1
+        # Never a point (other than the goal) inside the goal zone of the centroid: a policy
+        # node would take it for a reached goal, stop, and the point would never move on.
+        near = 2.0 * self.spec.goal_eps
+        while k < len(path) - 1 and np.linalg.norm(path[k] - c) < near:
+            k += 1
+        return path[k]
 
 
 class GuidePlanner:
