@@ -231,3 +231,19 @@ def test_eval_cli_records_guide_points(tmp_path):
     assert plain["methods"][0]["guide_points"] is None
     assert main(["--policy", "models/mrnav_policy.onnx", "--scenes", "groove", "--guide-points",
                  "--guide-lookahead", "0", "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_guided_trajectory_figures_draw_the_plan(tmp_path):
+    from mrnav_ros.core.figures import render_scene
+
+    out = tmp_path / "ev"
+    assert main(["--policy", "models/mrnav_policy.onnx", "--scenes", "groove", "--guide-points",
+                 "--out", str(out)]) == 0
+    png = out / "figures" / "traj_policy_mrnav_policy_groove.png"
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    sc = load_scenario("groove", SPEC)
+    plan = GuideField(sc, SPEC).path_from(sc.start_centroid, length=math.inf)
+    assert np.array_equal(plan[-1], sc.goal)
+    assert render_scene(tmp_path / "p.png", sc, SPEC, plan=plan).is_file()
+    with pytest.raises(ValueError, match="plan"):
+        render_scene(tmp_path / "bad.png", sc, SPEC, plan=np.zeros((3, 3)))

@@ -87,13 +87,15 @@ def scene_ranges(scenario: Scenario, spec: TeamSpec, positions: np.ndarray | Non
 
 def draw_scene(ax: Any, scenario: Scenario, spec: TeamSpec, trajectory: Any = None,
                ranges: Any = None, title: str | None = None,
-               headings: Any = None) -> Any:
+               headings: Any = None, plan: Any = None) -> Any:
     """Draw a scene on a matplotlib Axes in the paper's style; return ``ax``.
 
     ``trajectory`` (T, N, 2): robot positions over time, drawn as dashed lines, with the robots
     at the last row and faint outlines at the first (default: the robots at the starts).
     ``ranges`` (N, n_beams): beam readings of the drawn robots, drawn as translucent wedges.
     ``headings`` (N,): yaws of the beams' body frames (default: the scenario's, else 0).
+    ``plan`` (K, 2): a planned centroid path (e.g. ``core.guide``'s), drawn as a grey dotted
+    line.
     """
     from matplotlib.patches import Circle, Polygon, Rectangle, Wedge
 
@@ -132,6 +134,12 @@ def draw_scene(ax: Any, scenario: Scenario, spec: TeamSpec, trajectory: Any = No
                                    centre - half, centre + half, facecolor=robot_color(i),
                                    edgecolor="none", alpha=LIDAR_ALPHA, zorder=3))
 
+    if plan is not None:
+        line = np.asarray(plan, dtype=np.float64)
+        if line.ndim != 2 or line.shape[1] != 2 or not np.isfinite(line).all():
+            raise ValueError(f"plan must be a finite (K, 2) polyline, got shape {line.shape}")
+        ax.plot(line[:, 0], line[:, 1], linestyle=":", linewidth=1.5, color="0.45", zorder=3)
+
     if traj.shape[0] > 1:
         for i in range(n):
             ax.plot(traj[:, i, 0], traj[:, i, 1], linestyle="--", linewidth=1.2,
@@ -168,11 +176,11 @@ def draw_scene(ax: Any, scenario: Scenario, spec: TeamSpec, trajectory: Any = No
 
 def render_scene(path: str | Path, scenario: Scenario, spec: TeamSpec, trajectory: Any = None,
                  ranges: Any = None, title: str | None = None, show_lidar: bool = False,
-                 dpi: int = 120) -> Path:
+                 dpi: int = 120, plan: Any = None) -> Path:
     """Render one scene to an image file (format from the suffix, e.g. ``.png``); return it.
 
     With ``show_lidar`` and no ``ranges``, the readings at the drawn positions are computed
-    with ``geometry.lidar_scan``.
+    with ``geometry.lidar_scan``. ``plan``: as in :func:`draw_scene`.
     """
     from matplotlib.figure import Figure
 
@@ -184,7 +192,7 @@ def render_scene(path: str | Path, scenario: Scenario, spec: TeamSpec, trajector
         ranges = scene_ranges(scenario, spec, positions)
     fig = Figure(figsize=(5.0, 5.0), dpi=dpi)
     ax = fig.add_subplot(1, 1, 1)
-    draw_scene(ax, scenario, spec, trajectory=trajectory, ranges=ranges, title=title)
+    draw_scene(ax, scenario, spec, trajectory=trajectory, ranges=ranges, title=title, plan=plan)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

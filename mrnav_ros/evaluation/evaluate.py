@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
-from mrnav_ros.core.guide import GuideConfig
+from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import (
@@ -365,14 +365,20 @@ def render_figures(out: Path, methods: Sequence[MethodResult],
     written: list[Path] = []
     by_name = {sc.name: sc for s, sc in scenes if s == NAMED_SET}
     for m in methods:
+        guide = m.info.get("guide_points")
         for mod in m.models:
             for e in mod.episodes:
                 if e.scene_set != NAMED_SET:
                     continue
                 title = f"{m.name}: {e.scene} ({e.record.status.name}, {e.record.steps} steps)"
                 stem = plots.safe_name(f"traj_{m.name}_{mod.name}_{e.scene}")
+                plan = None
+                if guide is not None:  # the guide points' path from the start, for reference
+                    sc = by_name[e.scene]
+                    plan = GuideField(sc, spec, GuideConfig(**guide)).path_from(
+                        sc.start_centroid, length=math.inf)
                 written.append(render_scene(fig_dir / f"{stem}.png", by_name[e.scene], spec,
-                                            trajectory=e.trajectory, title=title))
+                                            trajectory=e.trajectory, title=title, plan=plan))
     sets = list(dict.fromkeys(s for m in methods for s in m.aggregate(spec)))
     for s in sets:
         rows = [(m.name, m.aggregate(spec)[s]) for m in methods if s in m.aggregate(spec)]
