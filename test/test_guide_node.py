@@ -131,6 +131,7 @@ def test_new_goal_rebuilds_the_field_and_nan_goal_is_refused(ctx: Any) -> None:
     ("rate", 0.0, "rate"),
     ("team", ["a", "b"], "team"),
     ("pose_topic_format", "/{oops}/pose", "oops"),
+    ("pose_topic_format", "/mocap/pose", "must contain"),
     ("margin", "wide", "margin"),
     ("line_of_sight", "yes", "line_of_sight"),
 ])

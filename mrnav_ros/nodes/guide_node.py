@@ -33,7 +33,12 @@ from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.scenarios import ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.policy_node import declare_parameters
+from mrnav_ros.nodes.policy_node import (
+    TEAM_PARAMETERS,
+    declare_parameters,
+    pose_topics,
+    team_names,
+)
 from mrnav_ros.nodes.qos import GOAL_QOS, SENSOR_QOS
 from mrnav_ros.nodes.watchdog import InputWatchdog, Throttle, planar_pose
 from mrnav_ros.resources import ResourceNotFound
@@ -51,10 +56,7 @@ class GuideNode(Node):
         super().__init__(kwargs.pop("node_name", NODE_NAME), **kwargs)
         defaults: dict[str, Any] = {
             "map": "narrow_passageway",
-            "team": ["robot1", "robot2", "robot3"],
-            "team_config": "",
-            "pose_topic_format": "/vrpn_mocap/{name}/pose",
-            "goal_topic": "/team/goal",
+            **TEAM_PARAMETERS,
             "guide_topic": "/team/guide",
             "world_frame": "world",
             "rate": 5.0,
@@ -78,13 +80,9 @@ class GuideNode(Node):
                     and timeout > 0 and math.isfinite(p["goal_timeout"])):
                 raise StartupError(f"rate and input_timeout must be positive and goal_timeout "
                                    f"finite, got {rate!r}, {timeout!r}, {p['goal_timeout']!r}")
-            self.team = list(p["team"])
-            if len(self.team) != self.spec.n_robots or len(set(self.team)) != len(self.team):
-                raise StartupError(f"team must name {self.spec.n_robots} distinct robots, got "
-                                   f"{self.team}")
-            topics = {name: p["pose_topic_format"].format(name=name) for name in self.team}
-        except (ConfigError, ResourceNotFound, ScenarioError, StartupError, KeyError,
-                IndexError, ValueError) as exc:
+            self.team = team_names(p["team"], self.spec)
+            topics = pose_topics(p["pose_topic_format"], self.team)
+        except (ConfigError, ResourceNotFound, ScenarioError, StartupError) as exc:
             self.destroy_node()
             raise StartupError(str(exc)) from None
         self.frame = p["world_frame"]

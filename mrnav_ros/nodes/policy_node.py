@@ -68,7 +68,8 @@ from mrnav_ros.nodes.watchdog import (
 )
 from mrnav_ros.resources import ResourceNotFound, model_path
 
-__all__ = ["PolicyNode", "StartupError", "declare_parameters", "main"]
+__all__ = ["TEAM_PARAMETERS", "PolicyNode", "StartupError", "declare_parameters", "main",
+           "pose_topics", "team_names"]
 
 NODE_NAME = "mrnav_policy"
 
@@ -112,6 +113,39 @@ def declare_parameters(node: Node, defaults: dict[str, Any],
     return out
 
 
+TEAM_PARAMETERS: dict[str, Any] = {
+    "team": ["robot1", "robot2", "robot3"],
+    "team_config": "",
+    "pose_topic_format": "/vrpn_mocap/{name}/pose",
+    "goal_topic": "/team/goal",
+}
+"""Parameters (and defaults) of every node that follows the team's mocap poses and goal."""
+
+
+def team_names(team: Any, spec: TeamSpec) -> list[str]:
+    """The ``team`` parameter as a list of ``spec.n_robots`` distinct names (else StartupError)."""
+    names = list(team)
+    if len(names) != spec.n_robots or len(set(names)) != len(names):
+        raise StartupError(f"parameter team must list {spec.n_robots} distinct robot "
+                           f"names (team spec n_robots), got {names}")
+    return names
+
+
+def pose_topics(fmt: str, team: list[str]) -> dict[str, str]:
+    """Each member's mocap topic from ``pose_topic_format`` (must contain ``{name}``)."""
+    topics = {}
+    for name in team:
+        try:
+            topic = fmt.format(name=name)
+        except (KeyError, IndexError, ValueError):
+            topic = fmt
+        if topic == fmt:
+            raise StartupError(f"pose_topic_format {fmt!r} must contain {{name}} and "
+                               "nothing else in braces, e.g. /vrpn_mocap/{name}/pose")
+        topics[name] = topic
+    return topics
+
+
 def _default_robot_name(namespace: str) -> str:
     """The robot's name from its namespace (``/robot1`` -> ``robot1``); ``robot1`` at root."""
     last = namespace.rstrip("/").rsplit("/", 1)[-1]
@@ -143,10 +177,7 @@ class PolicyNode(Node):
         p = self._declare_parameters()
         self.spec = self._load_spec(p["team_config"])
         self.robot_name = p["robot_name"] or _default_robot_name(self.get_namespace())
-        team = list(p["team"])
-        if len(team) != self.spec.n_robots or len(set(team)) != len(team):
-            raise StartupError(f"parameter team must list {self.spec.n_robots} distinct robot "
-                               f"names (team spec n_robots), got {team}")
+        team = team_names(p["team"], self.spec)
         if self.robot_name not in team:
             raise StartupError(f"robot_name {self.robot_name!r} is not in team {team}")
         self.team = team
@@ -212,17 +243,8 @@ class PolicyNode(Node):
         self.create_subscription(LaserScan, p["scan_topic"], self._on_scan, SENSOR_QOS)
         if self.velocity_source == "odom":
             self.create_subscription(Odometry, p["odom_topic"], self._on_odom, SENSOR_QOS)
-        fmt = p["pose_topic_format"]
-        self.pose_topics = {}
-        for name in team:
-            try:
-                topic = fmt.format(name=name)
-            except (KeyError, IndexError, ValueError):
-                topic = fmt
-            if topic == fmt:
-                raise StartupError(f"pose_topic_format {fmt!r} must contain {{name}} and "
-                                   "nothing else in braces, e.g. /vrpn_mocap/{name}/pose")
-            self.pose_topics[name] = topic
+        self.pose_topics = pose_topics(p["pose_topic_format"], team)
+        for name, topic in self.pose_topics.items():
             self.create_subscription(PoseStamped, topic,
                                      lambda msg, name=name: self._on_pose(name, msg), SENSOR_QOS)
         goal_msg = PointStamped if goal_type == "point" else PoseStamped
@@ -244,16 +266,13 @@ class PolicyNode(Node):
         """Declare every parameter with its default; return their values."""
         defaults: dict[str, Any] = {
             "robot_name": "",
-            "team": ["robot1", "robot2", "robot3"],
-            "pose_topic_format": "/vrpn_mocap/{name}/pose",
+            **TEAM_PARAMETERS,
             "scan_topic": "scan",
             "odom_topic": "odom",
             "cmd_vel_topic": "cmd_vel",
             "status_topic": "status",
-            "goal_topic": "/team/goal",
             "goal_type": "point",
             "model_path": "mrnav_policy.onnx",
-            "team_config": "",
             "control_rate": 2.0,
             "watchdog_rate": 20.0,
             "input_timeout": 0.5,
