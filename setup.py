@@ -49,6 +49,7 @@ setup(
             "mrnav-export = mrnav_ros.train.export:main",
             # Evaluation (APF baseline, ONNX models or checkpoints):
             "mrnav-eval = mrnav_ros.evaluation.evaluate:main",
+            "mrnav-bound = mrnav_ros.evaluation.bound:main",
             # ROS 2 nodes, started as `<name> --ros-args --params-file ...`
             # (no `ros2 run` with the PyPI wheels):
             "mrnav-policy-node = mrnav_ros.nodes.policy_node:main",

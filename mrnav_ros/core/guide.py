@@ -39,12 +39,23 @@ from mrnav_ros.core.observation import obs_slices, world_to_body
 from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
-__all__ = ["GuideConfig", "GuideField", "GuidePlanner", "with_goal"]
+__all__ = ["NEIGHBOURHOODS", "STRETCH", "GuideConfig", "GuideField", "GuidePlanner",
+           "cost_to_go", "with_goal"]
 
 _SQRT2 = math.sqrt(2.0)
-# (di, dj, length in cells) of the 8 neighbour steps.
-_STEPS = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-          (1, 1, _SQRT2), (1, -1, _SQRT2), (-1, 1, _SQRT2), (-1, -1, _SQRT2))
+_SQRT5 = math.sqrt(5.0)
+# (di, dj, length in cells, the cells the step passes beside or through) of the neighbour steps:
+# 8 of them (king moves), then the 8 knight moves that make the 16-neighbourhood.
+_STEPS = ((1, 0, 1.0, ()), (-1, 0, 1.0, ()), (0, 1, 1.0, ()), (0, -1, 1.0, ()),
+          *((a, b, _SQRT2, ((a, 0), (0, b))) for a in (1, -1) for b in (1, -1)),
+          *((2 * a, b, _SQRT5, ((a, 0), (a, b))) for a in (1, -1) for b in (1, -1)),
+          *((a, 2 * b, _SQRT5, ((0, b), (a, b))) for a in (1, -1) for b in (1, -1)))
+NEIGHBOURHOODS: tuple[int, ...] = (8, 16)
+"""Neighbourhoods :func:`cost_to_go` accepts."""
+STRETCH: dict[int, float] = {8: 1.0 / math.cos(math.pi / 8.0),
+                             16: 1.0 / math.cos(math.atan(0.5) / 2.0)}
+"""Worst ratio of a neighbourhood's grid path to the straight line in open space (8: 1.082, the
+octile metric at 22.5 deg; 16: 1.028, at 13.3 deg)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,20 +107,26 @@ def _shift(a: np.ndarray, di: int, dj: int, fill: Any) -> np.ndarray:
     return out
 
 
-def cost_to_go(free: np.ndarray, goal_cell: tuple[int, int], resolution: float) -> np.ndarray:
-    """Shortest 8-connected path length [m] from every free cell to ``goal_cell`` (inf: none).
+def cost_to_go(free: np.ndarray, goal_cell: tuple[int, int], resolution: float,
+               neighbours: int = 8) -> np.ndarray:
+    """Shortest grid path length [m] from every free cell to ``goal_cell`` (inf: none).
 
-    A diagonal step is allowed only when both orthogonal cells beside it are free (no corner
-    cutting). Wavefront relaxation: exact on the grid graph, about path-length-in-cells sweeps.
+    ``neighbours`` is 8 (king moves) or 16 (also knight moves, closer to straight lines: see
+    :data:`STRETCH`). A diagonal step is allowed only when both orthogonal cells beside it are
+    free (no corner cutting), a knight move only when the two cells its line crosses are.
+    Wavefront relaxation: exact on the grid graph, about path-length-in-cells sweeps.
     """
+    if neighbours not in NEIGHBOURHOODS:
+        raise ValueError(f"cost_to_go: neighbours must be one of {NEIGHBOURHOODS}, got "
+                         f"{neighbours!r}")
     free = np.asarray(free, dtype=bool)
     cost = np.full(free.shape, np.inf)
     cost[goal_cell] = 0.0
     allowed = []
-    for di, dj, length in _STEPS:
+    for di, dj, length, beside in _STEPS[:neighbours]:
         ok = free & _shift(free, di, dj, False)
-        if di and dj:
-            ok &= _shift(free, di, 0, False) & _shift(free, 0, dj, False)
+        for bi, bj in beside:
+            ok &= _shift(free, bi, bj, False)
         allowed.append((di, dj, length * resolution, ok))
     while True:
         best = cost.copy()
@@ -183,7 +200,7 @@ class GuideField:
         m, n = self.cost.shape
         while cur != self.goal_cell and travelled < budget:
             best, best_cost, best_step = None, self.cost[cur], 0.0
-            for di, dj, step in _STEPS:
+            for di, dj, step, _ in _STEPS[:8]:
                 i, j = cur[0] + di, cur[1] + dj
                 if 0 <= i < m and 0 <= j < n and self.cost[i, j] < best_cost - 1e-12:
                     # Only steps that the field itself used (cost drops by the step length).

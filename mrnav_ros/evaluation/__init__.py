@@ -6,6 +6,8 @@ The metrics are success rate, connectivity and efficiency (paper Sec. IV-C).
   implementations (ONNX policy, trainer checkpoint, APF baseline).
 - :mod:`mrnav_ros.evaluation.evaluate`: the batched evaluation protocol and the CLI.
 - :mod:`mrnav_ros.evaluation.plots`: metric bar charts and training curves.
+- :mod:`mrnav_ros.evaluation.bound`: an upper bound of the efficiency any team could reach on
+  a scene, and the ``mrnav-bound`` command.
 
 Importing this package imports neither torch nor matplotlib.
 """
