@@ -404,6 +404,13 @@ def test_any_scenario_file(tmp_path: Any, rig: Any) -> None:
     ("scan_reliability", "sometimes", "reliab"),
     ("scan_count", 1, "scan_count"),
     ("scan_rate", "fast", "scan_rate"),
+    ("team", ["a", "a", "b"], "distinct"),
+    # A format without {name} would put all three robots on one topic; other braces cannot be
+    # filled in.
+    ("pose_topic_format", "/vrpn_mocap/pose", "pose_topic_format.*{name}"),
+    ("scan_topic_format", "/{robot}/scan", "scan_topic_format.*{name}"),
+    ("cmd_vel_topic_format", "/cmd_vel", "cmd_vel_topic_format"),
+    ("odom_topic_format", "/{name}/odom/{0}", "odom_topic_format"),
 ])
 def test_bad_parameters_refuse_to_start(ctx: Any, name: str, value: Any, match: str) -> None:
     with pytest.raises((StartupError, ValueError), match=match):

@@ -229,3 +229,25 @@ def test_problem_descriptions() -> None:
     assert InputProblem("scan", "missing").describe() == "scan never received"
     assert InputProblem("scan", "stale", 1.234).describe() == "scan stale (1.23 s old)"
     assert InputProblem("scan", "invalid", 0.1).describe() == "scan invalid (unusable)"
+
+
+def test_take_pose_reads_a_pose_and_marks_the_watchdog() -> None:
+    from types import SimpleNamespace
+
+    from mrnav_ros.nodes.watchdog import take_pose
+
+    def msg(x: float, y: float, qz: float, qw: float) -> SimpleNamespace:
+        return SimpleNamespace(pose=SimpleNamespace(
+            position=SimpleNamespace(x=x, y=y, z=0.0),
+            orientation=SimpleNamespace(x=0.0, y=0.0, z=qz, w=qw)))
+
+    dog = InputWatchdog({"pose robot2": 0.5})
+    half = math.sqrt(0.5)
+    pose = take_pose(dog, "pose robot2", 10.0, msg(1.0, 2.0, half, half))
+    assert pose == pytest.approx((1.0, 2.0, math.pi / 2))
+    assert dog.problems(10.1) == []
+    assert take_pose(dog, "pose robot2", 10.2, msg(math.nan, 2.0, 0.0, 1.0)) is None
+    (problem,) = dog.problems(10.3)
+    assert "NaN" in problem.detail
+    assert take_pose(dog, "pose robot2", 10.4, msg(1.0, 2.0, 0.0, 0.0)) is None
+    assert "quaternion" in dog.problems(10.5)[0].detail

@@ -40,7 +40,7 @@ from mrnav_ros.nodes.policy_node import (
     team_names,
 )
 from mrnav_ros.nodes.qos import GOAL_QOS, SENSOR_QOS
-from mrnav_ros.nodes.watchdog import InputWatchdog, Throttle, planar_pose
+from mrnav_ros.nodes.watchdog import InputWatchdog, Throttle, take_pose
 from mrnav_ros.resources import ResourceNotFound
 
 __all__ = ["GuideNode", "main"]
@@ -110,13 +110,9 @@ class GuideNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_pose(self, name: str, msg: PoseStamped) -> None:
-        pos, q = msg.pose.position, msg.pose.orientation
-        pose = planar_pose(pos.x, pos.y, q.x, q.y, q.z, q.w)
-        if isinstance(pose, str):
-            self.watchdog.mark("pose " + name, self._now(), False, pose)
-            return
-        self._positions[name] = np.array(pose[:2])
-        self.watchdog.mark("pose " + name, self._now())
+        pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
+        if pose is not None:
+            self._positions[name] = np.array(pose[:2])
 
     def _on_goal(self, msg: PointStamped) -> None:
         goal = np.array([msg.point.x, msg.point.y], dtype=np.float64)

@@ -62,14 +62,14 @@ from mrnav_ros.nodes.watchdog import (
     Throttle,
     beams_from_scan,
     decide,
-    planar_pose,
     safe_command,
     scan_problem,
+    take_pose,
 )
 from mrnav_ros.resources import ResourceNotFound, model_path
 
 __all__ = ["TEAM_PARAMETERS", "PolicyNode", "StartupError", "declare_parameters", "main",
-           "pose_topics", "team_names"]
+           "member_topics", "pose_topics", "team_names"]
 
 NODE_NAME = "mrnav_policy"
 
@@ -131,8 +131,13 @@ def team_names(team: Any, spec: TeamSpec) -> list[str]:
     return names
 
 
-def pose_topics(fmt: str, team: list[str]) -> dict[str, str]:
-    """Each member's mocap topic from ``pose_topic_format`` (must contain ``{name}``)."""
+def member_topics(fmt: str, team: list[str], parameter: str,
+                  example: str) -> dict[str, str]:
+    """Each member's topic from a ``*_topic_format`` parameter (must contain ``{name}``).
+
+    A format without ``{name}`` would put every robot on one topic, one with other braces
+    cannot be filled: both refuse to start, naming ``parameter`` and an ``example``.
+    """
     topics = {}
     for name in team:
         try:
@@ -140,10 +145,15 @@ def pose_topics(fmt: str, team: list[str]) -> dict[str, str]:
         except (KeyError, IndexError, ValueError):
             topic = fmt
         if topic == fmt:
-            raise StartupError(f"pose_topic_format {fmt!r} must contain {{name}} and "
-                               "nothing else in braces, e.g. /vrpn_mocap/{name}/pose")
+            raise StartupError(f"{parameter} {fmt!r} must contain {{name}} and nothing else "
+                               f"in braces, e.g. {example}")
         topics[name] = topic
     return topics
+
+
+def pose_topics(fmt: str, team: list[str]) -> dict[str, str]:
+    """Each member's mocap topic from ``pose_topic_format`` (see :func:`member_topics`)."""
+    return member_topics(fmt, team, "pose_topic_format", "/vrpn_mocap/{name}/pose")
 
 
 def _default_robot_name(namespace: str) -> str:
@@ -338,13 +348,9 @@ class PolicyNode(Node):
         self.watchdog.mark("odom", self._now(), ok, "" if ok else "twist contains NaN or inf")
 
     def _on_pose(self, name: str, msg: PoseStamped) -> None:
-        pos, q = msg.pose.position, msg.pose.orientation
-        pose = planar_pose(pos.x, pos.y, q.x, q.y, q.z, q.w)
-        if isinstance(pose, str):
-            self.watchdog.mark("pose " + name, self._now(), False, pose)
-            return
-        self._poses[name] = pose
-        self.watchdog.mark("pose " + name, self._now())
+        pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
+        if pose is not None:
+            self._poses[name] = pose
 
     def _on_goal(self, msg: PointStamped | PoseStamped) -> None:
         point = msg.point if isinstance(msg, PointStamped) else msg.pose.position

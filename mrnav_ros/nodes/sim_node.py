@@ -69,7 +69,7 @@ from mrnav_ros.core.scan import emulate_rplidar_scan
 from mrnav_ros.core.scenarios import ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.policy_node import declare_parameters
+from mrnav_ros.nodes.policy_node import declare_parameters, member_topics, team_names
 from mrnav_ros.nodes.qos import (
     COMMAND_QOS,
     GOAL_QOS,
@@ -170,10 +170,12 @@ class SimNode(Node):
             self.scenario = load_scenario(p["scenario"], self.spec)
         except (ConfigError, ResourceNotFound, ScenarioError) as exc:
             raise StartupError(str(exc)) from None
-        self.team = list(p["team"])
-        if len(self.team) != self.spec.n_robots or len(set(self.team)) != len(self.team):
-            raise StartupError(f"team must list {self.spec.n_robots} distinct names, "
-                                  f"got {self.team}")
+        self.team = team_names(p["team"], self.spec)
+        topics = {kind: member_topics(p[f"{kind}_topic_format"], self.team,
+                                      f"{kind}_topic_format", example)
+                  for kind, example in (("cmd_vel", "/{name}/cmd_vel"),
+                                        ("scan", "/{name}/scan"), ("odom", "/{name}/odom"),
+                                        ("pose", "/vrpn_mocap/{name}/pose"))}
         for name in ("real_time_factor", "physics_dt", "cmd_timeout"):
             if not (math.isfinite(p[name]) and p[name] > 0):
                 raise StartupError(f"parameter {name} must be positive, got {p[name]!r}")
@@ -213,14 +215,14 @@ class SimNode(Node):
         scan_qos = scan_publisher_qos(p["scan_reliability"])
         for i, name in enumerate(self.team):
             self.cmd_subs.append(self.create_subscription(
-                cmd_type, p["cmd_vel_topic_format"].format(name=name),
-                lambda msg, i=i: self._on_cmd(i, msg), COMMAND_QOS))
+                cmd_type, topics["cmd_vel"][name], lambda msg, i=i: self._on_cmd(i, msg),
+                COMMAND_QOS))
             self.scan_pubs.append(self.create_publisher(
-                LaserScan, p["scan_topic_format"].format(name=name), scan_qos))
+                LaserScan, topics["scan"][name], scan_qos))
             self.odom_pubs.append(self.create_publisher(
-                Odometry, p["odom_topic_format"].format(name=name), COMMAND_QOS))
+                Odometry, topics["odom"][name], COMMAND_QOS))
             self.pose_pubs.append(self.create_publisher(
-                PoseStamped, p["pose_topic_format"].format(name=name), MOCAP_PUBLISHER_QOS))
+                PoseStamped, topics["pose"][name], MOCAP_PUBLISHER_QOS))
         self.clock_pub = self.create_publisher(Clock, "/clock", COMMAND_QOS)
         self.goal_pub = self.create_publisher(PointStamped, p["goal_topic"], GOAL_QOS)
         self.truth_pub = self.create_publisher(PoseArray, "/sim/ground_truth", COMMAND_QOS)

@@ -26,6 +26,7 @@ import enum
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +46,7 @@ __all__ = [
     "planar_pose",
     "safe_command",
     "scan_problem",
+    "take_pose",
     "yaw_from_quaternion",
 ]
 
@@ -343,6 +345,22 @@ def planar_pose(px: float, py: float, qx: float, qy: float, qz: float,
     if math.isnan(yaw):
         return "orientation is not a valid quaternion"
     return float(px), float(py), yaw
+
+
+def take_pose(watchdog: InputWatchdog, name: str, now: float,
+              msg: Any) -> tuple[float, float, float] | None:
+    """Read a ``geometry_msgs/PoseStamped`` (duck-typed) into ``(x, y, yaw)``, or None.
+
+    Marks the watchdog input ``name`` at ``now``: usable, or not with the reason
+    (:func:`planar_pose`). Every node that follows mocap poses reads them through this.
+    """
+    pos, q = msg.pose.position, msg.pose.orientation
+    pose = planar_pose(pos.x, pos.y, q.x, q.y, q.z, q.w)
+    if isinstance(pose, str):
+        watchdog.mark(name, now, False, pose)
+        return None
+    watchdog.mark(name, now)
+    return pose
 
 
 def scan_problem(ranges: np.ndarray, angle_min: float, angle_increment: float,
