@@ -202,3 +202,17 @@ def test_cli_refuses_a_results_file_of_another_shape(text: str, tmp_path: Path,
     bad.write_text(text)
     assert main(["--scenes", "groove", "--results", str(bad)]) == 2
     assert "not an mrnav-eval results file" in capsys.readouterr().err
+
+
+def test_reachable_centroids_is_the_minkowski_sum_of_the_reachable_cells() -> None:
+    from mrnav_ros.evaluation.bound import reachable_centroids
+
+    lengths = np.full((2, 4, 4), np.inf)
+    lengths[0, 0, 0], lengths[0, 1, 0] = 0.0, 0.3   # robot 0: (0, 0) now, (1, 0) after 0.3 m
+    lengths[1, 3, 2], lengths[1, 3, 3] = 0.1, 0.5   # robot 1: (3, 2), then (3, 3)
+    got = reachable_centroids(lengths, 0.3)
+    assert got.shape == (7, 7)
+    assert sorted(map(tuple, np.argwhere(got))) == [(3, 2), (4, 2)]
+    got = reachable_centroids(lengths, 1.0)
+    assert sorted(map(tuple, np.argwhere(got))) == [(3, 2), (3, 3), (4, 2), (4, 3)]
+    assert not reachable_centroids(lengths, 0.05).any()  # robot 1 cannot stand anywhere yet

@@ -26,9 +26,11 @@ The computation, on a grid of ``resolution`` (default 0.1 m):
    by FFT convolution of the masks), widened by the cells' own extent. ``k_min`` is the
    smallest k (binary search; reach only grows with k) whose sum meets the goal disc.
 
-Each step of the computation errs on the side of a higher bound: a controller that beats it
-would have to beat the relaxation. ``mrnav-bound`` prints the bounds of a suite and, given an
-``mrnav-eval`` results file, sets each successful episode's efficiency beside its scene's bound.
+Each step of the computation is meant to err on the side of a higher bound. It is a grid
+estimate, not a proof; the tests hold it against exact cases (an open arena, a wall's detour)
+and against real episodes, which never beat it. ``mrnav-bound`` prints the bounds of a suite
+and, given an ``mrnav-eval`` results file, sets each successful episode's efficiency beside its
+scene's bound.
 """
 
 from __future__ import annotations
@@ -93,8 +95,11 @@ def robot_path_lengths(scenario: Scenario, spec: TeamSpec,
                        resolution: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """``(free (m, m) bool, lengths (N, m, m))``: cells and a lower bound of each robot's path.
 
-    ``lengths[i, a, b]`` never exceeds the length of the shortest collision-free path of robot
-    i's disc from its start to any point of cell ``(a, b)`` (inf: no such path on the grid).
+    ``lengths[i, a, b]`` is meant to stay below the length of the shortest collision-free path
+    of robot i's disc from its start to any point of cell ``(a, b)`` (inf: no path on the
+    grid). The generous free cells, the stretch and the ``2 * resolution`` slack are chosen for
+    that (the start and end offsets in their cells are at most ``resolution / sqrt(2)`` each);
+    it is a grid estimate, not a proof.
     """
     res = _check_resolution(resolution)
     grid = ClearanceGrid(scenario.obstacles, spec, res, -res / math.sqrt(2.0))
@@ -119,10 +124,11 @@ def _sumset(masks: Sequence[np.ndarray]) -> np.ndarray:
     return np.fft.irfft2(prod, s=shape) > 0.5
 
 
-def reachable_centroids(lengths: np.ndarray, budget: float, resolution: float) -> np.ndarray:
+def reachable_centroids(lengths: np.ndarray, budget: float) -> np.ndarray:
     """Centroid cells (sum-grid, bool) of the team when each robot may go ``budget`` metres.
 
-    Sum-grid index ``I`` stands for the centroid ``(I + N / 2) resolution / N`` on each axis.
+    Sum-grid index ``I`` stands for the centroid ``(I + N / 2) resolution / N`` on each axis
+    (the mean of N cell centres ``(a + 1/2) resolution``).
     """
     masks = [np.isfinite(lengths[i]) & (lengths[i] <= budget) for i in range(lengths.shape[0])]
     if not all(m.any() for m in masks):
@@ -151,7 +157,7 @@ def efficiency_bound(scenario: Scenario, spec: TeamSpec, *, resolution: float = 
     step = spec.v_max * spec.dt
 
     def feasible(k: int) -> bool:
-        return bool((reachable_centroids(lengths, k * step, res) & near).any())
+        return bool((reachable_centroids(lengths, k * step) & near).any())
 
     if not feasible(horizon):
         return SceneBound(scenario.name, start_dist, None, math.nan)
