@@ -47,15 +47,9 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.guide import STRETCH, cost_to_go
-from mrnav_ros.core.scenarios import (
-    SUITES,
-    ClearanceGrid,
-    Scenario,
-    evaluation_suite,
-    load_scenario,
-    named_scenarios,
-)
+from mrnav_ros.core.scenarios import SUITES, ClearanceGrid, Scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.evaluation.evaluate import json_safe, prepare_scenes
 
 __all__ = ["SceneBound", "efficiency_bound", "main", "reachable_centroids", "robot_path_lengths",
            "summarize_bounds"]
@@ -215,17 +209,6 @@ def _compare(results: dict[str, Any], bounds: dict[str, SceneBound]) -> list[dic
     return rows
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN and inf as None, recursively."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``mrnav-bound`` argument parser."""
     parser = argparse.ArgumentParser(
@@ -250,14 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     spec = TeamSpec()
     try:
-        scenes: list[Scenario] = []
-        for suite in args.suite:
-            scenes += list(evaluation_suite(suite, spec))
-        for item in args.scenes:
-            names = list(named_scenarios()) if item == "all" else [item]
-            scenes += [load_scenario(n, spec) for n in names]
-        if not scenes:
-            raise ValueError("no scenes: give --suite and/or --scenes")
+        scenes = [sc for _, sc in prepare_scenes(spec, args.suite, args.scenes, seed=0)]
         if not 0.0 < args.keep <= 1.0:
             raise ValueError(f"--keep must be in (0, 1], got {args.keep}")
         results = None
@@ -296,7 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"on the same scenes ({row['share']:.0%} of it; {row['above_bound']} above)")
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "bound.json").write_text(json.dumps(_json_safe(doc), indent=2,
+        (args.out / "bound.json").write_text(json.dumps(json_safe(doc), indent=2,
                                                         allow_nan=False) + "\n")
     return 0
 

@@ -86,6 +86,7 @@ __all__ = [
     "ModelResult",
     "aggregate",
     "build_parser",
+    "json_safe",
     "main",
     "parse_apf_gains",
     "prepare_scenes",
@@ -252,12 +253,12 @@ def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenari
 # --------------------------------------------------------------------------- output
 
 
-def _clean(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """JSON-safe copy: NaN/inf -> None, numpy scalars -> Python."""
     if isinstance(value, dict):
-        return {str(k): _clean(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, (np.integer,)):
         return int(value)
     if isinstance(value, (float, np.floating)):
@@ -348,7 +349,7 @@ def write_results(out: Path, methods: Sequence[MethodResult], spec: TeamSpec,
                         "episodes": [e.to_dict(spec) for e in mod.episodes]}
                        for mod in m.models],
         })
-    doc = _clean(doc)
+    doc = json_safe(doc)
     (out / "results.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
     (out / "results.md").write_text(results_markdown(methods, spec, header))
     return doc
