@@ -19,6 +19,9 @@ sim:
                           #   frozen at its terminal state (done, status repeated, reward 0)
                           #   until reset_envs()
     seed: 0               # seeds scene draws, headings and noise
+    progress: euclidean   # goal term's progress: euclidean (the paper's straight-line distance)
+                          #   | geodesic (shortest path round the obstacles; ours, training
+                          #   only: mrnav_ros.sim.geodesic)
   # Sim-to-real knobs (mrnav_ros.sim.noise.SimNoise), all off by default.
   noise:
     lidar_noise_std: 0.0  # [m] Gaussian noise per beam reading, clipped to [0, lidar_range]

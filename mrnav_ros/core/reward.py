@@ -15,6 +15,10 @@ state ``t+1``; weights and constants come from the :class:`TeamSpec`. Time indic
   below ``SPEED_EPS`` the angle is 0; if exactly one is, the angle is pi/2 (the mean angle to a
   uniformly random direction).
 - ``r_e`` (efficiency) is a constant per step.
+
+:func:`with_progress` is the one variant (ours, for training only): the same goal term with the
+progress measured by another distance to the goal, e.g. the geodesic one of
+:mod:`mrnav_ros.sim.geodesic`; the goal reward and the goal test stay the straight-line ones.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from mrnav_ros.core.metrics import centroid, connectivity_violation
 from mrnav_ros.core.observation import broadcasts_to
 from mrnav_ros.core.spec import TeamSpec
 
-__all__ = ["SPEED_EPS", "RewardTerms", "goal_distance", "team_reward", "turn_angles"]
+__all__ = ["SPEED_EPS", "RewardTerms", "goal_distance", "team_reward", "turn_angles",
+           "with_progress"]
 
 SPEED_EPS = 1e-6
 """Speeds below this [m/s] count as standing still in the smoothness term."""
@@ -154,3 +159,28 @@ def team_reward(
     smoothness = full(spec.w_p * r_p)
     total = efficiency + goal_term + collision + connectivity + smoothness
     return RewardTerms(full(total), efficiency, goal_term, collision, connectivity, smoothness)
+
+
+def with_progress(terms: RewardTerms, pos_next: Any, goal: Any, progress: Any,
+                  spec: TeamSpec) -> RewardTerms:
+    """``terms`` with the progress part of ``R_g`` replaced by ``progress``, and a new total.
+
+    ``progress (...)`` is the decrease of some distance to the goal over the step (for example
+    the geodesic one); NaN entries keep the straight-line progress of ``terms``. A step that
+    ends within eps_g of the goal (straight line, as in :func:`team_reward`) keeps ``r_goal``.
+    The other terms are returned unchanged.
+    """
+    goal_term = np.asarray(terms.goal)
+    dtype = goal_term.dtype
+    batch = goal_term.shape
+    prog = np.asarray(progress, dtype=np.float64)
+    if not broadcasts_to(prog.shape, batch):
+        raise ValueError(f"with_progress: progress has shape {prog.shape}, the terms {batch}")
+    prog = np.broadcast_to(prog, batch)
+    reached = goal_distance(np.asarray(pos_next, dtype=np.float64),
+                            np.asarray(goal, dtype=np.float64)) <= spec.goal_eps
+    keep = reached | ~np.isfinite(prog)
+    new_goal = np.where(keep, goal_term, (spec.w_g * np.where(keep, 0.0, prog))).astype(dtype)
+    total = (np.asarray(terms.efficiency) + new_goal + np.asarray(terms.collision)
+             + np.asarray(terms.connectivity) + np.asarray(terms.smoothness)).astype(dtype)
+    return terms._replace(total=total, goal=new_goal)

@@ -69,6 +69,7 @@ every reset unless the scenario fixes them: the policy must not depend on the wo
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import inspect
 import json
@@ -93,10 +94,17 @@ from mrnav_ros.core.metrics import (
     episode_status,
 )
 from mrnav_ros.core.observation import body_to_world, clip_action, observe_team
-from mrnav_ros.core.reward import SPEED_EPS, RewardTerms, goal_distance, team_reward
+from mrnav_ros.core.reward import (
+    SPEED_EPS,
+    RewardTerms,
+    goal_distance,
+    team_reward,
+    with_progress,
+)
 from mrnav_ros.core.scenarios import RandomSceneParams, Scenario, random_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.sim import kernels
+from mrnav_ros.sim.geodesic import PROGRESS_KINDS, GeodesicFields
 from mrnav_ros.sim.kernels import PackedScenes
 from mrnav_ros.sim.noise import SimNoise, load_sim_config
 
@@ -516,6 +524,9 @@ class BatchedWorld:
         auto_reset: reset finished environments within :meth:`step` (True, for training) or
             freeze them at their terminal state until :meth:`reset_envs` (False; see the
             module docstring).
+        progress: what the goal term's progress measures, ``"euclidean"`` (the paper's
+            straight-line distance) or ``"geodesic"`` (the shortest-path distance round the
+            obstacles, :mod:`mrnav_ros.sim.geodesic`; ours, for training).
 
     State arrays (read them, do not write): ``positions (B,N,2)``, ``headings (B,N)``,
     ``velocities (B,N,2)`` (world frame; the last command), ``goal (B,2)``, ``t (B,)``,
@@ -525,7 +536,8 @@ class BatchedWorld:
     def __init__(self, spec: TeamSpec, n_envs: int, scenes: SceneSource | Sequence[Scenario]
                  | None = None, horizon: int | None = DEFAULT_HORIZON,
                  noise: SimNoise | None = None, lidar: bool = True, seed: int = 0,
-                 backend: str = "core", auto_reset: bool = True) -> None:
+                 backend: str = "core", auto_reset: bool = True,
+                 progress: str = "euclidean") -> None:
         """Build the scene bank and allocate the state; call :meth:`reset` before stepping."""
         if isinstance(n_envs, bool) or int(n_envs) < 1:
             raise ValueError(f"BatchedWorld: n_envs must be >= 1, got {n_envs!r}")
@@ -533,6 +545,9 @@ class BatchedWorld:
             raise ValueError(f"BatchedWorld: horizon must be >= 1 or None, got {horizon!r}")
         if backend not in ("core", "fused"):
             raise ValueError(f"BatchedWorld: backend must be 'core' or 'fused', got {backend!r}")
+        if progress not in PROGRESS_KINDS:
+            raise ValueError(f"BatchedWorld: progress must be one of {PROGRESS_KINDS}, "
+                             f"got {progress!r}")
         if not isinstance(auto_reset, (bool, np.bool_)):
             raise ValueError(f"BatchedWorld: auto_reset must be a bool, got {auto_reset!r}")
         if scenes is None:
@@ -591,6 +606,8 @@ class BatchedWorld:
         self._none_frozen.setflags(write=False)
         self._fused = _FusedStepper(self) if backend == "fused" else None
         self._goal_fraction = 1.0
+        self.progress = progress
+        self._geodesic = GeodesicFields(spec, b) if progress == "geodesic" else None
 
     @property
     def goal_fraction(self) -> float:
@@ -723,6 +740,13 @@ class BatchedWorld:
         self._violation[idx] = 0.0
         self._start_dist[idx] = goal_distance(self.positions[idx].astype(np.float64),
                                               self.goal[idx].astype(np.float64))
+        if self._geodesic is not None:
+            # A random source reuses slot b for every fresh scene: nothing to cache there.
+            cached = self.source.kind != "random"
+            for b in idx:
+                scene = int(self.scene_of[b])
+                self._geodesic.assign(int(b), scene if cached else None,
+                                      functools.partial(self.scenario, int(b)), self.goal[b])
         fresh = self._observe(idx)
         self._obs[idx] = fresh
         if self._fifo is not None:
@@ -808,6 +832,7 @@ class BatchedWorld:
         prev_obs = self._obs
         frozen = self._frozen.copy() if self._any_frozen else None
         held = self._hold(frozen) if frozen is not None else None
+        before = self.positions.mean(axis=1) if self._geodesic is not None else None
         if self._fused is not None:
             fresh, terms, status, collided, done, truncated, any_done = self._fused.step(a)
         else:
@@ -815,6 +840,8 @@ class BatchedWorld:
             done = status != _RUNNING
             truncated = status == _TIMEOUT
             any_done = bool(done.any())
+        if before is not None:
+            terms = self._geodesic_terms(terms, before)
         if frozen is not None:
             self._restore(frozen, held)
             terms = {k: np.where(frozen, v.dtype.type(0), v) for k, v in terms.items()}
@@ -847,6 +874,20 @@ class BatchedWorld:
         self._violation += connectivity_violation(p1, spec.comm_range)
         fresh = self._observe(slice(None))
         return fresh, terms._asdict(), status, collided
+
+    def _geodesic_terms(self, terms: dict[str, np.ndarray],
+                        before: np.ndarray) -> dict[str, np.ndarray]:
+        """``progress="geodesic"``: the step's terms with the geodesic progress (module doc).
+
+        The running return is corrected by the change of the total.
+        """
+        fields = self._geodesic
+        assert fields is not None
+        d0 = fields.distance(before)
+        d1 = fields.distance(self.positions.mean(axis=1))
+        new = with_progress(RewardTerms(**terms), self.positions, self.goal, d0 - d1, self.spec)
+        self._return += new.total.astype(np.float64) - terms["total"].astype(np.float64)
+        return new._asdict()
 
     def _hold(self, frozen: np.ndarray) -> tuple[np.ndarray, ...]:
         """The state of the frozen environments, to put back after the batched step."""
@@ -936,11 +977,15 @@ class BatchedWorld:
         config, source = load_sim_config(path)
         world = dict(config.get("world") or {})
         known = ("horizon", "lidar", "backend", "auto_reset", "seed", "scenes", "pool_size",
-                 "pool_seed", "symmetries", "order")
+                 "pool_seed", "symmetries", "order", "progress")
         unknown = sorted(str(k) for k in world if k not in known)
         if unknown:
             raise ConfigError(f"{source}: unknown world key(s) {unknown}; known: {list(known)}")
         horizon = world.get("horizon", DEFAULT_HORIZON)
+        progress = world.get("progress", "euclidean")
+        if progress not in PROGRESS_KINDS:
+            raise ConfigError(f"{source}: field 'progress': expected one of "
+                              f"{list(PROGRESS_KINDS)}, got {progress!r}")
         auto_reset = world.get("auto_reset", True)
         if not isinstance(auto_reset, bool):
             raise ConfigError(f"{source}: field 'auto_reset': expected true or false, "
@@ -952,6 +997,7 @@ class BatchedWorld:
             "backend": str(world.get("backend", "core")),
             "auto_reset": auto_reset,
             "seed": int(world.get("seed", 0)),
+            "progress": progress,
             "noise": SimNoise.from_dict(config.get("noise") or {}, f"{source}: noise"),
         }
         kwargs.update(overrides)
