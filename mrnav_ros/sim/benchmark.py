@@ -24,6 +24,7 @@ random scenes) and <= 50 us per step at B = 1.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import platform
 import subprocess
@@ -50,6 +51,10 @@ def _parser() -> argparse.ArgumentParser:
                    default=["random100", "densest"], help="obstacle loads")
     p.add_argument("--lidar", nargs="+", choices=("on", "off"), default=["on", "off"],
                    help="with and/or without the lidar")
+    p.add_argument("--progress", nargs="+", choices=("euclidean", "geodesic"),
+                   default=["euclidean"],
+                   help="goal-term progress measures (geodesic: the training option of "
+                        "sim.geodesic; default euclidean only)")
     p.add_argument("--seconds", type=float, default=1.0,
                    help="wall time per measurement [s] (default 1)")
     p.add_argument("--action-scale", type=float, default=0.5,
@@ -137,37 +142,51 @@ def main(argv: Sequence[str] | None = None) -> int:
         sources["densest"] = (SceneSource.from_scenarios([dense]),
                               f"{dense.name} ({sum(len(p) for p in dense.obstacles)} edges)")
     print()
-    header = (f"{'scenes':<26} {'lidar':<5} {'backend':<7} {'B':>5} {'team-steps/s':>13} "
+    if "geodesic" in args.progress:
+        from mrnav_ros.sim.geodesic import goal_field
+
+        scenes = evaluation_suite("random100", spec)[:20]
+        goal_field(scenes[0], spec)  # compile or load the kernels
+        t0 = time.perf_counter()
+        for scene in scenes:
+            goal_field(scene, spec)
+        per = (time.perf_counter() - t0) / len(scenes)
+        print(f"geodesic field: {1e3 * per:.1f} ms per scene and goal (random100, computed "
+              f"at reset, cached per scene)")
+    header = (f"{'scenes':<26} {'lidar':<5} {'backend':<7} {'progress':<9} {'B':>5} "
+              f"{'team-steps/s':>13} "
               f"{'us/step':>10} {'cpu-us/step':>11} {'done/step':>9}")
     print(header)
     print("-" * len(header))
     rng = np.random.default_rng(0)
     for key, (source, label) in sources.items():
         for lidar in args.lidar:
-            for backend in args.backend:
-                for b in args.batch:
-                    world = BatchedWorld(spec, b, scenes=source, horizon=args.horizon,
-                                         lidar=lidar == "on", backend=backend, seed=1)
-                    world.reset()
-                    pool = _actions(rng, 64, b, spec.n_robots,
-                                    args.action_scale * spec.v_max)
-                    for k in range(3):
-                        world.step(pool[k])
-                    steps = 0
-                    done = 0
-                    t0 = time.perf_counter()
-                    c0 = time.process_time()
-                    elapsed = 0.0
-                    while elapsed < args.seconds or steps < 5:
-                        out = world.step(pool[steps % len(pool)])
-                        done += int(out.done.sum())
-                        steps += 1
-                        elapsed = time.perf_counter() - t0
-                    cpu = time.process_time() - c0
-                    rate = b * steps / elapsed
-                    print(f"{label:<26} {lidar:<5} {backend:<7} {b:>5} {rate:>13,.0f} "
-                          f"{1e6 * elapsed / steps:>10.1f} {1e6 * cpu / steps:>11.1f} "
-                          f"{done / steps:>9.2f}", flush=True)
+            for backend, progress, b in itertools.product(args.backend, args.progress,
+                                                          args.batch):
+                world = BatchedWorld(spec, b, scenes=source, horizon=args.horizon,
+                                     lidar=lidar == "on", backend=backend, seed=1,
+                                     progress=progress)
+                world.reset()
+                pool = _actions(rng, 64, b, spec.n_robots,
+                                args.action_scale * spec.v_max)
+                for k in range(3):
+                    world.step(pool[k])
+                steps = 0
+                done = 0
+                t0 = time.perf_counter()
+                c0 = time.process_time()
+                elapsed = 0.0
+                while elapsed < args.seconds or steps < 5:
+                    out = world.step(pool[steps % len(pool)])
+                    done += int(out.done.sum())
+                    steps += 1
+                    elapsed = time.perf_counter() - t0
+                cpu = time.process_time() - c0
+                rate = b * steps / elapsed
+                print(f"{label:<26} {lidar:<5} {backend:<7} {progress:<9} {b:>5} "
+                      f"{rate:>13,.0f} "
+                      f"{1e6 * elapsed / steps:>10.1f} {1e6 * cpu / steps:>11.1f} "
+                      f"{done / steps:>9.2f}", flush=True)
     return 0
 
 
