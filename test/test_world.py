@@ -659,8 +659,11 @@ def test_benchmark_cli_prints_a_row_per_configuration(capsys):
     from mrnav_ros.sim.benchmark import main
 
     assert main(["--batch", "1", "2", "--seconds", "0.01", "--scenes", "densest",
-                 "--backend", "fused", "core", "--lidar", "on"]) == 0
+                 "--backend", "fused", "core", "--lidar", "on",
+                 "--progress", "euclidean", "geodesic"]) == 0
     out = capsys.readouterr().out
     assert "numba compile/load" in out and "team-steps/s" in out
+    assert "geodesic field:" in out and " ms per scene" in out
     rows = [line for line in out.splitlines() if line.startswith("gear")]
-    assert len(rows) == 4 and all(float(r.split()[-4].replace(",", "")) > 0 for r in rows)
+    assert len(rows) == 8 and all(float(r.split()[-4].replace(",", "")) > 0 for r in rows)
+    assert sum("geodesic" in r.split() for r in rows) == 4
