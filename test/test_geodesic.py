@@ -183,3 +183,22 @@ def test_progress_setting_is_checked(tmp_path):
         BatchedWorld.from_config(SPEC, 1, path)
     path.write_text("sim:\n  world:\n    progress: geodesic\n    scenes: named:block\n")
     assert BatchedWorld.from_config(SPEC, 1, path).progress == "geodesic"
+
+
+def test_with_progress_decides_the_goal_like_team_reward_at_the_boundary():
+    rng = np.random.default_rng(5)
+    k = 2000
+    goal = np.array([5.0, 5.0], np.float32)
+    angle = rng.uniform(0, 2 * math.pi, k)
+    radius = SPEC.goal_eps + rng.uniform(-2e-6, 2e-6, k)
+    centre = goal + np.stack([np.cos(angle), np.sin(angle)], axis=1) * radius[:, None]
+    offsets = np.array([[0.0, 0.8], [0.7, -0.4], [-0.7, -0.4]])
+    offsets -= offsets.mean(axis=0)
+    p1 = (centre[:, None, :] + offsets[None]).astype(np.float32)
+    p0 = p1 - np.float32(0.1)
+    v = np.zeros_like(p1)
+    terms = team_reward(p0, p1, v, v, goal, np.zeros(k, bool), SPEC)
+    new = with_progress(terms, p1, goal, np.full(k, 0.05), SPEC)
+    at_goal = terms.goal == np.float32(SPEC.w_g * SPEC.r_goal)
+    assert 0 < at_goal.sum() < k  # both sides of the boundary are drawn
+    np.testing.assert_array_equal(new.goal == np.float32(SPEC.w_g * SPEC.r_goal), at_goal)

@@ -177,8 +177,9 @@ def with_progress(terms: RewardTerms, pos_next: Any, goal: Any, progress: Any,
     if not broadcasts_to(prog.shape, batch):
         raise ValueError(f"with_progress: progress has shape {prog.shape}, the terms {batch}")
     prog = np.broadcast_to(prog, batch)
-    reached = goal_distance(np.asarray(pos_next, dtype=np.float64),
-                            np.asarray(goal, dtype=np.float64)) <= spec.goal_eps
+    # The goal test of team_reward, in the terms' precision, so both decide alike.
+    reached = goal_distance(np.asarray(pos_next).astype(dtype, copy=False),
+                            np.asarray(goal).astype(dtype, copy=False)) <= spec.goal_eps
     keep = reached | ~np.isfinite(prog)
     new_goal = np.where(keep, goal_term, (spec.w_g * np.where(keep, 0.0, prog))).astype(dtype)
     total = (np.asarray(terms.efficiency) + new_goal + np.asarray(terms.collision)

@@ -877,7 +877,7 @@ class BatchedWorld:
 
     def _geodesic_terms(self, terms: dict[str, np.ndarray],
                         before: np.ndarray) -> dict[str, np.ndarray]:
-        """``progress="geodesic"``: the step's terms with the geodesic progress (module doc).
+        """``progress="geodesic"``: the step's terms with the geodesic progress (sim.geodesic).
 
         The running return is corrected by the change of the total.
         """
