@@ -99,9 +99,13 @@ def test_fields_are_cached_per_scene_and_goal():
     fields.assign(0, 7, make, goal)
     fields.assign(1, 7, make, goal)
     assert len(calls) == 1 and np.array_equal(fields.fields[0], fields.fields[1])
-    fields.assign(1, 7, make, np.array([8.0, 4.0], np.float32))  # another goal: recomputed
+    other = np.array([8.0, 4.0], np.float32)
+    fields.assign(1, 7, make, other)  # another goal: a new field on the scene's cached cells
+    assert len(calls) == 1 and fields.computed == 2
+    np.testing.assert_array_equal(fields.fields[1],
+                                  goal_field(wall_scene(), SPEC, other).astype(np.float32))
     fields.assign(0, None, make, goal)  # no key: never cached
-    assert len(calls) == 3 and fields.computed == 3
+    assert len(calls) == 2 and fields.computed == 3
 
 
 def test_with_progress_replaces_only_the_progress():

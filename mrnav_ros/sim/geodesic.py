@@ -46,7 +46,7 @@ import numpy as np
 from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
 from mrnav_ros.core.spec import TeamSpec
 
-__all__ = ["PROGRESS_KINDS", "GeodesicFields", "goal_field"]
+__all__ = ["PROGRESS_KINDS", "GeodesicFields", "field_from_free", "free_cells", "goal_field"]
 
 PROGRESS_KINDS = ("euclidean", "geodesic")
 """What the goal term's progress measures: the paper's straight line, or the shortest path."""
@@ -115,8 +115,15 @@ def _fill(free, res, steps, cost):  # pragma: no cover - numba
     heap.pop()
     for i in range(m):
         for j in range(n):
-            if free[i, j] and cost[i, j] < np.inf:
-                heap.append((0.0, i, j, cost[i, j]))
+            if not (free[i, j] and cost[i, j] < np.inf):
+                continue
+            # Only free cells with a non-free neighbour can be a nearest free cell.
+            for k in range(steps.shape[0]):
+                a = i + int(steps[k, 0])
+                b = j + int(steps[k, 1])
+                if 0 <= a < m and 0 <= b < n and not free[a, b]:
+                    heap.append((0.0, i, j, cost[i, j]))
+                    break
     heapify(heap)
     done = free.copy()
     dist = np.full((m, n), np.inf)
@@ -138,6 +145,27 @@ def _fill(free, res, steps, cost):  # pragma: no cover - numba
                 heappush(heap, (nd, a, b, base))
 
 
+def free_cells(scenario: Scenario, spec: TeamSpec, resolution: float = RESOLUTION) -> np.ndarray:
+    """The cells a robot's centre may occupy: ``ClearanceGrid(margin=0).free`` ``(m, m)``."""
+    return ClearanceGrid(scenario.obstacles, spec, resolution, 0.0).free
+
+
+def field_from_free(free: np.ndarray, goal: np.ndarray,
+                    resolution: float = RESOLUTION) -> np.ndarray:
+    """The geodesic field towards ``goal`` on the free cells ``free`` (steps 2-4 above)."""
+    goal = np.asarray(goal, dtype=np.float64)
+    if goal.shape != (2,) or not np.isfinite(goal).all():
+        raise ValueError(f"goal_field: goal must be a finite (2,) position, got {goal!r}")
+    m = free.shape[0]
+    gi, gj = np.clip(np.floor(goal / resolution).astype(int), 0, m - 1)
+    free = free.copy()
+    free[gi, gj] = True
+    cost = np.full(free.shape, np.inf)
+    _dijkstra(free, int(gi), int(gj), float(resolution), _STEPS, cost)
+    _fill(free, float(resolution), _STEPS, cost)
+    return cost
+
+
 def goal_field(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = None,
                resolution: float = RESOLUTION) -> np.ndarray:
     """The geodesic distance [m] from every cell centre to ``goal`` (default: the scene's).
@@ -145,16 +173,7 @@ def goal_field(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = Non
     ``(m, m)`` float64, ``m = ceil(arena_size / resolution)``; see the module docstring.
     """
     goal = np.asarray(scenario.goal if goal is None else goal, dtype=np.float64)
-    if goal.shape != (2,) or not np.isfinite(goal).all():
-        raise ValueError(f"goal_field: goal must be a finite (2,) position, got {goal!r}")
-    grid = ClearanceGrid(scenario.obstacles, spec, resolution, 0.0)
-    gi, gj = grid.cells(goal)
-    free = grid.free.copy()
-    free[int(gi), int(gj)] = True
-    cost = np.full(free.shape, np.inf)
-    _dijkstra(free, int(gi), int(gj), float(resolution), _STEPS, cost)
-    _fill(free, float(resolution), _STEPS, cost)
-    return cost
+    return field_from_free(free_cells(scenario, spec, resolution), goal, resolution)
 
 
 class GeodesicFields:
@@ -175,6 +194,8 @@ class GeodesicFields:
         self.cache_size = int(cache_size)
         self._cache: collections.OrderedDict[tuple[int, bytes], np.ndarray] = \
             collections.OrderedDict()
+        # The free cells per key: a goal curriculum asks for several goals in one scene.
+        self._free: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
         self.computed = 0
         """Fields computed so far (cache misses)."""
 
@@ -189,8 +210,16 @@ class GeodesicFields:
         if full is not None and full in self._cache:
             self._cache.move_to_end(full)
             return self._cache[full]
-        out = goal_field(scenario(), self.spec, goal.astype(np.float64), self.res).astype(
-            np.float32)
+        if key is None:
+            free = free_cells(scenario(), self.spec, self.res)
+        else:
+            free = self._free.get(int(key))
+            if free is None:
+                free = self._free[int(key)] = free_cells(scenario(), self.spec, self.res)
+            self._free.move_to_end(int(key))
+            while len(self._free) > self.cache_size:
+                self._free.popitem(last=False)
+        out = field_from_free(free, goal.astype(np.float64), self.res).astype(np.float32)
         self.computed += 1
         if full is not None:
             self._cache[full] = out
