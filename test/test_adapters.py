@@ -88,10 +88,13 @@ def test_pettingzoo_timeout_truncates():
     assert infos["robot_0"]["status"] == "TIMEOUT"
 
 
-def test_pettingzoo_matches_the_world(source):
+@pytest.mark.parametrize("progress", ["euclidean", "geodesic"])
+def test_pettingzoo_matches_the_world(source, progress):
     """The adapter is a thin layer: same seed and actions give the world's numbers."""
-    env = MultiRobotNavParallelEnv(SPEC, scenes=source, seed=3, backend="core")
-    world = BatchedWorld(SPEC, 1, scenes=source, seed=3)
+    env = MultiRobotNavParallelEnv(SPEC, scenes=source, seed=3, backend="core",
+                                   progress=progress)
+    world = BatchedWorld(SPEC, 1, scenes=source, seed=3, progress=progress)
+    assert env.world.progress == progress
     obs, _ = env.reset()
     wobs = world.reset()
     rng = np.random.default_rng(0)
@@ -140,9 +143,11 @@ def test_vector_env_shapes_spaces_and_autoreset(source):
     assert finished >= 5  # at least the timeouts at step 6
 
 
-def test_vector_env_partial_reset_and_world_equality(source):
-    env = MultiRobotNavVectorEnv(3, SPEC, scenes=source, seed=5)
-    world = BatchedWorld(SPEC, 3, scenes=source, seed=5)
+@pytest.mark.parametrize("progress", ["euclidean", "geodesic"])
+def test_vector_env_partial_reset_and_world_equality(source, progress):
+    env = MultiRobotNavVectorEnv(3, SPEC, scenes=source, seed=5, progress=progress)
+    world = BatchedWorld(SPEC, 3, scenes=source, seed=5, progress=progress)
+    assert env.world.progress == progress
     obs, _ = env.reset()
     np.testing.assert_array_equal(obs, world.reset())
     a = np.full((3, 3, 2), 0.05, np.float32)

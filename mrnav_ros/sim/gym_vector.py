@@ -43,7 +43,8 @@ class MultiRobotNavVectorEnv(VectorEnv):
     Args:
         num_envs: B.
         spec: team spec (default ``TeamSpec.load()``).
-        scenes, horizon, noise, seed, backend, lidar: as for :class:`BatchedWorld`.
+        scenes, horizon, noise, seed, backend, lidar, progress: as for :class:`BatchedWorld`
+            (``progress="geodesic"``: the training option of :mod:`mrnav_ros.sim.geodesic`).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -51,11 +52,13 @@ class MultiRobotNavVectorEnv(VectorEnv):
     def __init__(self, num_envs: int, spec: TeamSpec | None = None,
                  scenes: SceneSource | Sequence[Scenario] | None = None,
                  horizon: int = DEFAULT_HORIZON, noise: SimNoise | None = None, seed: int = 0,
-                 backend: str = "core", lidar: bool = True) -> None:
+                 backend: str = "core", lidar: bool = True,
+                 progress: str = "euclidean") -> None:
         """Build the batched world; call :meth:`reset` before :meth:`step`."""
         self.spec = TeamSpec.load() if spec is None else spec
         self.world = BatchedWorld(self.spec, num_envs, scenes=scenes, horizon=horizon,
-                                  noise=noise, seed=seed, backend=backend, lidar=lidar)
+                                  noise=noise, seed=seed, backend=backend, lidar=lidar,
+                                  progress=progress)
         self.num_envs = self.world.n_envs
         spec = self.spec
         low = np.full((spec.n_robots, spec.obs_dim), -np.inf, np.float32)

@@ -54,6 +54,8 @@ class MultiRobotNavParallelEnv(ParallelEnv):
         backend: the world's backend; ``fused`` by default (one compiled call per step, the
             fast path for a single world, tested equal to ``core``).
         render_mode: only ``None`` is supported.
+        progress: the goal term's progress, ``"euclidean"`` (the paper's) or ``"geodesic"``
+            (the training option of :mod:`mrnav_ros.sim.geodesic`).
     """
 
     metadata = {"name": "mrnav_team_nav_v0", "render_modes": [], "is_parallelizable": True}
@@ -61,14 +63,15 @@ class MultiRobotNavParallelEnv(ParallelEnv):
     def __init__(self, spec: TeamSpec | None = None,
                  scenes: SceneSource | Sequence[Scenario] | None = None,
                  horizon: int = DEFAULT_HORIZON, noise: SimNoise | None = None, seed: int = 0,
-                 backend: str = "fused", render_mode: str | None = None) -> None:
+                 backend: str = "fused", render_mode: str | None = None,
+                 progress: str = "euclidean") -> None:
         """Build the one-environment world; call :meth:`reset` before :meth:`step`."""
         if render_mode is not None:
             raise ValueError(f"MultiRobotNavParallelEnv: render_mode {render_mode!r} is not "
                              "supported (use mrnav_ros.core.figures to draw scenes)")
         self.spec = TeamSpec.load() if spec is None else spec
         self.world = BatchedWorld(self.spec, 1, scenes=scenes, horizon=horizon, noise=noise,
-                                  seed=seed, backend=backend)
+                                  seed=seed, backend=backend, progress=progress)
         self.render_mode = None
         self.possible_agents = [f"robot_{i}" for i in range(self.spec.n_robots)]
         self.agents: list[str] = []
