@@ -39,17 +39,18 @@ from mrnav_ros.core.observation import obs_slices, world_to_body
 from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
-__all__ = ["NEIGHBOURHOODS", "STRETCH", "GuideConfig", "GuideField", "GuidePlanner",
+__all__ = ["NEIGHBOURHOODS", "STEPS", "STRETCH", "GuideConfig", "GuideField", "GuidePlanner",
            "cost_to_go", "with_goal"]
 
 _SQRT2 = math.sqrt(2.0)
 _SQRT5 = math.sqrt(5.0)
-# (di, dj, length in cells, the cells the step passes beside or through) of the neighbour steps:
-# 8 of them (king moves), then the 8 knight moves that make the 16-neighbourhood.
-_STEPS = ((1, 0, 1.0, ()), (-1, 0, 1.0, ()), (0, 1, 1.0, ()), (0, -1, 1.0, ()),
-          *((a, b, _SQRT2, ((a, 0), (0, b))) for a in (1, -1) for b in (1, -1)),
-          *((2 * a, b, _SQRT5, ((a, 0), (a, b))) for a in (1, -1) for b in (1, -1)),
-          *((a, 2 * b, _SQRT5, ((0, b), (a, b))) for a in (1, -1) for b in (1, -1)))
+STEPS = ((1, 0, 1.0, ()), (-1, 0, 1.0, ()), (0, 1, 1.0, ()), (0, -1, 1.0, ()),
+         *((a, b, _SQRT2, ((a, 0), (0, b))) for a in (1, -1) for b in (1, -1)),
+         *((2 * a, b, _SQRT5, ((a, 0), (a, b))) for a in (1, -1) for b in (1, -1)),
+         *((a, 2 * b, _SQRT5, ((0, b), (a, b))) for a in (1, -1) for b in (1, -1)))
+"""The neighbour steps ``(di, dj, length in cells, the cells (di, dj) the step passes beside or
+through)``: 8 king moves, then the 8 knight moves that make the 16-neighbourhood. A step is
+allowed only where those cells are free (no corner cutting)."""
 NEIGHBOURHOODS: tuple[int, ...] = (8, 16)
 """Neighbourhoods :func:`cost_to_go` accepts."""
 STRETCH: dict[int, float] = {8: 1.0 / math.cos(math.pi / 8.0),
@@ -123,7 +124,7 @@ def cost_to_go(free: np.ndarray, goal_cell: tuple[int, int], resolution: float,
     cost = np.full(free.shape, np.inf)
     cost[goal_cell] = 0.0
     allowed = []
-    for di, dj, length, beside in _STEPS[:neighbours]:
+    for di, dj, length, beside in STEPS[:neighbours]:
         ok = free & _shift(free, di, dj, False)
         for bi, bj in beside:
             ok &= _shift(free, bi, bj, False)
@@ -200,7 +201,7 @@ class GuideField:
         m, n = self.cost.shape
         while cur != self.goal_cell and travelled < budget:
             best, best_cost, best_step = None, self.cost[cur], 0.0
-            for di, dj, step, _ in _STEPS[:8]:
+            for di, dj, step, _ in STEPS[:8]:
                 i, j = cur[0] + di, cur[1] + dj
                 if 0 <= i < m and 0 <= j < n and self.cost[i, j] < best_cost - 1e-12:
                     # Only steps that the field itself used (cost drops by the step length).

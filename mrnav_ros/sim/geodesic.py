@@ -43,6 +43,7 @@ from heapq import heapify, heappop, heappush
 import numba as nb
 import numpy as np
 
+from mrnav_ros.core.guide import STEPS
 from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
 from mrnav_ros.core.spec import TeamSpec
 
@@ -54,17 +55,12 @@ PROGRESS_KINDS = ("euclidean", "geodesic")
 RESOLUTION = 0.1
 """Grid cell size of the fields [m]."""
 
-_S2 = math.sqrt(2.0)
-_S5 = math.sqrt(5.0)
+# core.guide.STEPS (the 16-neighbourhood) as one float64 row per step for the kernels:
 # (di, dj, length in cells, beside cell 1 (di, dj), beside cell 2 (di, dj), number of beside
-# cells): the king moves, then the knight moves, as core.guide._STEPS lists them.
-_STEPS = np.array(
-    [(1, 0, 1.0, 0, 0, 0, 0, 0), (-1, 0, 1.0, 0, 0, 0, 0, 0),
-     (0, 1, 1.0, 0, 0, 0, 0, 0), (0, -1, 1.0, 0, 0, 0, 0, 0)]
-    + [(a, b, _S2, a, 0, 0, b, 2) for a in (1, -1) for b in (1, -1)]
-    + [(2 * a, b, _S5, a, 0, a, b, 2) for a in (1, -1) for b in (1, -1)]
-    + [(a, 2 * b, _S5, 0, b, a, b, 2) for a in (1, -1) for b in (1, -1)],
-    dtype=np.float64)
+# cells, 0 or 2).
+_STEPS = np.array([(di, dj, length, *(beside[0] if beside else (0, 0)),
+                    *(beside[1] if beside else (0, 0)), len(beside))
+                   for di, dj, length, beside in STEPS], dtype=np.float64)
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -244,7 +240,8 @@ class GeodesicFields:
             raise ValueError(f"GeodesicFields.distance: points must have shape ({b}, 2), "
                              f"got {p.shape}")
         ok = np.isfinite(p).all(axis=1)
-        u = np.where(ok[:, None], p, 0.0) / self.res - 0.5
+        cell = np.where(ok[:, None], p, 0.0) / self.res  # in cells; non-finite points at 0
+        u = cell - 0.5
         top = self.m - 1
         i0 = np.clip(np.floor(u).astype(np.int64), 0, top - 1)
         f = np.clip(u - i0, 0.0, 1.0)
@@ -257,8 +254,7 @@ class GeodesicFields:
         with np.errstate(invalid="ignore"):
             bilinear = ((1 - fx) * (1 - fy) * c00 + fx * (1 - fy) * c10
                         + (1 - fx) * fy * c01 + fx * fy * c11)
-        near = np.clip(np.floor(np.where(ok[:, None], p, 0.0) / self.res).astype(np.int64),
-                       0, top)
+        near = np.clip(np.floor(cell).astype(np.int64), 0, top)
         nearest = self.fields[rows, near[:, 0], near[:, 1]].astype(np.float64)
         out = np.where(np.isfinite(bilinear), bilinear, nearest)
         return np.where(ok & np.isfinite(out), out, np.nan)
