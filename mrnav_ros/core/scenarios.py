@@ -67,6 +67,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "evaluation_suite",
+    "goal_formations",
     "load_scenario",
     "named_scenarios",
     "polygon_area",
@@ -788,8 +789,13 @@ class ClearanceGrid:
             reach = grown
 
 
-def _goal_formations(goal: np.ndarray, spec: TeamSpec, side: float) -> np.ndarray:
-    """(C, N, 2) candidate team placements with centroid at the goal: polygon and line."""
+def goal_formations(goal: Any, spec: TeamSpec, side: float) -> np.ndarray:
+    """(C, N, 2) candidate team placements with centroid at ``goal``: polygon and line.
+
+    The start-like N-gon of side ``side`` and the line of robots ``side`` apart, each in 12
+    rotations 30 deg apart (C = 24). Used by the solvability test and the reference planner.
+    """
+    goal = np.asarray(goal, dtype=np.float64)
     n = spec.n_robots
     out = []
     for angle in np.arange(12) * math.pi / 6:
@@ -815,7 +821,7 @@ def team_can_reach_goal(scenario: Scenario, spec: TeamSpec, resolution: float = 
     si, sj = grid.cells(scenario.starts)
     if not reach[si, sj].all():
         return False
-    candidates = _goal_formations(scenario.goal, spec, 2 * spec.radius + margin)
+    candidates = goal_formations(scenario.goal, spec, 2 * spec.radius + margin)
     inside = np.all((candidates >= grid.need) & (candidates <= spec.arena_size - grid.need),
                     axis=(1, 2))
     gi, gj = grid.cells(candidates)

@@ -6,12 +6,14 @@ Usage (console script ``mrnav-eval``, or ``python -m mrnav_ros.evaluation.evalua
         --out eval/ [--horizon 256] [--seed 0] [--curves NAME=run/progress.csv ...]
 
 Methods: ``--policy`` (ONNX models), ``--checkpoint`` (trainer checkpoints or run
-directories; needs torch) and ``--apf`` (the rule-based baseline). Each ``--policy`` or
-``--checkpoint`` flag takes one or more files that form ONE method (e.g. the same training
-configuration with different seeds); repeat the flag for further methods; ``--names`` names
-the methods in the order policy groups, checkpoint groups, APF. ``--apf-gains KEY=VALUE ...``
-overrides fields of ``baselines.apf.ApfGains`` (for sensitivity runs; the defaults are the
-documented baseline).
+directories; needs torch), ``--apf`` (the rule-based baseline) and ``--planner`` (a
+centralized reference planner with the whole map, ``baselines.planner``: not a method the
+robots can run, but what a team that plans jointly reaches on the same scenes). Each
+``--policy`` or ``--checkpoint`` flag takes one or more files that form ONE method (e.g. the
+same training configuration with different seeds); repeat the flag for further methods;
+``--names`` names the methods in the order policy groups, checkpoint groups, APF, planner.
+``--apf-gains KEY=VALUE ...`` overrides fields of ``baselines.apf.ApfGains`` (for
+sensitivity runs; the defaults are the documented baseline).
 
 Protocol (the same for every method and model, so their numbers compare):
 
@@ -58,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
+from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
 from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
 from mrnav_ros.core.safety import parse_safety_choice
@@ -98,7 +101,8 @@ METRICS: tuple[str, ...] = ("success_rate", "collision_rate", "timeout_rate", "c
                             "efficiency")
 """Metrics reported per scene set (keys of ``core.metrics.summarize``)."""
 ACTION_NOTE = ("deterministic: learned policies act with the Gaussian mean (no sampling); the "
-               "APF is a deterministic field (noise schema, if on, seeded by --seed)")
+               "APF is a deterministic field (noise schema, if on, seeded by --seed); the "
+               "planner tracks a fixed plan")
 """What the output says about how actions were chosen."""
 NAMED_SET = "named"
 """Scene-set label of the named scenes."""
@@ -296,6 +300,10 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             lines.append(f"- {m.name}: guide points from a planner with the map (not the "
                          "learned method alone) "
                          + ("off" if gp is None else json.dumps(gp, sort_keys=True)))
+        elif m.kind == "planner":
+            lines.append(f"- {m.name}: centralized reference planner with the whole map, all "
+                         "robots planned jointly before the first step (not a decentralized "
+                         "method) " + json.dumps(m.info.get("planner"), sort_keys=True))
     lines.append("")
     sets: list[str] = []
     for m in methods:
@@ -408,8 +416,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--apf-gains", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override ApfGains fields (e.g. noise_gain=1.5); the default "
                         "gain set is the documented baseline")
+    parser.add_argument("--planner", action="store_true",
+                        help="evaluate the centralized reference planner (the whole map, all "
+                        "robots planned jointly; mrnav_ros.baselines.planner): a reference "
+                        "for what a team can reach, not a method the robots run")
     parser.add_argument("--names", nargs="+", default=None,
-                        help="method names: policy groups, then checkpoint groups, then APF")
+                        help="method names: policy groups, then checkpoint groups, then APF, "
+                        "then the planner")
     parser.add_argument("--suite", action="append", default=[], choices=list(SUITES),
                         help="scene suite(s), e.g. random100")
     parser.add_argument("--scenes", default=None,
@@ -490,6 +503,10 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     if args.apf:
         ctrl = ApfController(spec, parse_apf_gains(args.apf_gains), seed=args.seed)
         groups.append(("apf", "apf", [ctrl], {"apf_gains": ctrl.gains.to_dict()}))
+    if args.planner:
+        planner = PlannerController(spec, PlannerConfig())
+        groups.append(("planner", "planner", [planner],
+                       {"planner": planner.config.to_dict()}))
     if args.names is not None:
         if len(args.names) != len(groups):
             raise SystemExit(f"mrnav-eval: --names has {len(args.names)} names for "
@@ -514,8 +531,9 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mrnav-eval``; returns the process exit status."""
     args = build_parser().parse_args(argv)
-    if not (args.policy or args.checkpoint or args.apf):
-        print("mrnav-eval: give --policy, --checkpoint and/or --apf", file=sys.stderr)
+    if not (args.policy or args.checkpoint or args.apf or args.planner):
+        print("mrnav-eval: give --policy, --checkpoint, --apf and/or --planner",
+              file=sys.stderr)
         return 2
     if args.horizon < 1:
         print("mrnav-eval: --horizon must be >= 1", file=sys.stderr)
