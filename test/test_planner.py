@@ -149,11 +149,16 @@ def test_commands_are_body_frame_and_clipped() -> None:
 @pytest.mark.parametrize("field,value", [
     ("resolution", 0.0), ("resolution", float("nan")), ("margin", -0.1), ("clearance", True),
     ("candidates", 0), ("candidates", 2.5), ("max_delay", -1), ("sides", ()),
-    ("sides", (1.1, -1.0)), ("sides", [1.1]), ("max_violation", float("inf")),
+    ("sides", (1.1, -1.0)), ("sides", "1.1"), ("max_violation", float("inf")),
 ])
 def test_bad_config_names_the_field(field: str, value: object) -> None:
     with pytest.raises(ConfigError, match=f"PlannerConfig.{field}"):
         PlannerConfig(**{field: value})
+
+
+def test_config_takes_a_list_of_sides() -> None:
+    cfg = PlannerConfig(sides=[1.2, 1.5])
+    assert cfg.sides == (1.2, 1.5) and cfg.to_dict()["sides"] == [1.2, 1.5]
 
 
 def test_cli_planner_method(tmp_path: Path) -> None:
@@ -190,3 +195,17 @@ def test_steps_round_a_corner_end_where_a_chord_would_cut_it() -> None:
     # The plain timing (no stop at corners) would cut the arc: the test has teeth.
     length = float(np.linalg.norm(np.diff(path, axis=0), axis=-1).sum())
     assert len(track) - 1 > math.ceil(length / STEP)
+
+
+def test_cli_planner_options(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "ev"
+    assert eval_main(["--planner", "--planner-options", "candidates=4", "sides=1.2,1.5",
+                      "--scenes", "narrow_passageway", "--out", str(out), "--no-figures"]) == 0
+    (method,) = json.loads((out / "results.json").read_text())["methods"]
+    assert method["planner"]["candidates"] == 4 and method["planner"]["sides"] == [1.2, 1.5]
+    capsys.readouterr()
+    for bad, why in (("candidates=0", "PlannerConfig.candidates"), ("speed=2", "KEY one of"),
+                     ("sides=a,b", "sides needs a tuple"), ("margin", "KEY=VALUE")):
+        assert eval_main(["--planner", "--planner-options", bad, "--scenes", "block",
+                          "--out", str(out)]) == 2
+        assert why in capsys.readouterr().err

@@ -70,7 +70,8 @@ class PlannerConfig:
     clearance: float = 0.02
     """Clearance beyond R (obstacles) and beyond 2R (robot pairs) that the timed plan keeps [m]."""
     sides: tuple[float, ...] = (1.1, 1.4, 1.8)
-    """Sides of the goal placements tried [m] (each >= 2R + clearance)."""
+    """Sides of the goal placements tried [m]; placements whose robots would overlap are
+    rejected by the plan's collision test."""
     candidates: int = 12
     """How many of the best-ranked placements and assignments are timed and checked."""
     max_delay: int = 8
@@ -98,10 +99,13 @@ class PlannerConfig:
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise bad(name, f"must be an integer >= {lo}")
         sides = self.sides
+        if isinstance(sides, list):  # from YAML or JSON
+            sides = tuple(sides)
+            object.__setattr__(self, "sides", sides)
         if not isinstance(sides, tuple) or not sides or any(
                 isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s)
                 or s <= 0 for s in sides):
-            raise bad("sides", "must be a non-empty tuple of positive numbers")
+            raise bad("sides", "must be a non-empty list of positive numbers")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict for results files."""

@@ -92,6 +92,7 @@ __all__ = [
     "json_safe",
     "main",
     "parse_apf_gains",
+    "parse_overrides",
     "prepare_scenes",
     "run_episodes",
     "write_results",
@@ -420,6 +421,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="evaluate the centralized reference planner (the whole map, all "
                         "robots planned jointly; mrnav_ros.baselines.planner): a reference "
                         "for what a team can reach, not a method the robots run")
+    parser.add_argument("--planner-options", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override PlannerConfig fields (e.g. candidates=36 "
+                        "sides=1.05,1.2,1.4,1.6,1.8,2.2)")
     parser.add_argument("--names", nargs="+", default=None,
                         help="method names: policy groups, then checkpoint groups, then APF, "
                         "then the planner")
@@ -455,23 +459,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def parse_apf_gains(items: Sequence[str]) -> ApfGains:
-    """``KEY=VALUE`` overrides of :class:`ApfGains` (values typed by the field's default)."""
-    defaults = ApfGains()
-    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(ApfGains)}
+def parse_overrides(defaults: Any, items: Sequence[str], flag: str) -> Any:
+    """``KEY=VALUE`` overrides of a frozen dataclass (values typed by the field's default).
+
+    A tuple field takes comma-separated numbers (``sides=1.1,1.4``). Unknown keys and values
+    of the wrong type raise ``ValueError`` naming ``flag``; the dataclass checks the rest.
+    """
+    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
     changes: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or key not in fields:
-            raise ValueError(f"--apf-gains: expected KEY=VALUE with KEY one of "
+            raise ValueError(f"{flag}: expected KEY=VALUE with KEY one of "
                              f"{sorted(fields)}, got {item!r}")
         kind = type(fields[key])
         try:
-            changes[key] = kind(text) if kind is not str else text
+            if kind is tuple:
+                changes[key] = tuple(float(x) for x in text.split(","))
+            else:
+                changes[key] = kind(text) if kind is not str else text
         except ValueError:
-            raise ValueError(f"--apf-gains: {key} needs a {kind.__name__}, "
+            raise ValueError(f"{flag}: {key} needs a {kind.__name__}, "
                              f"got {text!r}") from None
     return dataclasses.replace(defaults, **changes)
+
+
+def parse_apf_gains(items: Sequence[str]) -> ApfGains:
+    """``KEY=VALUE`` overrides of :class:`ApfGains` (values typed by the field's default)."""
+    return parse_overrides(ApfGains(), items, "--apf-gains")
 
 
 def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, str, list[Any],
@@ -504,7 +519,8 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
         ctrl = ApfController(spec, parse_apf_gains(args.apf_gains), seed=args.seed)
         groups.append(("apf", "apf", [ctrl], {"apf_gains": ctrl.gains.to_dict()}))
     if args.planner:
-        planner = PlannerController(spec, PlannerConfig())
+        planner = PlannerController(spec, parse_overrides(PlannerConfig(), args.planner_options,
+                                                          "--planner-options"))
         groups.append(("planner", "planner", [planner],
                        {"planner": planner.config.to_dict()}))
     if args.names is not None:
