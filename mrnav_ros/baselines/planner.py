@@ -22,15 +22,18 @@ The plan of one scene (:func:`plan_team`):
    ``v_max * L_i / L_max`` so that all arrive together. A step whose straight chord would cut
    a corner of the path closer than R + ``clearance`` / 2 to an obstacle ends at the corner.
 4. A timed plan is kept only if no two robots come closer than 2R + ``clearance`` during any
-   step (the swept test of :func:`core.geometry.swept_robots_collide`). Where robots meet,
-   one of them starts up to ``max_delay`` steps later. The plan chosen is the one whose
-   centroid first comes within ``eps_g - tolerance`` of the goal; ties go to the smaller sum
-   of connectivity violations (:func:`core.metrics.connectivity_violation`).
+   step (the swept test of :func:`core.geometry.swept_robots_collide`) and no robot touches an
+   obstacle (:func:`core.geometry.swept_circle_hits_obstacles`). Where robots meet, they wait
+   at their starts: every combination of delays of 0..``max_delay`` steps with at least one
+   robot not waiting, the shortest longest wait first, and the first that works is kept.
+5. The plan chosen is the one whose centroid first comes within ``eps_g - tolerance`` of the
+   goal, among those whose mean connectivity violation
+   (:func:`core.metrics.connectivity_violation`) is at most ``max_violation``, or among all
+   plans if none is; ties go to the smaller violation.
 
 No plan (no placement reachable, or every timing collides): :func:`plan_team` returns None
 and :class:`PlannerController` holds that team still, so the episode ends as a timeout.
-The plan ignores d when it chooses, except as the tie-break; the evaluator reports the
-connectivity it reaches.
+Beyond that preference the plan ignores d; the evaluator reports the connectivity it reaches.
 """
 
 from __future__ import annotations
