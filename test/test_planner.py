@@ -209,3 +209,14 @@ def test_cli_planner_options(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         assert eval_main(["--planner", "--planner-options", bad, "--scenes", "block",
                           "--out", str(out)]) == 2
         assert why in capsys.readouterr().err
+
+
+def test_random100_plans_are_safe_and_never_beat_the_bound() -> None:
+    """Two independent computations of the same scenes: a feasible plan vs. the upper bound."""
+    from mrnav_ros.core.scenarios import evaluation_suite
+
+    for sc in evaluation_suite("random100", SPEC)[:3]:
+        plan = plan_team(sc, SPEC)
+        assert plan is not None, sc.name
+        check_plan_is_safe(plan, sc)
+        assert plan.steps >= efficiency_bound(sc, SPEC).min_steps, sc.name
