@@ -220,3 +220,22 @@ def test_random100_plans_are_safe_and_never_beat_the_bound() -> None:
         assert plan is not None, sc.name
         check_plan_is_safe(plan, sc)
         assert plan.steps >= efficiency_bound(sc, SPEC).min_steps, sc.name
+
+
+def test_parse_overrides_types() -> None:
+    import dataclasses
+
+    from mrnav_ros.evaluation.evaluate import parse_overrides
+
+    @dataclasses.dataclass(frozen=True)
+    class Opts:
+        flag: bool = True
+        count: int = 1
+        sides: tuple[float, ...] = (1.0,)
+
+    got = parse_overrides(Opts(), ["flag=false", "count=3", "sides=1,2.5"], "--x")
+    assert got == Opts(False, 3, (1.0, 2.5))
+    assert parse_overrides(Opts(False), ["flag=1"], "--x").flag is True
+    for bad in ("flag=no", "count=1.5"):
+        with pytest.raises(ValueError, match="--x: "):
+            parse_overrides(Opts(), [bad], "--x")

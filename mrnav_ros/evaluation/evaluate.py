@@ -462,8 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_overrides(defaults: Any, items: Sequence[str], flag: str) -> Any:
     """``KEY=VALUE`` overrides of a frozen dataclass (values typed by the field's default).
 
-    A tuple field takes comma-separated numbers (``sides=1.1,1.4``). Unknown keys and values
-    of the wrong type raise ``ValueError`` naming ``flag``; the dataclass checks the rest.
+    A tuple field takes comma-separated numbers (``sides=1.1,1.4``), a bool field true/false
+    or 1/0. Unknown keys and values of the wrong type raise ``ValueError`` naming ``flag``;
+    the dataclass checks the rest.
     """
     fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
     changes: dict[str, Any] = {}
@@ -476,6 +477,10 @@ def parse_overrides(defaults: Any, items: Sequence[str], flag: str) -> Any:
         try:
             if kind is tuple:
                 changes[key] = tuple(float(x) for x in text.split(","))
+            elif kind is bool:  # bool("false") would be True
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                changes[key] = text.lower() in ("true", "1")
             else:
                 changes[key] = kind(text) if kind is not str else text
         except ValueError:
