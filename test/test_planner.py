@@ -239,3 +239,22 @@ def test_parse_overrides_types() -> None:
     for bad in ("flag=no", "count=1.5"):
         with pytest.raises(ValueError, match="--x: "):
             parse_overrides(Opts(), [bad], "--x")
+
+
+def test_one_robot_and_delay_options() -> None:
+    """N = 1 plans round the wall; larger teams fall back to one waiting robot at a time."""
+    from mrnav_ros.baselines.planner import _delay_options
+
+    solo = TeamSpec(n_robots=1)
+    sc = Scenario("solo", (box(4.6, 2.0, 5.4, 8.0),), np.array([[2.0, 5.0]]),
+                  np.array([8.0, 5.0]))
+    plan = plan_team(sc, solo)
+    assert plan is not None and plan.positions.shape[1:] == (1, 2)
+    assert plan.steps >= efficiency_bound(sc, solo).min_steps
+    assert plan.efficiency(solo) < 0.9
+    three = _delay_options(3, 8)
+    assert len(three) == 9 ** 3 - 8 ** 3 and three[0] == (0, 0, 0)
+    assert all(min(d) == 0 for d in three)
+    assert [max(d) for d in three] == sorted(max(d) for d in three)
+    six = _delay_options(6, 8)
+    assert len(six) == 1 + 6 * 8 and all(sum(x > 0 for x in d) <= 1 for d in six)

@@ -60,6 +60,9 @@ from mrnav_ros.core.spec import ConfigError, TeamSpec
 __all__ = ["PlannerConfig", "TeamPlan", "plan_team", "PlannerController"]
 
 _NEIGHBOURS = 16
+_MAX_DELAY_OPTIONS = 4096
+_FLOAT32_SLACK = 1e-3
+"""[m] the final check keeps this beyond R: the world steps float32 positions."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +81,8 @@ class PlannerConfig:
     candidates: int = 12
     """How many of the best-ranked placements and assignments are timed and checked."""
     max_delay: int = 8
-    """Longest wait at the start [steps] that one robot may take to let another pass."""
+    """Longest wait at the start [steps] that a robot may take to let another pass. Teams
+    with more combinations than ``_MAX_DELAY_OPTIONS`` delay one robot at a time."""
     tolerance: float = 0.005
     """The plan's centroid must come this far inside the goal zone [m] (float32 positions)."""
     max_violation: float = 0.05
@@ -129,7 +133,6 @@ class TeamPlan:
     """Sum over steps 1..``steps`` of the connectivity violation c_t [m]."""
     mode: str
     """``"full_speed"`` or ``"together"`` (see the module text)."""
-
     start_dist: float
     """|c_0 - g| [m]."""
 
@@ -235,8 +238,17 @@ def _assemble(tracks: list[np.ndarray], delays: tuple[int, ...]) -> np.ndarray:
 
 
 def _delay_options(n: int, max_delay: int) -> list[tuple[int, ...]]:
-    """Start delays of the robots, at least one zero, by longest then total delay."""
-    options = [d for d in itertools.product(range(max_delay + 1), repeat=n) if min(d) == 0]
+    """Start delays of the robots, at least one zero, by longest then total delay.
+
+    Every combination where there are at most ``_MAX_DELAY_OPTIONS`` of them (N = 3: 217 for
+    8 steps), else one robot waiting at a time.
+    """
+    if (max_delay + 1) ** n <= _MAX_DELAY_OPTIONS:
+        options = [d for d in itertools.product(range(max_delay + 1), repeat=n)
+                   if min(d) == 0]
+    else:
+        options = [(0,) * n] + [tuple(w if k == r else 0 for k in range(n))
+                                for w in range(1, max_delay + 1) for r in range(n)]
     return sorted(options, key=lambda d: (max(d), sum(d), d))
 
 
@@ -246,8 +258,8 @@ def _score(positions: np.ndarray, goal: np.ndarray, spec: TeamSpec, cfg: Planner
     if spec.n_robots > 1 and swept_robots_collide(
             positions[:-1], positions[1:], spec.radius + cfg.clearance / 2.0).any():
         return None
-    if swept_circle_hits_obstacles(positions[:-1], positions[1:], spec.radius,
-                                   obstacles).any():
+    if swept_circle_hits_obstacles(positions[:-1], positions[1:],
+                                   spec.radius + _FLOAT32_SLACK, obstacles).any():
         return None
     dist = np.linalg.norm(positions.mean(axis=1) - goal, axis=-1)
     inside = np.flatnonzero(dist[1:] <= spec.goal_eps - cfg.tolerance)
@@ -287,7 +299,7 @@ def plan_team(scenario: Scenario, spec: TeamSpec, config: PlannerConfig | None =
                 ranked.append((max(lengths), sum(lengths), places, perm, cells))
     ranked.sort(key=lambda r: (r[0], r[1]))
 
-    best: tuple[tuple[int, float], TeamPlan] | None = None
+    best: tuple[tuple[bool, int, float], TeamPlan] | None = None
     for _, _, places, perm, cells in ranked[:cfg.candidates]:
         paths = []
         for i in range(n):
