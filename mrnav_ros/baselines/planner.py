@@ -51,9 +51,10 @@ from mrnav_ros.core.geometry import (
     swept_circle_hits_obstacles,
     swept_robots_collide,
 )
-from mrnav_ros.core.guide import STEPS, cost_to_go
+from mrnav_ros.core.guide import cost_to_go, descend
 from mrnav_ros.core.metrics import connectivity_violation
 from mrnav_ros.core.observation import clip_action, world_to_body
+from mrnav_ros.core.reward import goal_distance
 from mrnav_ros.core.scenarios import ClearanceGrid, Scenario, goal_formations
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
@@ -141,40 +142,6 @@ class TeamPlan:
         return (self.start_dist / spec.v_max) / (self.steps * spec.dt)
 
 
-def _grid_path(cost: np.ndarray, res: float, cell: tuple[int, int],
-               start_cell: tuple[int, int]) -> list[tuple[int, int]] | None:
-    """Cells from ``cell`` down ``cost`` (a field rooted at ``start_cell``) to its root."""
-    if not np.isfinite(cost[cell]):
-        return None
-    m, n = cost.shape
-    cells = [cell]
-    cur = cell
-    for _ in range(m * n):
-        if cur == start_cell:
-            return cells
-        here = cost[cur]
-        nxt = None
-        for di, dj, length, _ in STEPS[:_NEIGHBOURS]:
-            i, j = cur[0] + di, cur[1] + dj
-            # Only steps the field used: the cost drops by the step's length. The step back is
-            # allowed exactly when the step forward was (the neighbour rules are symmetric).
-            if 0 <= i < m and 0 <= j < n and cost[i, j] < here \
-                    and abs(here - cost[i, j] - length * res) < 1e-9:
-                nxt = (i, j)
-                break
-        if nxt is None:
-            return None
-        cur = nxt
-        cells.append(cur)
-    return None
-
-
-def _field(free: np.ndarray, root: tuple[int, int], res: float) -> np.ndarray:
-    own = free.copy()
-    own[root] = True  # a start always stands somewhere (the generator keeps it clear)
-    return cost_to_go(own, root, res, neighbours=_NEIGHBOURS)
-
-
 def _clear(a: np.ndarray, b: np.ndarray, radius: float, obstacles: ObstacleSet) -> np.ndarray:
     """Whether discs moving a -> b (..., 2) stay clear of obstacles and walls."""
     return ~swept_circle_hits_obstacles(a, b, radius, obstacles)
@@ -252,16 +219,16 @@ def _delay_options(n: int, max_delay: int) -> list[tuple[int, ...]]:
     return sorted(options, key=lambda d: (max(d), sum(d), d))
 
 
-def _score(positions: np.ndarray, goal: np.ndarray, spec: TeamSpec, cfg: PlannerConfig,
-           obstacles: ObstacleSet) -> tuple[int, float] | None:
-    """(steps to the goal zone, violation sum); None: a collision, or it never arrives."""
+def _score(positions: np.ndarray, goal: np.ndarray, spec: TeamSpec, cfg: PlannerConfig
+           ) -> tuple[int, float] | None:
+    """(steps to the goal zone, violation sum); None: two robots meet, or it never arrives.
+
+    The obstacle test is the caller's (it does not depend on the start delays).
+    """
     if spec.n_robots > 1 and swept_robots_collide(
             positions[:-1], positions[1:], spec.radius + cfg.clearance / 2.0).any():
         return None
-    if swept_circle_hits_obstacles(positions[:-1], positions[1:],
-                                   spec.radius + _FLOAT32_SLACK, obstacles).any():
-        return None
-    dist = np.linalg.norm(positions.mean(axis=1) - goal, axis=-1)
+    dist = goal_distance(positions, goal)
     inside = np.flatnonzero(dist[1:] <= spec.goal_eps - cfg.tolerance)
     if not inside.size:
         return None
@@ -281,9 +248,10 @@ def plan_team(scenario: Scenario, spec: TeamSpec, config: PlannerConfig | None =
     goal = np.asarray(scenario.goal, dtype=np.float64)
     si, sj = grid.cells(starts)
     roots = [(int(a), int(b)) for a, b in zip(si, sj)]
-    fields = [_field(grid.free, root, cfg.resolution) for root in roots]
+    fields = [cost_to_go(grid.free, root, cfg.resolution, neighbours=_NEIGHBOURS)
+              for root in roots]
     r_plan = spec.radius + cfg.clearance
-    start_dist = float(np.linalg.norm(starts.mean(axis=0) - goal))
+    start_dist = float(goal_distance(starts, goal))
 
     ranked = []
     for side in cfg.sides:
@@ -299,12 +267,15 @@ def plan_team(scenario: Scenario, spec: TeamSpec, config: PlannerConfig | None =
                 ranked.append((max(lengths), sum(lengths), places, perm, cells))
     ranked.sort(key=lambda r: (r[0], r[1]))
 
+    delay_options = _delay_options(n, cfg.max_delay)
     best: tuple[tuple[bool, int, float], TeamPlan] | None = None
     for _, _, places, perm, cells in ranked[:cfg.candidates]:
         paths = []
         for i in range(n):
-            cell_path = _grid_path(fields[i], cfg.resolution, cells[perm[i]], roots[i])
-            if cell_path is None:
+            # Down robot i's field from its place to its start (a field rooted at the start).
+            cell_path = descend(fields[i], cfg.resolution, cells[perm[i]], roots[i],
+                                neighbours=_NEIGHBOURS)
+            if cell_path[-1] != roots[i]:
                 break
             centres = (np.asarray(cell_path[::-1], dtype=np.float64) + 0.5) * cfg.resolution
             pts = np.concatenate([starts[i:i + 1], centres, places[perm[i]][None]])
@@ -318,9 +289,14 @@ def plan_team(scenario: Scenario, spec: TeamSpec, config: PlannerConfig | None =
                       else spec.v_max * max(length / longest, 0.05) for length in lengths]
             tracks = [_timed(p, v, spec.dt, spec.radius + cfg.clearance / 2.0, obstacles)
                       for p, v in zip(paths, speeds)]
-            for delays in _delay_options(n, cfg.max_delay):
+            # Waiting at the start adds no motion, so the obstacle test does not depend on the
+            # delays: once per track, with the world's float32 slack.
+            if any(swept_circle_hits_obstacles(t[:-1], t[1:], spec.radius + _FLOAT32_SLACK,
+                                               obstacles).any() for t in tracks):
+                continue
+            for delays in delay_options:
                 positions = _assemble(tracks, delays)
-                score = _score(positions, goal, spec, cfg, obstacles)
+                score = _score(positions, goal, spec, cfg)
                 if score is None:
                     continue
                 key = (score[1] / score[0] > cfg.max_violation, score[0], score[1])

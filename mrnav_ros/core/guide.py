@@ -40,7 +40,7 @@ from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
 __all__ = ["NEIGHBOURHOODS", "STEPS", "STRETCH", "GuideConfig", "GuideField", "GuidePlanner",
-           "cost_to_go", "with_goal"]
+           "cost_to_go", "descend", "with_goal"]
 
 _SQRT2 = math.sqrt(2.0)
 _SQRT5 = math.sqrt(5.0)
@@ -115,12 +115,15 @@ def cost_to_go(free: np.ndarray, goal_cell: tuple[int, int], resolution: float,
     ``neighbours`` is 8 (king moves) or 16 (also knight moves, closer to straight lines: see
     :data:`STRETCH`). A diagonal step is allowed only when both orthogonal cells beside it are
     free (no corner cutting), a knight move only when the two cells its line crosses are.
-    Wavefront relaxation: exact on the grid graph, about path-length-in-cells sweeps.
+    ``goal_cell`` itself always counts as free: a goal or a robot's start stands somewhere even
+    where the clearance grid marks its cell blocked. Wavefront relaxation: exact on the grid
+    graph, about path-length-in-cells sweeps.
     """
     if neighbours not in NEIGHBOURHOODS:
         raise ValueError(f"cost_to_go: neighbours must be one of {NEIGHBOURHOODS}, got "
                          f"{neighbours!r}")
-    free = np.asarray(free, dtype=bool)
+    free = np.array(free, dtype=bool)
+    free[goal_cell] = True
     cost = np.full(free.shape, np.inf)
     cost[goal_cell] = 0.0
     allowed = []
@@ -137,6 +140,35 @@ def cost_to_go(free: np.ndarray, goal_cell: tuple[int, int], resolution: float,
         if np.array_equal(best, cost):
             return cost
         cost = best
+
+
+def descend(cost: np.ndarray, resolution: float, cell: tuple[int, int],
+            root: tuple[int, int], neighbours: int = 8,
+            length: float = math.inf) -> list[tuple[int, int]]:
+    """Cells of the shortest grid path from ``cell`` down ``cost``, ``cell`` first.
+
+    ``cost`` is a :func:`cost_to_go` field rooted at ``root``. Each step is one the field used,
+    the cost dropping by exactly the step's length; of those, the one to the lowest cost. It
+    stops at ``root``, after ``length`` metres of path, or where no step descends (a cell cut
+    off from the root, or a field of another neighbourhood).
+    """
+    m, n = cost.shape
+    cells = [cell]
+    cur = cell
+    travelled = 0.0
+    while cur != root and travelled < length:
+        best, best_cost, best_step = None, cost[cur], 0.0
+        for di, dj, step, _ in STEPS[:neighbours]:
+            i, j = cur[0] + di, cur[1] + dj
+            if 0 <= i < m and 0 <= j < n and cost[i, j] < best_cost - 1e-12 \
+                    and abs(cost[cur] - cost[i, j] - step * resolution) < 1e-9:
+                best, best_cost, best_step = (i, j), cost[i, j], step
+        if best is None:
+            break
+        cur = best
+        travelled += best_step * resolution
+        cells.append(cur)
+    return cells
 
 
 class GuideField:
@@ -196,22 +228,8 @@ class GuideField:
         cur = self._start_cell(p)
         if not np.isfinite(self.cost[cur]):
             return self.goal[None, :].copy()
-        cells = [cur]
-        travelled = 0.0
-        m, n = self.cost.shape
-        while cur != self.goal_cell and travelled < budget:
-            best, best_cost, best_step = None, self.cost[cur], 0.0
-            for di, dj, step, _ in STEPS[:8]:
-                i, j = cur[0] + di, cur[1] + dj
-                if 0 <= i < m and 0 <= j < n and self.cost[i, j] < best_cost - 1e-12:
-                    # Only steps that the field itself used (cost drops by the step length).
-                    if abs(self.cost[cur] - self.cost[i, j] - step * self.res) < 1e-9:
-                        best, best_cost, best_step = (i, j), self.cost[i, j], step
-            if best is None:  # cannot happen on a converged field; stay put
-                break
-            cur = best
-            travelled += best_step * self.res
-            cells.append(cur)
+        cells = descend(self.cost, self.res, cur, self.goal_cell, length=budget)
+        cur = cells[-1]
         out = (np.asarray(cells, dtype=np.float64) + 0.5) * self.res
         if cur == self.goal_cell:
             out[-1] = self.goal

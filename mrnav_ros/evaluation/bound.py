@@ -101,9 +101,7 @@ def robot_path_lengths(scenario: Scenario, spec: TeamSpec,
     si, sj = grid.cells(np.asarray(scenario.starts, dtype=np.float64))
     lengths = np.empty((len(si),) + free.shape)
     for k, cell in enumerate(zip(si.tolist(), sj.tolist(), strict=True)):
-        own = free.copy()
-        own[cell] = True  # a start always stands somewhere (the generator keeps it clear)
-        cost = cost_to_go(own, cell, res, neighbours=_NEIGHBOURS)
+        cost = cost_to_go(free, cell, res, neighbours=_NEIGHBOURS)  # the start cell counts
         lengths[k] = np.maximum(cost / STRETCH[_NEIGHBOURS] - 2.0 * res, 0.0)
     return free, lengths
 
