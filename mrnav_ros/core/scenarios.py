@@ -68,6 +68,7 @@ __all__ = [
     "ScenarioError",
     "evaluation_suite",
     "goal_formations",
+    "point_polygon_distance",
     "load_scenario",
     "named_scenarios",
     "polygon_area",
@@ -656,7 +657,7 @@ def _inside(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return np.asarray(geometry.point_in_polygon(points, poly), dtype=bool)
 
 
-def _point_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def point_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """(M,) distance from each point to the polygon region (0 inside)."""
     dist = _point_edge_distance(points, _edges(poly))
     return np.where(_inside(points, poly), 0.0, dist)
@@ -762,7 +763,7 @@ class ClearanceGrid:
             if not keep.any():
                 continue
             dist = np.full(sub.shape[0], np.inf)
-            dist[keep] = _point_polygon_distance(sub[keep], poly)
+            dist[keep] = point_polygon_distance(sub[keep], poly)
             blocked = (dist < self.need).reshape(i1 - i0, j1 - j0)
             free[i0:i1, j0:j1] &= ~blocked
         self.free = free
@@ -924,7 +925,7 @@ def _fits(poly: np.ndarray, placed: list[tuple[np.ndarray, np.ndarray, float]],
     need = np.append(np.full(len(starts), spec.radius + p.start_clearance),
                      spec.radius + p.goal_clearance)
     near = np.linalg.norm(points - centre, axis=1) < reach + need
-    if near.any() and np.any(_point_polygon_distance(points[near], poly) < need[near]):
+    if near.any() and np.any(point_polygon_distance(points[near], poly) < need[near]):
         return False
     close = [q for q, q_centre, q_reach in placed
              if math.dist(q_centre, centre) < reach + q_reach + p.obstacle_gap]

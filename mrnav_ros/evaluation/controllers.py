@@ -19,6 +19,11 @@ for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
   knowledge: it reads the obstacle polygons of the scenario at ``reset`` and the team's
   positions, headings and goal from ``state`` at every step (not the lidar), as in Sec. IV-C.
 
+- :class:`TeacherController` is the map-aware teacher of the distillation
+  (:mod:`mrnav_ros.sim.teacher`): at ``reset`` it builds each scenario's fields (from the
+  reference planner's plan, unless ``use_plan`` is off); at every step it reads the positions
+  and headings from ``state``. Like the APF and the planner it is not a robot-side method.
+
 torch is imported only inside :class:`CheckpointController`.
 """
 
@@ -43,6 +48,7 @@ __all__ = [
     "CheckpointController",
     "GuidedController",
     "OnnxController",
+    "TeacherController",
     "TeamController",
     "TeamState",
 ]
@@ -320,3 +326,57 @@ class ApfController:
         self._steps += 1
         return apf_actions(pos, heading, goal, self.field, self.spec, self.gains,
                            self.formation, noise)
+
+
+class TeacherController:
+    """The distillation teacher (:mod:`mrnav_ros.sim.teacher`) as a team controller.
+
+    ``use_plan`` (default) gives each robot the track of :func:`baselines.planner.plan_team`
+    as its route and its planned goal place (about 1.3 s per scene at reset); where the
+    planner finds no plan, or with ``use_plan`` off, the teacher places the team itself.
+    """
+
+    deterministic = True
+
+    def __init__(self, spec: TeamSpec, config: Any = None, name: str = "teacher",
+                 use_plan: bool = True) -> None:
+        from mrnav_ros.sim.teacher import TeacherConfig
+
+        self.spec = spec
+        self.config = TeacherConfig() if config is None else config
+        self.name = name
+        self.use_plan = bool(use_plan)
+        self.safety = None
+        self.fields: Any = None
+        self._single = False
+
+    def reset(self, scenarios: Any) -> None:
+        """Build the fields of one scenario or a sequence of B scenarios."""
+        from mrnav_ros.baselines.planner import plan_team
+        from mrnav_ros.sim.teacher import TeacherFields
+
+        self._single = isinstance(scenarios, Scenario)
+        items = [scenarios] if self._single else list(scenarios)
+        if not items:
+            raise ValueError("TeacherController.reset: no scenarios")
+        self.fields = TeacherFields(self.spec, len(items), self.config)
+        for i, sc in enumerate(items):
+            plan = plan_team(sc, self.spec) if self.use_plan else None
+            self.fields.assign(i, sc, plan=None if plan is None else plan.positions)
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """Body-frame teacher commands from ``state`` (``observations`` give the shape only)."""
+        obs = _check_observations(observations, self.spec, "TeacherController")
+        if state is None:
+            raise ValueError("TeacherController: needs the world state (positions, headings)")
+        if self.fields is None:
+            raise RuntimeError("TeacherController: call reset(scenarios) before act()")
+        pos = np.asarray(state.positions, dtype=np.float64)
+        head = np.asarray(state.headings, dtype=np.float64)
+        if self._single:
+            pos, head = pos[None], head[None]
+        if pos.shape != (self.fields.cost.shape[0], *obs.shape[-2:-1], 2):
+            raise ValueError(f"TeacherController: positions {pos.shape} do not match the "
+                             f"scenario(s) given to reset()")
+        out = self.fields.actions(pos, head).astype(np.float64)
+        return out[0] if self._single else out

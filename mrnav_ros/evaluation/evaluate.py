@@ -77,6 +77,7 @@ from mrnav_ros.evaluation.controllers import (
     CheckpointController,
     GuidedController,
     OnnxController,
+    TeacherController,
     TeamController,
     TeamState,
 )
@@ -305,6 +306,11 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             lines.append(f"- {m.name}: centralized reference planner with the whole map, all "
                          "robots planned jointly before the first step (not a decentralized "
                          "method) " + json.dumps(m.info.get("planner"), sort_keys=True))
+        elif m.kind == "teacher":
+            lines.append(f"- {m.name}: map-aware distillation teacher, feedback on the whole "
+                         "map" + (" along the reference planner's tracks" if m.info.get("plan")
+                                  else "") + " (not a decentralized method) "
+                         + json.dumps(m.info.get("teacher"), sort_keys=True))
     lines.append("")
     sets: list[str] = []
     for m in methods:
@@ -424,9 +430,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--planner-options", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override PlannerConfig fields (e.g. candidates=36 "
                         "sides=1.05,1.2,1.4,1.6,1.8,2.2)")
+    parser.add_argument("--teacher", action="store_true",
+                        help="evaluate the map-aware distillation teacher "
+                        "(mrnav_ros.sim.teacher, routes from the reference planner): the "
+                        "expert the student learns from, not a method the robots run")
+    parser.add_argument("--teacher-options", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override TeacherConfig fields (e.g. gain=1.2)")
+    parser.add_argument("--teacher-no-plan", action="store_true",
+                        help="the teacher places the team and routes it itself instead of "
+                        "following the reference planner's tracks")
     parser.add_argument("--names", nargs="+", default=None,
                         help="method names: policy groups, then checkpoint groups, then APF, "
-                        "then the planner")
+                        "then the planner, then the teacher")
     parser.add_argument("--suite", action="append", default=[], choices=list(SUITES),
                         help="scene suite(s), e.g. random100")
     parser.add_argument("--scenes", default=None,
@@ -528,6 +543,14 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
                                                           "--planner-options"))
         groups.append(("planner", "planner", [planner],
                        {"planner": planner.config.to_dict()}))
+    if args.teacher:
+        from mrnav_ros.sim.teacher import TeacherConfig
+
+        teacher = TeacherController(spec, parse_overrides(TeacherConfig(), args.teacher_options,
+                                                          "--teacher-options"),
+                                    use_plan=not args.teacher_no_plan)
+        groups.append(("teacher", "teacher", [teacher],
+                       {"teacher": teacher.config.to_dict(), "plan": teacher.use_plan}))
     if args.names is not None:
         if len(args.names) != len(groups):
             raise SystemExit(f"mrnav-eval: --names has {len(args.names)} names for "
@@ -552,8 +575,8 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mrnav-eval``; returns the process exit status."""
     args = build_parser().parse_args(argv)
-    if not (args.policy or args.checkpoint or args.apf or args.planner):
-        print("mrnav-eval: give --policy, --checkpoint, --apf and/or --planner",
+    if not (args.policy or args.checkpoint or args.apf or args.planner or args.teacher):
+        print("mrnav-eval: give --policy, --checkpoint, --apf, --planner and/or --teacher",
               file=sys.stderr)
         return 2
     if args.horizon < 1:

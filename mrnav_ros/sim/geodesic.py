@@ -47,7 +47,8 @@ from mrnav_ros.core.guide import STEPS
 from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
 from mrnav_ros.core.spec import TeamSpec
 
-__all__ = ["PROGRESS_KINDS", "GeodesicFields", "field_from_free", "free_cells", "goal_field"]
+__all__ = ["PROGRESS_KINDS", "STEP_TABLE", "GeodesicFields", "field_from_free", "fill_unfree",
+           "free_cells", "goal_field", "weighted_dijkstra"]
 
 PROGRESS_KINDS = ("euclidean", "geodesic")
 """What the goal term's progress measures: the paper's straight line, or the shortest path."""
@@ -55,12 +56,13 @@ PROGRESS_KINDS = ("euclidean", "geodesic")
 RESOLUTION = 0.1
 """Grid cell size of the fields [m]."""
 
-# core.guide.STEPS (the 16-neighbourhood) as one float64 row per step for the kernels:
+# core.guide.STEPS (the 16-neighbourhood) as one float64 row per step for the kernels
+# (also the teacher's, mrnav_ros.sim.teacher):
 # (di, dj, length in cells, beside cell 1 (di, dj), beside cell 2 (di, dj), number of beside
 # cells, 0 or 2).
-_STEPS = np.array([(di, dj, length, *(beside[0] if beside else (0, 0)),
-                    *(beside[1] if beside else (0, 0)), len(beside))
-                   for di, dj, length, beside in STEPS], dtype=np.float64)
+STEP_TABLE = np.array([(di, dj, length, *(beside[0] if beside else (0, 0)),
+                        *(beside[1] if beside else (0, 0)), len(beside))
+                       for di, dj, length, beside in STEPS], dtype=np.float64)
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -70,8 +72,12 @@ def _free_at(free, i, j):  # pragma: no cover - numba
 
 
 @nb.njit(cache=True, fastmath=False)
-def _dijkstra(free, gi, gj, res, steps, cost):  # pragma: no cover - numba
-    """Shortest path lengths [m] to (gi, gj) over free cells into ``cost`` (inf-filled)."""
+def weighted_dijkstra(free, gi, gj, res, steps, weight, cost):  # pragma: no cover - numba
+    """Shortest path costs [m] to (gi, gj) over free cells into ``cost`` (inf-filled).
+
+    A step costs its length times the mean ``weight`` of the two cells it joins (all ones:
+    plain path length).
+    """
     m, n = free.shape
     done = np.zeros((m, n), np.bool_)
     heap = [(0.0, gi, gj)]
@@ -92,14 +98,14 @@ def _dijkstra(free, gi, gj, res, steps, cost):  # pragma: no cover - numba
                     _free_at(free, i + int(steps[k, 3]), j + int(steps[k, 4]))
                     and _free_at(free, i + int(steps[k, 5]), j + int(steps[k, 6]))):
                 continue
-            nc = c + steps[k, 2] * res
+            nc = c + steps[k, 2] * res * 0.5 * (weight[i, j] + weight[a, b])
             if nc < cost[a, b]:
                 cost[a, b] = nc
                 heappush(heap, (nc, a, b))
 
 
 @nb.njit(cache=True, fastmath=False)
-def _fill(free, res, steps, cost):  # pragma: no cover - numba
+def fill_unfree(free, res, steps, cost):  # pragma: no cover - numba
     """Give each non-free cell the cost of its nearest free cell plus the distance to it.
 
     Nearest by grid distance over the 16-neighbourhood, through non-free cells only. A cell
@@ -157,8 +163,9 @@ def field_from_free(free: np.ndarray, goal: np.ndarray,
     free = free.copy()
     free[gi, gj] = True
     cost = np.full(free.shape, np.inf)
-    _dijkstra(free, int(gi), int(gj), float(resolution), _STEPS, cost)
-    _fill(free, float(resolution), _STEPS, cost)
+    weighted_dijkstra(free, int(gi), int(gj), float(resolution), STEP_TABLE,
+                      np.ones(free.shape), cost)
+    fill_unfree(free, float(resolution), STEP_TABLE, cost)
     return cost
 
 

@@ -1,0 +1,582 @@
+"""The map-aware teacher: a team controller that can label any state of the batched world.
+
+Not the paper's method. It is the privileged expert that the student (the paper's
+``RobotPolicy``, which sees only its lidar and teammates) is distilled from
+(:mod:`mrnav_ros.train.distill`), in the manner of "learning by cheating": the teacher knows the
+map, the student does not, and DAgger relabels the student's own states with it. Unlike the
+reference planner (:mod:`mrnav_ros.baselines.planner`), which times one plan from the start and
+cannot re-plan, the teacher is a feedback law: its action is a function of the current
+positions alone, so every state the student visits gets a label.
+
+Per scene and goal (:func:`scene_fields`, computed once and cached per scene):
+
+1. ``clearance``: each grid cell centre's distance to the nearest obstacle or arena border,
+   less R (so a robot centred there keeps that much air; negative inside the band where it
+   would touch).
+2. ``cost``: the shortest path length to the goal over the cells with ``clearance >= 0``
+   (the 16-neighbourhood of :mod:`mrnav_ros.sim.geodesic`), where a step costs its length
+   times ``1 + clearance_weight * (1 - clearance / clearance_pref)^2`` in cells closer than
+   ``clearance_pref`` to an obstacle. So paths keep about ``clearance_pref`` of air where the
+   space allows it and still pass gaps that only just fit a robot. Cells a robot centre cannot
+   occupy get the cost of their nearest free cell plus the distance to it (as the geodesic
+   progress does), so a state near a wall still has a way out.
+
+Per robot and step (:func:`teacher_actions`, one compiled call for the whole batch):
+
+1. **Carrot.** From the robot's cell, descend ``cost`` greedily for ``lookahead`` metres of
+   path; the carrot is the farthest point of that stretch whose straight chord from the robot
+   keeps ``sight_clearance`` of air (so it does not cut corners). Where the stretch reaches the
+   goal's cell, the carrot is the goal itself.
+2. **Drive.** ``gain * (carrot - p)``, norm-capped at v_max: full speed while the carrot is
+   ``v_max / gain`` or more ahead, proportional near the goal. As every robot heads for the
+   same goal and the pair terms below are antisymmetric, the team settles with its centroid on
+   the goal: the episode's success test.
+3. **Spacing and cohesion.** Robots closer than ``2R + spacing`` push apart, and robots
+   farther than ``cohesion`` (below the communication range d) pull together, both along
+   the pair's line and equal and opposite.
+4. **Safety.** The command's approach speed towards each teammate is capped at half the gap
+   beyond ``2R + pair_margin`` per step, and towards the nearest obstacle (the clearance
+   grid's gradient) at the air beyond ``obstacle_margin`` per step; the excess is removed
+   along that direction, so the robot slides. Then the norm is capped at v_max.
+
+The cost of a label is about 2 us per team-step for a batch (``mrnav-teacher-bench``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from mrnav_ros.core.scenarios import Scenario, goal_formations, point_polygon_distance
+from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.sim.geodesic import RESOLUTION, STEP_TABLE, fill_unfree, weighted_dijkstra
+
+__all__ = ["TeacherConfig", "SceneFields", "TeacherFields", "scene_fields", "teacher_actions"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TeacherConfig:
+    """Settings of the teacher (ours; see the module docstring for what each one does)."""
+
+    clearance_pref: float = 0.35
+    """Air beyond R that the field's paths prefer [m]."""
+    clearance_weight: float = 3.0
+    """Extra cost per metre at zero air (quadratic ramp up to ``clearance_pref``)."""
+    lookahead: float = 1.2
+    """Path length from the robot to the carrot [m]."""
+    sight_clearance: float = 0.15
+    """Air beyond R that the chord from a robot to its carrot keeps [m]."""
+    gain: float = 1.6
+    """Proportional gain towards the carrot [1/s]."""
+    spacing: float = 0.1
+    """Gap beyond 2R below which teammates push apart [m]."""
+    spacing_gain: float = 1.2
+    """Push apart [m/s per m of missing gap]."""
+    cohesion: float = 3.0
+    """Pair distance above which teammates pull together [m] (below the range d)."""
+    cohesion_gain: float = 0.0
+    """Pull together [m/s per m beyond ``cohesion``] (0: off; on, it pulls robots on either
+    side of an obstacle into it, and stalls them)."""
+    pair_margin: float = 0.08
+    """Gap beyond 2R that the safety cap keeps between teammates after a step [m]."""
+    obstacle_margin: float = 0.1
+    """Air beyond R that the safety cap keeps from obstacles after a step [m]."""
+    route_weight: float = 1.0
+    """Extra cost factor per metre away from the team's route (0: no route)."""
+    route_width: float = 0.8
+    """Distance from the route that costs nothing extra [m]."""
+    route_cap: float = 3.0
+    """Distance beyond ``route_width`` at which the route's extra cost stops growing [m]."""
+    progress_weight: float = 1.0
+    """Weight of a candidate step's progress along the robot's own field [per m]."""
+    wish_weight: float = 0.3
+    """Weight of a candidate velocity's squared distance from the wish [per (m/s)^2]."""
+    slot_sides: tuple[float, ...] = (1.3, 1.6, 2.0)
+    """Sides of the goal placements tried, smallest first [m]."""
+    slot_clearance: float = 0.2
+    """Air beyond R that every place of the goal placement keeps [m]."""
+    resolution: float = RESOLUTION
+    """Grid cell [m]."""
+
+    def __post_init__(self) -> None:
+        """Reject non-finite or negative values with a message naming the field."""
+        sides = self.slot_sides
+        if isinstance(sides, list):
+            object.__setattr__(self, "slot_sides", tuple(sides))
+        if not isinstance(self.slot_sides, tuple) or not self.slot_sides or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)
+                or x <= 0 for x in self.slot_sides):
+            raise ConfigError(f"TeacherConfig.slot_sides: must be a non-empty list of "
+                              f"positive numbers, got {sides!r}")
+        for f in dataclasses.fields(self):
+            if f.name == "slot_sides":
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"TeacherConfig.{f.name}: must be a finite number >= 0, "
+                                  f"got {value!r}")
+        if not 0.02 <= self.resolution <= 0.5:
+            raise ConfigError(f"TeacherConfig.resolution: must be in [0.02, 0.5] m, got "
+                              f"{self.resolution!r}")
+        for name in ("clearance_pref", "lookahead", "gain"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"TeacherConfig.{name}: must be > 0, got "
+                                  f"{getattr(self, name)!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (for results files and checkpoints)."""
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneFields:
+    """The teacher's grids of one scene and goal, ``(m, m)`` float32 each."""
+
+    cost: np.ndarray
+    """``(N, m, m)`` clearance-weighted path cost to each slot [m] (inf: not connected)."""
+    clearance: np.ndarray
+    """``(m, m)`` distance from the cell centre to the nearest obstacle or border, less R [m]."""
+    slots: np.ndarray
+    """``(N, 2)`` the goal placement: where the robots stand when the centroid is on the goal."""
+    fixed: bool = False
+    """Robot i always heads for slot i (fields from a plan); else the cheapest assignment."""
+
+
+def clearance_grid(scenario: Scenario, spec: TeamSpec, resolution: float) -> np.ndarray:
+    """Distance [m] from every cell centre to the nearest obstacle or border, less R."""
+    m = int(math.ceil(spec.arena_size / resolution - 1e-9))
+    c = (np.arange(m) + 0.5) * resolution
+    x, y = np.meshgrid(c, c, indexing="ij")
+    dist = np.minimum(np.minimum(x, spec.arena_size - x), np.minimum(y, spec.arena_size - y))
+    pts = np.stack([x.ravel(), y.ravel()], axis=1)
+    for poly in scenario.obstacles:
+        dist = np.minimum(dist, point_polygon_distance(pts, np.asarray(poly)).reshape(m, m))
+    return dist - spec.radius
+
+
+def scene_fields(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = None,
+                 config: TeacherConfig | None = None,
+                 plan: np.ndarray | None = None) -> SceneFields:
+    """The teacher's cost and clearance grids of ``scenario`` towards ``goal``.
+
+    With ``plan`` (``(K + 1, N, 2)`` positions, e.g. the reference planner's
+    :attr:`baselines.planner.TeamPlan.positions`), robot i's place is the plan's last position
+    of robot i and its field prefers robot i's planned track (fixed assignment); without, the
+    places come from :func:`goal_placement` and every field prefers the team's route.
+    """
+    cfg = config or TeacherConfig()
+    goal = np.asarray(scenario.goal if goal is None else goal, dtype=np.float64)
+    if goal.shape != (2,) or not np.isfinite(goal).all():
+        raise ValueError(f"scene_fields: goal must be a finite (2,) position, got {goal!r}")
+    res = cfg.resolution
+    clear = clearance_grid(scenario, spec, res)
+    air = np.clip(clear / cfg.clearance_pref, 0.0, 1.0)
+    weight = 1.0 + cfg.clearance_weight * (1.0 - air) ** 2
+    m = clear.shape[0]
+    centres = (np.arange(m) + 0.5) * res
+    if plan is not None:
+        plan = np.asarray(plan, dtype=np.float64)
+        if plan.ndim != 3 or plan.shape[1:] != (spec.n_robots, 2) or len(plan) < 1 \
+                or not np.isfinite(plan).all():
+            raise ValueError(f"scene_fields: plan must be finite (K + 1, {spec.n_robots}, 2) "
+                             f"positions, got shape {plan.shape}")
+        slots = plan[-1].copy()
+        routes = [plan[:, i] for i in range(spec.n_robots)]
+    else:
+        slots = goal_placement(goal, clear, spec, cfg)
+        routes = [team_route(scenario, goal, clear, weight, res)] * spec.n_robots
+    weights = [weight if cfg.route_weight <= 0 else weight * (1.0 + cfg.route_weight * np.clip(
+        polyline_distance(centres, route) - cfg.route_width, 0.0, cfg.route_cap))
+        for route in routes]
+    cost = np.full((len(slots), m, m), np.inf)
+    for k, slot in enumerate(slots):
+        free = clear >= 0.0
+        gi, gj = np.clip(np.floor(slot / res).astype(int), 0, m - 1)
+        free[gi, gj] = True
+        weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weights[k], cost[k])
+        fill_unfree(free, float(res), STEP_TABLE, cost[k])
+    return SceneFields(cost.astype(np.float32), clear.astype(np.float32), slots,
+                       plan is not None)
+
+
+def team_route(scenario: Scenario, goal: np.ndarray, clear: np.ndarray, weight: np.ndarray,
+               res: float) -> np.ndarray:
+    """``(K, 2)`` the path of least ``weight`` cost from the start centroid to the goal.
+
+    It starts at the free cell nearest the start centroid: one corridor for the whole team.
+    """
+    m = clear.shape[0]
+    free = clear >= 0.0
+    gi, gj = np.clip(np.floor(goal / res).astype(int), 0, m - 1)
+    free[gi, gj] = True
+    cost = np.full((m, m), np.inf)
+    weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weight, cost)
+    centres = (np.arange(m) + 0.5) * res
+    start = np.asarray(scenario.starts, dtype=np.float64).mean(axis=0)
+    reach = np.argwhere(np.isfinite(cost))
+    if len(reach) == 0:
+        return np.asarray(goal, dtype=np.float64)[None]
+    near = reach[np.argmin(np.hypot(centres[reach[:, 0]] - start[0],
+                                    centres[reach[:, 1]] - start[1]))]
+    path = np.empty((m * m, 2))
+    count, _ = _descend(cost, clear, STEP_TABLE, centres[near[0]], centres[near[1]],
+                        float(goal[0]), float(goal[1]), res, np.inf, path)
+    return np.vstack([[centres[near[0]], centres[near[1]]], path[:count]])
+
+
+def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05) -> np.ndarray:
+    """``(m, m)`` distance [m] from every grid cell centre to the polyline ``route (K, 2)``."""
+    route = np.asarray(route, dtype=np.float64)
+    pts = [route[:1]]
+    for a, b in zip(route[:-1], route[1:]):
+        k = max(1, int(math.ceil(np.hypot(*(b - a)) / step)))
+        pts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    dense = np.vstack(pts)
+    x, y = np.meshgrid(centres, centres, indexing="ij")
+    dist = np.full(x.shape, np.inf)
+    for chunk in np.array_split(dense, max(1, len(dense) // 64)):
+        dist = np.minimum(dist, np.hypot(x[..., None] - chunk[:, 0],
+                                         y[..., None] - chunk[:, 1]).min(axis=-1))
+    return dist
+
+
+def goal_placement(goal: np.ndarray, clear: np.ndarray, spec: TeamSpec,
+                   config: TeacherConfig) -> np.ndarray:
+    """``(N, 2)`` places around ``goal`` with their centroid on it, clear of obstacles.
+
+    Of :func:`core.scenarios.goal_formations` at each side in ``config.slot_sides`` (smallest
+    first), the first side with a placement whose every place keeps ``slot_clearance`` of air
+    gives the placement with the most air at its tightest place. No placement fits anywhere:
+    every robot's place is the goal itself (the spacing terms then share it out).
+    """
+    res = config.resolution
+    m = clear.shape[0]
+    for side in config.slot_sides:
+        cand = goal_formations(goal, spec, side)
+        idx = np.clip(np.floor(cand / res).astype(int), 0, m - 1)
+        air = clear[idx[..., 0], idx[..., 1]].min(axis=1)
+        inside = ((cand >= 0) & (cand <= spec.arena_size)).all(axis=(1, 2))
+        air = np.where(inside, air, -np.inf)
+        if air.max() >= config.slot_clearance:
+            return cand[int(np.argmax(air))]
+    return np.repeat(goal[None], spec.n_robots, axis=0)
+
+
+class TeacherFields:
+    """The teacher's grids for every environment of a batch, cached per scene key."""
+
+    def __init__(self, spec: TeamSpec, n_envs: int, config: TeacherConfig | None = None,
+                 cache_size: int = 4096) -> None:
+        self.spec = spec
+        self.config = config or TeacherConfig()
+        self.m = int(math.ceil(spec.arena_size / self.config.resolution - 1e-9))
+        n = spec.n_robots
+        self.cost = np.full((int(n_envs), n, self.m, self.m), np.inf, np.float32)
+        self.slots = np.zeros((int(n_envs), n, 2), np.float64)
+        self.fixed = np.zeros(int(n_envs), np.bool_)
+        self.clearance = np.zeros((int(n_envs), self.m, self.m), np.float32)
+        self.goal = np.zeros((int(n_envs), 2), np.float64)
+        self.cache_size = int(cache_size)
+        self._cache: dict[tuple[int, bytes], SceneFields] = {}
+        self.computed = 0
+        """Fields computed so far (cache misses)."""
+
+    def assign(self, env: int, scenario: Scenario, goal: np.ndarray | None = None,
+               key: int | None = None, plan: np.ndarray | None = None) -> None:
+        """Install the grids of environment ``env`` (cached under ``key`` when given)."""
+        goal = np.asarray(scenario.goal if goal is None else goal, dtype=np.float64)
+        full = None if key is None else (int(key), goal.astype(np.float32).tobytes())
+        fields = self._cache.get(full) if full is not None else None
+        if fields is None:
+            fields = scene_fields(scenario, self.spec, goal, self.config, plan)
+            self.computed += 1
+            if full is not None:
+                if len(self._cache) >= self.cache_size:
+                    self._cache.pop(next(iter(self._cache)))
+                self._cache[full] = fields
+        self.cost[env] = fields.cost
+        self.clearance[env] = fields.clearance
+        self.slots[env] = fields.slots
+        self.fixed[env] = fields.fixed
+        self.goal[env] = goal
+
+    def actions(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        """Body-frame teacher commands ``(B, N, 2)`` float32 for positions ``(B, N, 2)``."""
+        return teacher_actions(positions, headings, self.slots, self.cost, self.clearance,
+                               self.spec, self.config, self.fixed)
+
+
+def teacher_actions(positions: np.ndarray, headings: np.ndarray, slots: np.ndarray,
+                    cost: np.ndarray, clearance: np.ndarray, spec: TeamSpec,
+                    config: TeacherConfig, fixed: np.ndarray | None = None) -> np.ndarray:
+    """The teacher's body-frame commands ``(B, N, 2)`` float32 (see the module docstring).
+
+    ``positions (B, N, 2)``, ``headings (B, N)``, ``slots (B, N, 2)`` world frame; ``cost
+    (B, N, m, m)`` and ``clearance (B, m, m)`` from :func:`scene_fields`. Each robot heads for
+    the slot of the assignment with the least sum of squared costs from the robots'
+    positions (or slot i for robot i where ``fixed``).
+    """
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    head = np.ascontiguousarray(headings, dtype=np.float64)
+    g = np.ascontiguousarray(slots, dtype=np.float64)
+    b, n = pos.shape[:2]
+    if pos.shape != (b, n, 2) or head.shape != (b, n) or g.shape != (b, n, 2) \
+            or cost.shape[:2] != (b, n) or clearance.shape != (b, *cost.shape[2:]):
+        raise ValueError(f"teacher_actions: shapes positions {pos.shape}, headings "
+                         f"{head.shape}, slots {g.shape}, cost {cost.shape}, clearance "
+                         f"{clearance.shape} do not agree")
+    out = np.zeros((b, n, 2), np.float32)
+    c = config
+    params = np.array([spec.radius, spec.v_max, spec.dt, c.resolution, c.lookahead,
+                       c.sight_clearance, c.gain, c.spacing, c.spacing_gain, c.cohesion,
+                       c.cohesion_gain, c.pair_margin, c.obstacle_margin,
+                       c.progress_weight, c.wish_weight],
+                      np.float64)
+    fix = np.zeros(b, np.bool_) if fixed is None else np.asarray(fixed, np.bool_).reshape(b)
+    _actions(pos, head, g, cost, clearance, STEP_TABLE, _permutations(n), fix, _FAN, params,
+             out)
+    return out
+
+
+_DIP = 0.02
+"""[m] how far a chord's inner samples may dip below its bar (see ``_chord_clear``)."""
+
+_FAN = np.array([(s * math.cos(a), s * math.sin(a)) for s in (1.0, 0.6, 0.3)
+                 for a in np.arange(16) * math.pi / 8], np.float64)
+"""Unit-speed candidate velocities of the last resort: 16 headings at 3 fractions of v_max."""
+
+_PERMS: dict[int, np.ndarray] = {}
+
+
+def _permutations(n: int) -> np.ndarray:
+    """Every assignment of n robots to n slots ``(n!, n)`` (cached)."""
+    if n not in _PERMS:
+        _PERMS[n] = np.array(list(itertools.permutations(range(n))), np.int64).reshape(-1, n)
+    return _PERMS[n]
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@nb.njit(cache=True, fastmath=False)
+def _bilinear(grid, x, y, res):  # pragma: no cover - numba
+    """Bilinear value of ``grid`` at world point (x, y) between cell centres (clamped)."""
+    m = grid.shape[0]
+    u = x / res - 0.5
+    v = y / res - 0.5
+    i0 = min(max(int(math.floor(u)), 0), m - 2)
+    j0 = min(max(int(math.floor(v)), 0), m - 2)
+    fu = min(max(u - i0, 0.0), 1.0)
+    fv = min(max(v - j0, 0.0), 1.0)
+    return ((1 - fu) * (1 - fv) * grid[i0, j0] + fu * (1 - fv) * grid[i0 + 1, j0]
+            + (1 - fu) * fv * grid[i0, j0 + 1] + fu * fv * grid[i0 + 1, j0 + 1])
+
+
+@nb.njit(cache=True, fastmath=False)
+def _chord_clear(clear, x0, y0, x1, y1, res, need):  # pragma: no cover - numba
+    """Whether the segment keeps ``need`` of air, or as much as its start has if that is less.
+
+    The end must meet that bar; the samples between may dip ``_DIP`` below it (the grid's
+    interpolation along a wall), so a robot may slide along a wall but never creep into it.
+    """
+    length = math.hypot(x1 - x0, y1 - y0)
+    k = max(1, int(math.ceil(length / (0.5 * res))))
+    bar = min(need, _bilinear(clear, x0, y0, res))
+    for s in range(1, k):
+        t = s / k
+        if _bilinear(clear, x0 + t * (x1 - x0), y0 + t * (y1 - y0), res) < bar - _DIP:
+            return False
+    return _bilinear(clear, x1, y1, res) >= bar - 1e-4
+
+
+@nb.njit(cache=True, fastmath=False)
+def _descend(cost, clear, steps, x, y, gx, gy, res, length_max, path):  # pragma: no cover
+    """Greedy descent of ``cost`` from (x, y) for ``length_max`` metres into ``path (K, 2)``.
+
+    Returns the number of cells written and whether the last is the goal's cell.
+    """
+    m = cost.shape[0]
+    i = min(max(int(math.floor(x / res)), 0), m - 1)
+    j = min(max(int(math.floor(y / res)), 0), m - 1)
+    gi = min(max(int(math.floor(gx / res)), 0), m - 1)
+    gj = min(max(int(math.floor(gy / res)), 0), m - 1)
+    count = 0
+    length = 0.0
+    reached = i == gi and j == gj
+    while not reached and length < length_max and count < path.shape[0]:
+        best = cost[i, j]
+        bi, bj, blen = -1, -1, 0.0
+        for k in range(steps.shape[0]):
+            a = i + int(steps[k, 0])
+            b = j + int(steps[k, 1])
+            if a < 0 or a >= m or b < 0 or b >= m:
+                continue
+            if steps[k, 7] > 0:
+                a1 = i + int(steps[k, 3])
+                b1 = j + int(steps[k, 4])
+                a2 = i + int(steps[k, 5])
+                b2 = j + int(steps[k, 6])
+                if not (0 <= a1 < m and 0 <= b1 < m and 0 <= a2 < m and 0 <= b2 < m):
+                    continue
+                # No corner cutting among cells a robot centre may occupy.
+                if clear[a, b] >= 0 and (clear[a1, b1] < 0 or clear[a2, b2] < 0):
+                    continue
+            if cost[a, b] < best:
+                best = cost[a, b]
+                bi, bj, blen = a, b, steps[k, 2] * res
+        if bi < 0:
+            break
+        i, j = bi, bj
+        length += blen
+        path[count, 0] = (i + 0.5) * res
+        path[count, 1] = (j + 0.5) * res
+        count += 1
+        reached = i == gi and j == gj
+    if reached and count > 0:
+        path[count - 1, 0] = gx
+        path[count - 1, 1] = gy
+    return count, reached
+
+
+@nb.njit(cache=True, fastmath=False)
+def _farthest_seen(clear, x, y, path, count, res, need):  # pragma: no cover - numba
+    """Index of the last point of ``path[:count]`` whose chord from (x, y) is clear, or -1."""
+    for s in range(count - 1, -1, -1):
+        if _chord_clear(clear, x, y, path[s, 0], path[s, 1], res, need):
+            return s
+    return -1
+
+
+@nb.njit(cache=True, parallel=False, fastmath=False)
+def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
+             out):  # pragma: no cover - numba
+    radius, v_max, dt, res, lookahead, need, gain = params[0:7]
+    spacing, spacing_gain, cohesion, cohesion_gain, pair_margin, obs_margin = params[7:13]
+    progress_weight, wish_weight = params[13], params[14]
+    path = np.empty((int(math.ceil(lookahead / res)) + 2, 2))
+    b_count, n = pos.shape[0], pos.shape[1]
+    vel = np.zeros((n, 2))
+    cons = np.zeros((n + 1, 3))
+    here = np.zeros((n, n))
+    for b in range(b_count):
+        # The assignment of robots to slots with the least sum of squared costs from where
+        # they are (it balances the robots' remaining paths).
+        for r in range(n):
+            for k in range(n):
+                here[r, k] = _bilinear(cost[b, k], pos[b, r, 0], pos[b, r, 1], res)
+        best, best_p = np.inf, 0
+        for p in range(0 if fixed[b] else perms.shape[0]):
+            total = 0.0
+            for r in range(n):
+                total += here[r, perms[p, r]] ** 2
+            if total < best:
+                best, best_p = total, p
+        for r in range(n):
+            k = perms[best_p, r]
+            gx, gy = slots[b, k, 0], slots[b, k, 1]
+            x, y = pos[b, r, 0], pos[b, r, 1]
+            count, _ = _descend(cost[b, k], clear[b], steps, x, y, gx, gy, res, lookahead,
+                                path)
+            s = _farthest_seen(clear[b], x, y, path, count, res, need)
+            if s >= 0:
+                cx, cy = path[s, 0], path[s, 1]
+            elif count > 0:
+                cx, cy = path[0, 0], path[0, 1]
+            else:
+                cx, cy = gx, gy
+            vx, vy = gain * (cx - x), gain * (cy - y)
+            norm = math.hypot(vx, vy)
+            if norm > v_max:
+                vx, vy = vx * v_max / norm, vy * v_max / norm
+            vel[r, 0], vel[r, 1] = vx, vy
+        # Spacing and cohesion: equal and opposite along each pair's line.
+        for r in range(n):
+            for q in range(r + 1, n):
+                dx = pos[b, q, 0] - pos[b, r, 0]
+                dy = pos[b, q, 1] - pos[b, r, 1]
+                d = math.hypot(dx, dy)
+                if d < 1e-9:
+                    continue
+                ux, uy = dx / d, dy / d
+                push = 0.0
+                if d < 2 * radius + spacing:
+                    push = -spacing_gain * (2 * radius + spacing - d)
+                elif d > cohesion:
+                    push = cohesion_gain * (d - cohesion)
+                vel[r, 0] += push * ux
+                vel[r, 1] += push * uy
+                vel[q, 0] -= push * ux
+                vel[q, 1] -= push * uy
+        for r in range(n):
+            vx, vy = vel[r, 0], vel[r, 1]
+            norm = math.hypot(vx, vy)
+            if norm > v_max:
+                vx, vy = vx * v_max / norm, vy * v_max / norm
+            x, y = pos[b, r, 0], pos[b, r, 1]
+            # The constraints: teammates (each robot may close half of the gap beyond
+            # 2R + pair_margin) and the nearest obstacle (the clearance grid's gradient).
+            k = 0
+            for q in range(n):
+                if q == r:
+                    continue
+                dx = pos[b, q, 0] - x
+                dy = pos[b, q, 1] - y
+                d = math.hypot(dx, dy)
+                if d < 1e-9:
+                    continue
+                cons[k, 0], cons[k, 1] = dx / d, dy / d
+                cons[k, 2] = max(0.0, d - 2 * radius - pair_margin) / (2 * dt)
+                k += 1
+            air = _bilinear(clear[b], x, y, res)
+            h = 0.5 * res
+            nx = (_bilinear(clear[b], x - h, y, res) - _bilinear(clear[b], x + h, y, res))
+            ny = (_bilinear(clear[b], x, y - h, res) - _bilinear(clear[b], x, y + h, res))
+            nn = math.hypot(nx, ny)
+            has_obstacle = 0
+            if nn > 1e-9:
+                cons[k, 0], cons[k, 1] = nx / nn, ny / nn
+                cons[k, 2] = max(0.0, air - obs_margin) / dt
+                k += 1
+                has_obstacle = 1
+            # The feasible velocity closest to the wish: the wish slid along each
+            # constraint in turn, or one of a fan of headings and speeds (so that a robot
+            # wedged between a wall and a teammate steps aside instead of stopping).
+            wx, wy = vx, vy
+            for _ in range(2):
+                for c in range(k):
+                    toward = vx * cons[c, 0] + vy * cons[c, 1]
+                    if toward > cons[c, 2]:
+                        vx -= (toward - cons[c, 2]) * cons[c, 0]
+                        vy -= (toward - cons[c, 2]) * cons[c, 1]
+            here_cost = _bilinear(cost[b, perms[best_p, r]], x, y, res)
+            best_x, best_y, best_s = 0.0, 0.0, -(wx * wx + wy * wy) * wish_weight
+            for f in range(fan.shape[0] + 1):
+                if f == 0:
+                    cx, cy = vx, vy
+                else:
+                    cx, cy = fan[f - 1, 0] * v_max, fan[f - 1, 1] * v_max
+                ok = True
+                for c in range(k - has_obstacle):
+                    if cx * cons[c, 0] + cy * cons[c, 1] > cons[c, 2] + 1e-9:
+                        ok = False
+                        break
+                if not ok:
+                    continue
+                # Score: progress along the robot's own field, less the distance from the wish.
+                score = (here_cost - _bilinear(cost[b, perms[best_p, r]], x + cx * dt,
+                                               y + cy * dt, res)) * progress_weight \
+                    - ((cx - wx) ** 2 + (cy - wy) ** 2) * wish_weight
+                if score > best_s and _chord_clear(clear[b], x, y, x + cx * dt, y + cy * dt,
+                                                   res, obs_margin):
+                    best_x, best_y, best_s = cx, cy, score
+            vx, vy = best_x, best_y
+            # World to body frame: R(-heading) v.
+            ch, sh = math.cos(head[b, r]), math.sin(head[b, r])
+            out[b, r, 0] = ch * vx + sh * vy
+            out[b, r, 1] = -sh * vx + ch * vy

@@ -1,0 +1,158 @@
+"""The map-aware distillation teacher (mrnav_ros.sim.teacher) and its evaluation controller."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mrnav_ros.core.observation import body_to_world
+from mrnav_ros.core.scenarios import Scenario, evaluation_suite
+from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.sim.teacher import (
+    TeacherConfig,
+    TeacherFields,
+    clearance_grid,
+    scene_fields,
+    teacher_actions,
+)
+
+SPEC = TeamSpec()
+
+
+@pytest.fixture(scope="module")
+def scenes() -> list[Scenario]:
+    return evaluation_suite("random100", SPEC)[:4]
+
+
+def _open_scene(starts: np.ndarray, goal: tuple[float, float]) -> Scenario:
+    return Scenario("open", (), np.asarray(starts, float), np.asarray(goal, float))
+
+
+def test_labels_are_finite_and_within_v_max_anywhere(scenes: list[Scenario]) -> None:
+    # Any state: robots inside obstacles, on top of each other, at the border, far apart.
+    rng = np.random.default_rng(0)
+    fields = TeacherFields(SPEC, len(scenes))
+    for i, sc in enumerate(scenes):
+        fields.assign(i, sc)
+    for _ in range(50):
+        pos = rng.uniform(0.0, SPEC.arena_size, (len(scenes), SPEC.n_robots, 2))
+        pos[:, 1] = np.where(rng.random((len(scenes), 1)) < 0.2, pos[:, 0], pos[:, 1])
+        head = rng.uniform(-math.pi, math.pi, (len(scenes), SPEC.n_robots))
+        a = fields.actions(pos, head)
+        assert a.shape == (len(scenes), SPEC.n_robots, 2) and a.dtype == np.float32
+        assert np.isfinite(a).all()
+        assert (np.linalg.norm(a, axis=-1) <= SPEC.v_max + 1e-5).all()
+
+
+def test_labels_are_body_frame_commands() -> None:
+    # The same world-frame command whatever the headings.
+    sc = _open_scene([[2.0, 2.0], [3.5, 2.0], [2.75, 3.3]], (7.0, 7.0))
+    fields = TeacherFields(SPEC, 1)
+    fields.assign(0, sc)
+    pos = np.asarray(sc.starts)[None]
+    world = [body_to_world(fields.actions(pos, h[None]).astype(np.float64), h[None])
+             for h in (np.zeros(3), np.array([0.3, -2.0, 3.0]))]
+    np.testing.assert_allclose(world[0], world[1], atol=1e-5)
+
+
+def test_open_space_team_drives_at_full_speed_towards_the_goal() -> None:
+    sc = _open_scene([[2.0, 2.0], [3.5, 2.0], [2.75, 3.3]], (7.0, 7.0))
+    fields = TeacherFields(SPEC, 1)
+    fields.assign(0, sc)
+    a = fields.actions(np.asarray(sc.starts)[None], np.zeros((1, 3)))[0]
+    speed = np.linalg.norm(a, axis=-1)
+    assert speed.max() == pytest.approx(SPEC.v_max, rel=1e-4)
+    to_goal = np.asarray(sc.goal) - np.asarray(sc.starts)
+    cos = (a * to_goal).sum(-1) / speed / np.linalg.norm(to_goal, axis=-1)
+    assert (cos > math.cos(math.radians(45))).all()
+    # The centroid (what the goal test watches) closes on the goal at >= 0.8 v_max.
+    u = np.asarray(sc.goal) - np.asarray(sc.starts).mean(axis=0)
+    assert a.mean(axis=0) @ (u / np.linalg.norm(u)) >= 0.8 * SPEC.v_max
+
+
+def test_closed_loop_reaches_the_goal_without_collision_in_open_space() -> None:
+    from mrnav_ros.sim.world import BatchedWorld, SceneSource
+
+    sc = _open_scene([[2.0, 2.0], [3.5, 2.0], [2.75, 3.3]], (7.0, 7.5))
+    world = BatchedWorld(SPEC, 1, scenes=SceneSource.from_scenarios([sc]), horizon=100,
+                         auto_reset=False)
+    world.reset(seed=0)
+    fields = TeacherFields(SPEC, 1)
+    fields.assign(0, sc)
+    for _ in range(100):
+        out = world.step(fields.actions(world.positions, world.headings))
+        if out.done[0]:
+            break
+    assert out.done[0] and int(out.status[0]) == 1  # SUCCESS
+
+
+def test_fields_keep_clearance_and_place_the_team_on_the_goal(scenes: list[Scenario]) -> None:
+    for sc in scenes:
+        f = scene_fields(sc, SPEC)
+        m = f.clearance.shape[0]
+        assert f.cost.shape == (SPEC.n_robots, m, m)
+        np.testing.assert_allclose(f.slots.mean(axis=0), sc.goal, atol=1e-9)
+        # Every place keeps the configured air (or all sit on the goal where none fits).
+        idx = np.clip(np.floor(f.slots / 0.1).astype(int), 0, m - 1)
+        air = f.clearance[idx[:, 0], idx[:, 1]]
+        assert (air >= TeacherConfig().slot_clearance).all() or np.allclose(f.slots, sc.goal)
+        # The start cells connect to every place.
+        si = np.floor(np.asarray(sc.starts) / 0.1).astype(int)
+        assert np.isfinite(f.cost[:, si[:, 0], si[:, 1]]).all()
+
+
+def test_clearance_grid_is_the_distance_to_the_nearest_obstacle_less_r() -> None:
+    box = np.array([[4.0, 4.0], [6.0, 4.0], [6.0, 6.0], [4.0, 6.0]])
+    sc = Scenario("box", (box,), np.array([[1.0, 1.0], [2.0, 1.0], [1.5, 2.0]]),
+                  np.array([8.0, 8.0]))
+    c = clearance_grid(sc, SPEC, 0.1)
+    # Cell (30, 50) has centre (3.05, 5.05): 0.95 from the box, 3.05 from the border.
+    assert c[30, 50] == pytest.approx(0.95 - SPEC.radius)
+    assert c[50, 50] == pytest.approx(-SPEC.radius)  # inside
+    assert c[0, 50] == pytest.approx(0.05 - SPEC.radius)  # at the border
+
+
+def test_a_plan_fixes_places_and_assignment() -> None:
+    sc = _open_scene([[2.0, 2.0], [3.5, 2.0], [2.75, 3.3]], (7.0, 7.0))
+    # A plan that sends robot 0 to the place robot 2 would take by the cheapest assignment.
+    plan = np.stack([np.asarray(sc.starts),
+                     np.array([[7.6, 7.6], [6.7, 6.2], [6.7, 7.2]])])
+    f = scene_fields(sc, SPEC, plan=plan)
+    assert f.fixed
+    np.testing.assert_allclose(f.slots, plan[-1])
+    with pytest.raises(ValueError, match="plan"):
+        scene_fields(sc, SPEC, plan=plan[:, :2])
+
+
+def test_teacher_actions_checks_shapes(scenes: list[Scenario]) -> None:
+    f = scene_fields(scenes[0], SPEC)
+    with pytest.raises(ValueError, match="shapes"):
+        teacher_actions(np.zeros((1, 2, 2)), np.zeros((1, 3)), f.slots[None], f.cost[None],
+                        f.clearance[None], SPEC, TeacherConfig())
+
+
+@pytest.mark.parametrize("override", [{"gain": 0.0}, {"spacing": -1.0},
+                                      {"lookahead": float("nan")}, {"slot_sides": ()},
+                                      {"resolution": 2.0}])
+def test_config_rejects_meaningless_values(override: dict) -> None:
+    with pytest.raises(ConfigError, match="TeacherConfig"):
+        TeacherConfig(**override)
+
+
+def test_field_cache_is_used_per_scene_key(scenes: list[Scenario]) -> None:
+    fields = TeacherFields(SPEC, 2)
+    fields.assign(0, scenes[0], key=7)
+    fields.assign(1, scenes[0], key=7)
+    assert fields.computed == 1
+    np.testing.assert_array_equal(fields.cost[0], fields.cost[1])
+
+
+def test_teacher_controller_runs_through_the_evaluator() -> None:
+    from mrnav_ros.evaluation.controllers import TeacherController
+    from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
+
+    scenes = prepare_scenes(SPEC, [], ["block"], seed=0)
+    results = run_episodes(TeacherController(SPEC), scenes, SPEC)
+    assert [r.record.success for r in results] == [True]
