@@ -212,6 +212,7 @@ def test_safety_filter_recorded_in_the_sidecar_is_applied_by_default(tmp_path):
     obs[obs_slices(SPEC).mates] = [0.0, 3.0, 0.0, -3.0]
     obs[obs_slices(SPEC).goal] = [5.0, 0.0]  # goal frame = body frame here
     raw = OnnxPolicy.load(path, SPEC, safety=None).act(obs)
+    np.testing.assert_array_equal(OnnxPolicy.load(path, SPEC, safety="off").act(obs), raw)
     assert raw[0] == pytest.approx(0.6, abs=1e-4)
     loaded = OnnxPolicy.load(path, SPEC)
     assert loaded.safety == sf

@@ -130,6 +130,12 @@ def test_choices_and_records():
     assert resolve_safety(None, f.to_dict()) is None
     other = SafetyFilter(margin=0.2)
     assert resolve_safety(other, f.to_dict()) is other
+    # One vocabulary for API callers, command lines and node parameters.
+    assert resolve_safety("off", f.to_dict()) is None
+    assert resolve_safety("OFF", f) is None
+    assert resolve_safety("0.2", None) == SafetyFilter(margin=0.2, teammates=True)
+    with pytest.raises(SafetyFilterError, match="'off'"):
+        resolve_safety("sometimes", f)
     with pytest.raises(SafetyFilterError, match="unknown"):
         SafetyFilter.from_dict({"margin": 0.1, "gain": 2})
     with pytest.raises(SafetyFilterError):

@@ -182,8 +182,12 @@ def resolve_safety(choice: "str | SafetyFilter | None",
     """The filter to run: ``choice`` itself, or with ``"model"`` the one the model records.
 
     ``trained`` is the model's filter, or its record (sidecar ``safety_filter`` /
-    ``SafetyFilter.to_dict``); None when it was trained without one.
+    ``SafetyFilter.to_dict``); None when it was trained without one. A string choice takes
+    the one vocabulary of :func:`parse_safety_choice` (``"model"``, ``"off"``, a margin), so
+    an API caller and a command line or node parameter say the same thing.
     """
+    if isinstance(choice, str):
+        choice = parse_safety_choice(choice)
     if choice is None or isinstance(choice, SafetyFilter):
         return choice
     if choice == "model":
