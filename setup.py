@@ -47,6 +47,7 @@ setup(
             # Training and ONNX export (torch; requirements/train.txt):
             "mrnav-train = mrnav_ros.train.cli:main",
             "mrnav-export = mrnav_ros.train.export:main",
+            "mrnav-distill = mrnav_ros.train.distill:main",
             # Evaluation (APF baseline, ONNX models or checkpoints):
             "mrnav-eval = mrnav_ros.evaluation.evaluate:main",
             "mrnav-bound = mrnav_ros.evaluation.bound:main",

@@ -163,13 +163,13 @@ class CheckpointController(_RowPolicyController):
         import torch
 
         from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, spec_differences
-        from mrnav_ros.train.networks import RobotPolicy
-        from mrnav_ros.train.ppo import (
+        from mrnav_ros.train.checkpoints import (
             CHECKPOINT_NAME,
-            PPOConfig,
             checkpoint_config,
+            config_safety_filter,
             load_checkpoint,
         )
+        from mrnav_ros.train.networks import RobotPolicy
 
         self._torch = torch
         self.path = Path(path)
@@ -184,8 +184,7 @@ class CheckpointController(_RowPolicyController):
         cfg = checkpoint_config(state)
         self.policy = RobotPolicy(trained, frame=cfg["policy_frame"])
         self.policy.load_state_dict(state["policy"])
-        self.safety = resolve_safety(
-            safety, PPOConfig.from_dict(cfg, source=str(self.path)).safety_filter())
+        self.safety = resolve_safety(safety, config_safety_filter(cfg))
         self.policy.eval()
         self.name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                              else self.path.stem)

@@ -62,6 +62,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, default=256, help="episode horizon [steps]")
     p.add_argument("--threads", type=int, default=0,
                    help="numba threads (default: numba's default, all cores)")
+    p.add_argument("--teacher", action="store_true",
+                   help="only time the distillation teacher (mrnav_ros.sim.teacher): its "
+                   "fields per scene and its labels per team-step on random100 (target: "
+                   "<= 100 us per team-step)")
     p.add_argument("--cold", action="store_true",
                    help="measure the compile time with an empty numba cache (subprocess)")
     p.add_argument("--team", default=None, help="team spec YAML (default config/team.yaml)")
@@ -108,6 +112,33 @@ def _actions(rng: np.random.Generator, steps: int, b: int, n: int, v: float) -> 
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1).astype(np.float32)
 
 
+def _teacher_bench(spec: object, batches: Sequence[int], seconds: float) -> None:
+    """Print the teacher's field time per scene and label time per team-step."""
+    from mrnav_ros.core.scenarios import evaluation_suite
+    from mrnav_ros.sim.teacher import TeacherFields
+
+    suite = evaluation_suite("random100", spec)
+    rng = np.random.default_rng(0)
+    for b in batches:
+        fields = TeacherFields(spec, b)
+        t0 = time.perf_counter()
+        for e in range(b):
+            fields.assign(e, suite[e % len(suite)])
+        per_scene = (time.perf_counter() - t0) / b
+        starts = np.stack([np.asarray(suite[e % len(suite)].starts) for e in range(b)])
+        pos = starts + rng.normal(0.0, 0.3, starts.shape)
+        head = rng.uniform(-np.pi, np.pi, pos.shape[:2])
+        fields.actions(pos, head)  # compile or load
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            fields.actions(pos, head)
+            steps += 1
+        per = (time.perf_counter() - t0) / steps
+        print(f"teacher B={b:>5}: fields {1e3 * per_scene:7.1f} ms per scene (at reset, cached "
+              f"per scene); labels {1e6 * per / b:7.2f} us per team-step "
+              f"({1e3 * per:.3f} ms per batch)")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the benchmark table; returns 0."""
     args = _parser().parse_args(argv)
@@ -142,6 +173,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sources["densest"] = (SceneSource.from_scenarios([dense]),
                               f"{dense.name} ({sum(len(p) for p in dense.obstacles)} edges)")
     print()
+    if args.teacher:
+        _teacher_bench(spec, args.batch, args.seconds)
+        return 0
     if "geodesic" in args.progress:
         from mrnav_ros.sim.geodesic import goal_field
 

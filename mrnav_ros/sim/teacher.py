@@ -11,35 +11,42 @@ positions alone, so every state the student visits gets a label.
 Per scene and goal (:func:`scene_fields`, computed once and cached per scene):
 
 1. ``clearance``: each grid cell centre's distance to the nearest obstacle or arena border,
-   less R (so a robot centred there keeps that much air; negative inside the band where it
-   would touch).
-2. ``cost``: the shortest path length to the goal over the cells with ``clearance >= 0``
+   less R (so a robot centred there keeps that much air; negative where it would touch).
+2. **Places.** With a plan (the reference planner's, :mod:`mrnav_ros.baselines.planner`),
+   robot i's place is its planned end and its route its planned track. Without one,
+   :func:`goal_placement` takes the placement around the goal (N-gon or line, several sides
+   and turns) whose places keep ``slot_clearance`` of air and are cheapest to reach from the
+   start centroid, and :func:`team_route` is one route for the whole team.
+3. ``cost``: per place, the shortest path cost to it over the cells with ``clearance >= 0``
    (the 16-neighbourhood of :mod:`mrnav_ros.sim.geodesic`), where a step costs its length
-   times ``1 + clearance_weight * (1 - clearance / clearance_pref)^2`` in cells closer than
-   ``clearance_pref`` to an obstacle. So paths keep about ``clearance_pref`` of air where the
-   space allows it and still pass gaps that only just fit a robot. Cells a robot centre cannot
-   occupy get the cost of their nearest free cell plus the distance to it (as the geodesic
-   progress does), so a state near a wall still has a way out.
+   times ``1 + clearance_weight * (1 - clearance / clearance_pref)^2`` near obstacles and
+   times ``1 + route_weight * (distance from the route - route_width)`` away from the route.
+   So paths keep about ``clearance_pref`` of air where there is room, still pass gaps that
+   only just fit a robot, and all robots go round an obstacle on the same side. Cells a robot
+   centre cannot occupy get the cost of their nearest free cell plus the distance to it (as the
+   geodesic progress does), so a state against a wall still has a way out.
 
-Per robot and step (:func:`teacher_actions`, one compiled call for the whole batch):
+Per step (:func:`teacher_actions`, one compiled call for the whole batch):
 
-1. **Carrot.** From the robot's cell, descend ``cost`` greedily for ``lookahead`` metres of
-   path; the carrot is the farthest point of that stretch whose straight chord from the robot
-   keeps ``sight_clearance`` of air (so it does not cut corners). Where the stretch reaches the
-   goal's cell, the carrot is the goal itself.
-2. **Drive.** ``gain * (carrot - p)``, norm-capped at v_max: full speed while the carrot is
-   ``v_max / gain`` or more ahead, proportional near the goal. As every robot heads for the
-   same goal and the pair terms below are antisymmetric, the team settles with its centroid on
-   the goal: the episode's success test.
-3. **Spacing and cohesion.** Robots closer than ``2R + spacing`` push apart, and robots
-   farther than ``cohesion`` (below the communication range d) pull together, both along
-   the pair's line and equal and opposite.
-4. **Safety.** The command's approach speed towards each teammate is capped at half the gap
-   beyond ``2R + pair_margin`` per step, and towards the nearest obstacle (the clearance
-   grid's gradient) at the air beyond ``obstacle_margin`` per step; the excess is removed
-   along that direction, so the robot slides. Then the norm is capped at v_max.
+1. **Assignment.** Robot i heads for place i (plan), or for the place of the assignment with
+   the least sum of squared costs (it balances the robots' remaining paths).
+2. **Wish.** Each robot descends its field for ``lookahead`` metres; the carrot is the farthest
+   point of that stretch whose chord from the robot keeps ``sight_clearance`` of air (or the
+   place itself where the stretch reaches it). The wish is ``gain * (carrot - p)``, capped at
+   v_max, plus equal and opposite spacing (closer than ``2R + spacing``) and cohesion (farther
+   than ``cohesion``) terms.
+3. **Choice, by priority.** Robots choose one after the other, the one with the highest key
+   first (its cost to go plus ``tie_weight`` times its lateral offset across the centroid's
+   line to its places, a tie-break that the robots' relative positions show). Each takes, of
+   its wish, standing still and a fan of 48 headings and speeds, the velocity with the best
+   ``progress_weight * (decrease of its cost over the step) - wish_weight * |v - wish|^2``
+   that (a) closes at most half the gap beyond ``2R + pair_margin`` towards each teammate that
+   has not chosen yet, (b) keeps ``2R + pair_margin`` over the whole step from each teammate
+   that has (swept), and (c) keeps ``obstacle_margin`` of air along the step, or no less than
+   it has now. Standing still always meets (a)-(c), so a label never drives into anything the
+   grid shows.
 
-The cost of a label is about 2 us per team-step for a batch (``mrnav-teacher-bench``).
+The cost of a label is about 8 us per team-step in a batch of 64 (``mrnav-bench-sim --teacher``).
 """
 
 from __future__ import annotations
@@ -96,6 +103,9 @@ class TeacherConfig:
     """Weight of a candidate step's progress along the robot's own field [per m]."""
     wish_weight: float = 0.3
     """Weight of a candidate velocity's squared distance from the wish [per (m/s)^2]."""
+    tie_weight: float = 5.0
+    """Weight of the lateral tie-break in the priority key [per m across the centroid's line
+    to the goal]."""
     slot_sides: tuple[float, ...] = (1.3, 1.6, 2.0)
     """Sides of the goal placements tried, smallest first [m]."""
     slot_clearance: float = 0.2
@@ -189,7 +199,7 @@ def scene_fields(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = N
         slots = plan[-1].copy()
         routes = [plan[:, i] for i in range(spec.n_robots)]
     else:
-        slots = goal_placement(goal, clear, spec, cfg)
+        slots = goal_placement(goal, clear, spec, cfg, start_cost(scenario, clear, weight, res))
         routes = [team_route(scenario, goal, clear, weight, res)] * spec.n_robots
     weights = [weight if cfg.route_weight <= 0 else weight * (1.0 + cfg.route_weight * np.clip(
         polyline_distance(centres, route) - cfg.route_width, 0.0, cfg.route_cap))
@@ -246,25 +256,57 @@ def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05
     return dist
 
 
+def start_cost(scenario: Scenario, clear: np.ndarray, weight: np.ndarray,
+               res: float) -> np.ndarray:
+    """``(m, m)`` path cost of ``weight`` from the free cell nearest the start centroid."""
+    m = clear.shape[0]
+    free = clear >= 0.0
+    centres = (np.arange(m) + 0.5) * res
+    start = np.asarray(scenario.starts, dtype=np.float64).mean(axis=0)
+    cells = np.argwhere(free)
+    cost = np.full((m, m), np.inf)
+    if len(cells) == 0:
+        return cost
+    near = cells[np.argmin(np.hypot(centres[cells[:, 0]] - start[0],
+                                    centres[cells[:, 1]] - start[1]))]
+    weighted_dijkstra(free, int(near[0]), int(near[1]), float(res), STEP_TABLE, weight, cost)
+    return cost
+
+
 def goal_placement(goal: np.ndarray, clear: np.ndarray, spec: TeamSpec,
-                   config: TeacherConfig) -> np.ndarray:
+                   config: TeacherConfig, from_start: np.ndarray | None = None) -> np.ndarray:
     """``(N, 2)`` places around ``goal`` with their centroid on it, clear of obstacles.
 
-    Of :func:`core.scenarios.goal_formations` at each side in ``config.slot_sides`` (smallest
-    first), the first side with a placement whose every place keeps ``slot_clearance`` of air
-    gives the placement with the most air at its tightest place. No placement fits anywhere:
-    every robot's place is the goal itself (the spacing terms then share it out).
+    The candidates are :func:`core.scenarios.goal_formations` at every side in
+    ``config.slot_sides``, each also turned by 15 deg (48 per side). Of those whose every
+    place keeps ``slot_clearance`` of air (or, where none does, 0.02 m), the one with the
+    least sum of squared ``from_start`` costs at its places (the team's way in; without it,
+    the most air at the tightest place). No placement fits at all: every robot's place is the
+    goal itself (the spacing terms then share it out).
     """
     res = config.resolution
     m = clear.shape[0]
+    goal = np.asarray(goal, dtype=np.float64)
+    c, s = math.cos(math.pi / 12), math.sin(math.pi / 12)
+    turn = np.array([[c, s], [-s, c]])
+    cand = []
     for side in config.slot_sides:
-        cand = goal_formations(goal, spec, side)
-        idx = np.clip(np.floor(cand / res).astype(int), 0, m - 1)
-        air = clear[idx[..., 0], idx[..., 1]].min(axis=1)
-        inside = ((cand >= 0) & (cand <= spec.arena_size)).all(axis=(1, 2))
-        air = np.where(inside, air, -np.inf)
-        if air.max() >= config.slot_clearance:
+        base = goal_formations(goal, spec, side)
+        cand += [base, goal + (base - goal) @ turn]
+    cand = np.concatenate(cand)
+    inside = ((cand >= 0) & (cand <= spec.arena_size)).all(axis=(1, 2))
+    idx = np.clip(np.floor(cand / res).astype(int), 0, m - 1)
+    air = np.where(inside, clear[idx[..., 0], idx[..., 1]].min(axis=1), -np.inf)
+    for bar in (config.slot_clearance, min(0.02, config.slot_clearance)):
+        ok = air >= bar
+        if not ok.any():
+            continue
+        if from_start is None:
             return cand[int(np.argmax(air))]
+        travel = (from_start[idx[..., 0], idx[..., 1]] ** 2).sum(axis=1)
+        travel = np.where(ok & np.isfinite(travel), travel, np.inf)
+        if np.isfinite(travel).any():
+            return cand[int(np.argmin(travel))]
     return np.repeat(goal[None], spec.n_robots, axis=0)
 
 
@@ -336,7 +378,7 @@ def teacher_actions(positions: np.ndarray, headings: np.ndarray, slots: np.ndarr
     params = np.array([spec.radius, spec.v_max, spec.dt, c.resolution, c.lookahead,
                        c.sight_clearance, c.gain, c.spacing, c.spacing_gain, c.cohesion,
                        c.cohesion_gain, c.pair_margin, c.obstacle_margin,
-                       c.progress_weight, c.wish_weight],
+                       c.progress_weight, c.wish_weight, c.tie_weight],
                       np.float64)
     fix = np.zeros(b, np.bool_) if fixed is None else np.asarray(fixed, np.bool_).reshape(b)
     _actions(pos, head, g, cost, clearance, STEP_TABLE, _permutations(n), fix, _FAN, params,
@@ -453,16 +495,28 @@ def _farthest_seen(clear, x, y, path, count, res, need):  # pragma: no cover - n
     return -1
 
 
+@nb.njit(cache=True, fastmath=False)
+def _swept_gap(ax, ay, avx, avy, bx, by, bvx, bvy, dt):  # pragma: no cover - numba
+    """Least distance between two robots moving linearly for ``dt`` from a and b."""
+    rx, ry = bx - ax, by - ay
+    wx, wy = (bvx - avx) * dt, (bvy - avy) * dt
+    ww = wx * wx + wy * wy
+    t = 0.0 if ww < 1e-12 else min(max(-(rx * wx + ry * wy) / ww, 0.0), 1.0)
+    return math.hypot(rx + t * wx, ry + t * wy)
+
+
 @nb.njit(cache=True, parallel=False, fastmath=False)
 def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
              out):  # pragma: no cover - numba
     radius, v_max, dt, res, lookahead, need, gain = params[0:7]
     spacing, spacing_gain, cohesion, cohesion_gain, pair_margin, obs_margin = params[7:13]
-    progress_weight, wish_weight = params[13], params[14]
+    progress_weight, wish_weight, tie_weight = params[13:16]
     path = np.empty((int(math.ceil(lookahead / res)) + 2, 2))
     b_count, n = pos.shape[0], pos.shape[1]
     vel = np.zeros((n, 2))
-    cons = np.zeros((n + 1, 3))
+    chosen = np.zeros((n, 2))
+    decided = np.zeros(n, np.bool_)
+    mine = np.zeros(n)
     here = np.zeros((n, n))
     for b in range(b_count):
         # The assignment of robots to slots with the least sum of squared costs from where
@@ -477,8 +531,20 @@ def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
                 total += here[r, perms[p, r]] ** 2
             if total < best:
                 best, best_p = total, p
+        # Priority key: the cost to the robot's place, plus a lateral tie-break (across the
+        # centroid's line to the goal) that a teammate can tell from where the robots stand.
+        ccx, ccy, gcx, gcy = 0.0, 0.0, 0.0, 0.0
+        for r in range(n):
+            ccx += pos[b, r, 0] / n
+            ccy += pos[b, r, 1] / n
+            gcx += slots[b, r, 0] / n
+            gcy += slots[b, r, 1] / n
+        gl = math.hypot(gcx - ccx, gcy - ccy)
+        ex, ey = (0.0, 0.0) if gl < 1e-9 else ((gcx - ccx) / gl, (gcy - ccy) / gl)
         for r in range(n):
             k = perms[best_p, r]
+            mine[r] = here[r, k] + tie_weight * (ex * (pos[b, r, 1] - ccy)
+                                                 - ey * (pos[b, r, 0] - ccx))
             gx, gy = slots[b, k, 0], slots[b, k, 1]
             x, y = pos[b, r, 0], pos[b, r, 1]
             count, _ = _descend(cost[b, k], clear[b], steps, x, y, gx, gy, res, lookahead,
@@ -513,70 +579,59 @@ def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
                 vel[r, 1] += push * uy
                 vel[q, 0] -= push * ux
                 vel[q, 1] -= push * uy
-        for r in range(n):
-            vx, vy = vel[r, 0], vel[r, 1]
-            norm = math.hypot(vx, vy)
-            if norm > v_max:
-                vx, vy = vx * v_max / norm, vy * v_max / norm
-            x, y = pos[b, r, 0], pos[b, r, 1]
-            # The constraints: teammates (each robot may close half of the gap beyond
-            # 2R + pair_margin) and the nearest obstacle (the clearance grid's gradient).
-            k = 0
+        # Choose in order of priority, the robot farthest from its place first: it must keep
+        # half of each gap to the robots still to choose, which then keep clear of its step.
+        decided[:] = False
+        for _ in range(n):
+            r = -1
             for q in range(n):
-                if q == r:
-                    continue
-                dx = pos[b, q, 0] - x
-                dy = pos[b, q, 1] - y
-                d = math.hypot(dx, dy)
-                if d < 1e-9:
-                    continue
-                cons[k, 0], cons[k, 1] = dx / d, dy / d
-                cons[k, 2] = max(0.0, d - 2 * radius - pair_margin) / (2 * dt)
-                k += 1
-            air = _bilinear(clear[b], x, y, res)
-            h = 0.5 * res
-            nx = (_bilinear(clear[b], x - h, y, res) - _bilinear(clear[b], x + h, y, res))
-            ny = (_bilinear(clear[b], x, y - h, res) - _bilinear(clear[b], x, y + h, res))
-            nn = math.hypot(nx, ny)
-            has_obstacle = 0
-            if nn > 1e-9:
-                cons[k, 0], cons[k, 1] = nx / nn, ny / nn
-                cons[k, 2] = max(0.0, air - obs_margin) / dt
-                k += 1
-                has_obstacle = 1
-            # The feasible velocity closest to the wish: the wish slid along each
-            # constraint in turn, or one of a fan of headings and speeds (so that a robot
-            # wedged between a wall and a teammate steps aside instead of stopping).
-            wx, wy = vx, vy
-            for _ in range(2):
-                for c in range(k):
-                    toward = vx * cons[c, 0] + vy * cons[c, 1]
-                    if toward > cons[c, 2]:
-                        vx -= (toward - cons[c, 2]) * cons[c, 0]
-                        vy -= (toward - cons[c, 2]) * cons[c, 1]
-            here_cost = _bilinear(cost[b, perms[best_p, r]], x, y, res)
+                if not decided[q] and (r < 0 or mine[q] > mine[r]):
+                    r = q
+            wx, wy = vel[r, 0], vel[r, 1]
+            norm = math.hypot(wx, wy)
+            if norm > v_max:
+                wx, wy = wx * v_max / norm, wy * v_max / norm
+            x, y = pos[b, r, 0], pos[b, r, 1]
+            k = perms[best_p, r]
+            here_cost = here[r, k]
             best_x, best_y, best_s = 0.0, 0.0, -(wx * wx + wy * wy) * wish_weight
-            for f in range(fan.shape[0] + 1):
+            for f in range(fan.shape[0] + 2):
                 if f == 0:
-                    cx, cy = vx, vy
+                    cx, cy = 0.0, 0.0
+                elif f == 1:
+                    cx, cy = wx, wy
                 else:
-                    cx, cy = fan[f - 1, 0] * v_max, fan[f - 1, 1] * v_max
+                    cx, cy = fan[f - 2, 0] * v_max, fan[f - 2, 1] * v_max
+                score = (here_cost - _bilinear(cost[b, k], x + cx * dt, y + cy * dt, res)) \
+                    * progress_weight - ((cx - wx) ** 2 + (cy - wy) ** 2) * wish_weight
+                if f > 0 and score <= best_s:
+                    continue
                 ok = True
-                for c in range(k - has_obstacle):
-                    if cx * cons[c, 0] + cy * cons[c, 1] > cons[c, 2] + 1e-9:
-                        ok = False
-                        break
+                for q in range(n):
+                    if q == r:
+                        continue
+                    qx, qy = pos[b, q, 0], pos[b, q, 1]
+                    d = math.hypot(qx - x, qy - y)
+                    if decided[q]:
+                        # Its step is known: keep 2R + pair_margin over the whole step, or
+                        # no less than now where it is already closer.
+                        gap = _swept_gap(x, y, cx, cy, qx, qy, chosen[q, 0], chosen[q, 1], dt)
+                        if gap < min(2 * radius + pair_margin, d) - 1e-9:
+                            ok = False
+                            break
+                    elif d > 1e-9:
+                        allow = max(0.0, d - 2 * radius - pair_margin) / (2 * dt)
+                        if (cx * (qx - x) + cy * (qy - y)) / d > allow + 1e-9:
+                            ok = False
+                            break
                 if not ok:
                     continue
-                # Score: progress along the robot's own field, less the distance from the wish.
-                score = (here_cost - _bilinear(cost[b, perms[best_p, r]], x + cx * dt,
-                                               y + cy * dt, res)) * progress_weight \
-                    - ((cx - wx) ** 2 + (cy - wy) ** 2) * wish_weight
-                if score > best_s and _chord_clear(clear[b], x, y, x + cx * dt, y + cy * dt,
-                                                   res, obs_margin):
+                if f == 0 or _chord_clear(clear[b], x, y, x + cx * dt, y + cy * dt, res,
+                                          obs_margin):
                     best_x, best_y, best_s = cx, cy, score
-            vx, vy = best_x, best_y
+            chosen[r, 0], chosen[r, 1] = best_x, best_y
+            decided[r] = True
             # World to body frame: R(-heading) v.
             ch, sh = math.cos(head[b, r]), math.sin(head[b, r])
-            out[b, r, 0] = ch * vx + sh * vy
-            out[b, r, 1] = -sh * vx + ch * vy
+            out[b, r, 0] = ch * best_x + sh * best_y
+            out[b, r, 1] = -sh * best_x + ch * best_y

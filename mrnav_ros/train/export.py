@@ -41,8 +41,13 @@ from mrnav_ros.runtime.policy import (
     file_sha256,
     sidecar_path,
 )
+from mrnav_ros.train.checkpoints import (
+    CHECKPOINT_NAME,
+    checkpoint_config,
+    config_safety_filter,
+    load_checkpoint,
+)
 from mrnav_ros.train.networks import RobotPolicy
-from mrnav_ros.train.ppo import CHECKPOINT_NAME, PPOConfig, checkpoint_config, load_checkpoint
 
 OPSET = 17
 """ONNX opset of the exported graph."""
@@ -148,7 +153,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         "action_std": torch.exp(policy.log_std.detach()).tolist(),
     }
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
-    safety = PPOConfig.from_dict(cfg, source=str(checkpoint)).safety_filter()
+    safety = config_safety_filter(cfg)
     return export_policy(policy, spec, out, training, safety)
 
 

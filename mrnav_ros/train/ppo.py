@@ -69,6 +69,12 @@ from mrnav_ros.core.spec import (
     load_yaml_mapping,
     spec_differences,
 )
+from mrnav_ros.train.checkpoints import (
+    CHECKPOINT_NAME,
+    checkpoint_config,
+    config_safety_filter,
+    load_checkpoint,
+)
 from mrnav_ros.train.networks import (
     FRAMES,
     RobotPolicy,
@@ -82,7 +88,6 @@ MODES = ("joint", "mappo", "ippo")
 """The PPO variants selected by ``PPOConfig.mode``."""
 REWARD_TERMS = ("total", "efficiency", "goal", "collision", "connectivity", "smoothness")
 """Fields of ``core.reward.RewardTerms`` that the world reports per step in ``terms``."""
-CHECKPOINT_NAME = "checkpoint.pt"
 """File name of the (single, atomically replaced) checkpoint in a run directory."""
 PAPER_TEAM_STEPS = 24000 * 16 * 128
 """The paper's budget: I = 24000 iterations of W = 16 workers x T = 128 steps (Sec. IV-A)."""
@@ -287,10 +292,7 @@ class PPOConfig:
 
     def safety_filter(self) -> SafetyFilter | None:
         """The safety filter the rollout applies, or None when ``safety_margin < 0``."""
-        if self.safety_margin < 0:
-            return None
-        return SafetyFilter(margin=self.safety_margin, n_project=self.safety_project,
-                            teammates=self.safety_teammates)
+        return config_safety_filter(self.to_dict())
 
     # Derived sizes, computed once and named (CleanRL).
     @property
@@ -1038,20 +1040,3 @@ class PPOTrainer:
             onnx_path = export_checkpoint(self.checkpoint_path, self.run_dir / "policy.onnx")
         return TrainSummary(self.run_dir, self.iteration, self.iteration - start_iteration,
                             self.global_step, self.elapsed, env_total, learn_total, onnx_path)
-
-
-def checkpoint_config(state: Mapping[str, Any]) -> dict[str, Any]:
-    """The PPOConfig dict of a loaded checkpoint.
-
-    Fields added since it was written get the value that reproduces its networks
-    (``policy_frame``: ``body``).
-    """
-    return {"policy_frame": "body", **state["config"]}
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint written by :meth:`PPOTrainer.save_checkpoint` (our own files only)."""
-    state = torch.load(Path(path), map_location="cpu", weights_only=False)
-    if not isinstance(state, dict) or state.get("format") != "mrnav_ros.train.checkpoint":
-        raise ConfigError(f"{path}: not an mrnav_ros training checkpoint")
-    return state

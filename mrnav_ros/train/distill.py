@@ -1,0 +1,448 @@
+"""DAgger: distil the map-aware teacher into the paper's robot-level policy.
+
+The student is the exact :class:`~mrnav_ros.train.networks.RobotPolicy` the PPO trainer trains
+and :mod:`mrnav_ros.train.export` exports (same observation, same action, same ONNX interface);
+the teacher is :mod:`mrnav_ros.sim.teacher`, which knows the map and labels any state. One
+iteration (Ross et al. 2011, "A reduction of imitation learning to no-regret online learning"):
+
+1. **Roll out** ``num_envs`` environments of the training pool for ``num_steps`` steps. In each
+   environment and step the executed team action is the teacher's with probability ``beta``,
+   else the student's mean (``beta = beta0 * beta_decay ** iteration``): at first the data
+   follows the teacher, then the student's own states, which is what corrects compounding
+   error and resolves the left-or-right cases that a plain regression would average.
+2. **Label** every visited robot state with the teacher's action, whoever acted.
+3. **Aggregate** the rows into one data set (every row is kept, up to ``max_rows``; then the
+   oldest go first).
+4. **Fit** the student by mean squared error on ``updates`` minibatches drawn from all of it.
+   The own-velocity part o_v is zeroed in a ``vel_dropout`` fraction of the rows: o_v is the
+   last command, which predicts the next one well, and a student that leans on it copies its
+   own mistakes (causal confusion, de Haan et al. 2019). :func:`vel_reliance` measures it.
+
+Every ``eval_every`` iterations the student is evaluated on the validation200 suite with the
+deterministic mean and no safety filter, and ``best.pt`` keeps the best by (success,
+efficiency). ``checkpoint.pt`` is written atomically every ``checkpoint_every`` iterations; a
+run resumes from it with ``mrnav-distill --resume RUN_DIR`` (the aggregated rows live in
+``RUN_DIR/data.npz``; without that file the run goes on with an empty data set). Checkpoints
+carry a PPO config and a fresh value network, so ``mrnav-train --init-from RUN_DIR/best.pt``
+fine-tunes the student with the paper's PPO.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mrnav_ros.core.observation import clip_action, obs_slices
+from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.sim.teacher import TeacherConfig, TeacherFields
+from mrnav_ros.sim.world import BatchedWorld, SceneSource
+from mrnav_ros.train.networks import RobotPolicy, TeamValue
+
+__all__ = ["DistillConfig", "DistillTrainer", "StudentController", "export_student", "main",
+           "vel_reliance"]
+
+CHECKPOINT_NAME = "checkpoint.pt"
+BEST_NAME = "best.pt"
+DATA_NAME = "data.npz"
+FORMAT = "mrnav_ros.train.checkpoint"
+
+
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    """Settings of a DAgger run (ours; see the module docstring)."""
+
+    seed: int = 1
+    num_envs: int = 32
+    """Environments rolled out per iteration."""
+    num_steps: int = 64
+    """Steps per environment per iteration."""
+    iterations: int = 300
+    beta0: float = 1.0
+    """Probability that the teacher acts, at iteration 0."""
+    beta_decay: float = 0.9
+    """Factor on beta per iteration."""
+    updates: int = 100
+    """Minibatches per iteration."""
+    minibatch: int = 1024
+    """Robot rows per minibatch."""
+    learning_rate: float = 1e-3
+    learning_rate_late: float = 2e-4
+    """Learning rate over the second half of the iterations."""
+    vel_dropout: float = 0.5
+    """Fraction of training rows whose o_v is zeroed."""
+    max_rows: int = 3_000_000
+    """Largest data set kept [robot rows]; the oldest rows go first beyond it."""
+    pool_size: int = 1024
+    pool_seed: int = 0
+    symmetries: bool = True
+    horizon: int = 256
+    eval_every: int = 10
+    """Iterations between validation200 evaluations (0: never)."""
+    checkpoint_every: int = 5
+    time_budget: float = 0.0
+    """Seconds of training; 0 = no limit."""
+    torch_threads: int = 2
+    policy_frame: str = "goal"
+    """The student's input frame (as PPOConfig.policy_frame)."""
+
+    def __post_init__(self) -> None:
+        """Reject meaningless values with a message naming the field."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "policy_frame":
+                if value not in ("goal", "body"):
+                    raise ConfigError(f"DistillConfig.policy_frame: goal or body, got {value!r}")
+                continue
+            if f.type in ("int", int):
+                ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) \
+                    and value >= (0 if f.name in ("seed", "eval_every", "pool_seed") else 1)
+            elif f.type in ("bool", bool):
+                ok = isinstance(value, bool)
+            else:
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
+                    and math.isfinite(value) and value >= 0
+            if not ok:
+                raise ConfigError(f"DistillConfig.{f.name}: invalid value {value!r}")
+        for name in ("beta0", "beta_decay", "vel_dropout"):
+            if getattr(self, name) > 1:
+                raise ConfigError(f"DistillConfig.{name}: must be in [0, 1], got "
+                                  f"{getattr(self, name)!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (checkpoints, config.yaml)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> DistillConfig:
+        """Build from a dict; unknown keys are an error naming ``source``."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown distill keys {unknown}")
+        return cls(**dict(data))
+
+
+def vel_reliance(policy: RobotPolicy, obs: torch.Tensor, labels: torch.Tensor,
+                 spec: TeamSpec) -> tuple[float, float]:
+    """``(mse, mse with o_v zeroed)`` of ``policy`` on ``obs`` against ``labels``.
+
+    A student that ignores o_v scores the same both ways; one that copies its last command
+    gets much worse without it.
+    """
+    vel = obs_slices(spec).vel
+    with torch.no_grad():
+        full = torch.mean((policy(obs) - labels) ** 2).item()
+        blind = obs.clone()
+        blind[:, vel] = 0.0
+        zeroed = torch.mean((policy(blind) - labels) ** 2).item()
+    return full, zeroed
+
+
+class StudentController:
+    """The in-memory student as an evaluation controller (mean action, no safety filter)."""
+
+    deterministic = True
+
+    def __init__(self, policy: RobotPolicy, spec: TeamSpec, name: str = "student") -> None:
+        self.policy = policy
+        self.spec = spec
+        self.name = name
+        self.safety = None
+
+    def reset(self, scenarios: Any) -> None:
+        """The student is memoryless."""
+
+    def act(self, observations: np.ndarray, state: Any = None) -> np.ndarray:
+        """Mean actions, norm-clipped to v_max, for ``(..., N, obs_dim)`` observations."""
+        obs = np.asarray(observations, dtype=np.float32)
+        with torch.no_grad():
+            mean = self.policy(torch.as_tensor(obs.reshape(-1, obs.shape[-1])))
+        return clip_action(mean.numpy(), self.spec.v_max).reshape(*obs.shape[:-1], 2)
+
+
+class DistillTrainer:
+    """One DAgger run: ``train()`` runs it to its budget, checkpointing as it goes."""
+
+    def __init__(self, cfg: DistillConfig, spec: TeamSpec, run_dir: str | Path,
+                 teacher: TeacherConfig | None = None, command: list[str] | None = None) -> None:
+        self.cfg = cfg
+        self.spec = spec
+        self.teacher_cfg = teacher or TeacherConfig()
+        self.run_dir = Path(run_dir)
+        self.command = list(command or [])
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.policy = RobotPolicy(spec, frame=cfg.policy_frame)
+        self.value = TeamValue(spec, centralized=True, frame=cfg.policy_frame)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate)
+        self.iteration = 0
+        self.elapsed = 0.0
+        self.best: tuple[float, float] = (-1.0, -1.0)
+        self.history: list[dict[str, float]] = []
+        self.obs_rows = np.zeros((0, spec.obs_dim), np.float32)
+        self.label_rows = np.zeros((0, 2), np.float32)
+        self.world = BatchedWorld(
+            spec, cfg.num_envs, scenes=SceneSource.pool(cfg.pool_size, seed=cfg.pool_seed,
+                                                        symmetries=cfg.symmetries),
+            horizon=cfg.horizon, seed=cfg.seed, backend="fused")
+        self.teacher = TeacherFields(spec, cfg.num_envs, self.teacher_cfg)
+        self.obs = self.world.reset(seed=cfg.seed)
+        self._assign(np.arange(cfg.num_envs))
+
+    # --- the story: rollout, label, aggregate, fit ------------------------------------------
+    def _assign(self, envs: np.ndarray) -> None:
+        """Install the teacher's fields of the scenes the environments ``envs`` now run."""
+        for e in envs:
+            self.teacher.assign(int(e), self.world.scenario(int(e)),
+                                np.asarray(self.world.goal[e], np.float64),
+                                key=int(self.world.scene_of[e]))
+
+    @property
+    def checkpoint_path(self) -> Path:
+        """``<run_dir>/checkpoint.pt``."""
+        return self.run_dir / CHECKPOINT_NAME
+
+    @property
+    def beta(self) -> float:
+        """Probability that the teacher acts in this iteration."""
+        return self.cfg.beta0 * self.cfg.beta_decay ** self.iteration
+
+    def rollout(self) -> dict[str, float]:
+        """Steps 1-2: roll out the beta-mixture and return its rows' statistics."""
+        cfg, spec = self.cfg, self.spec
+        obs_out = np.empty((cfg.num_steps, cfg.num_envs, spec.n_robots, spec.obs_dim),
+                           np.float32)
+        lab_out = np.empty((cfg.num_steps, cfg.num_envs, spec.n_robots, 2), np.float32)
+        student = StudentController(self.policy, spec)
+        wins = ends = 0
+        for t in range(cfg.num_steps):
+            labels = self.teacher.actions(self.world.positions, self.world.headings)
+            obs_out[t], lab_out[t] = self.obs, labels
+            mine = student.act(self.obs)
+            teach = self.rng.random(cfg.num_envs) < self.beta
+            out = self.world.step(np.where(teach[:, None, None], labels, mine))
+            if out.done.any():
+                done = np.flatnonzero(out.done)
+                ends += len(done)
+                wins += int((out.status[done] == 1).sum())
+                self._assign(done)
+            self.obs = out.obs
+        self._aggregate(obs_out.reshape(-1, spec.obs_dim), lab_out.reshape(-1, 2))
+        return {"rollout_episodes": float(ends),
+                "rollout_success": wins / ends if ends else float("nan")}
+
+    def _aggregate(self, obs: np.ndarray, labels: np.ndarray) -> None:
+        """Step 3: keep every row (the newest ``max_rows``)."""
+        self.obs_rows = np.concatenate([self.obs_rows, obs])[-self.cfg.max_rows:]
+        self.label_rows = np.concatenate([self.label_rows, labels])[-self.cfg.max_rows:]
+
+    def fit(self) -> dict[str, float]:
+        """Step 4: MSE on minibatches drawn from the whole data set, o_v dropped out."""
+        cfg = self.cfg
+        lr = cfg.learning_rate if self.iteration < cfg.iterations // 2 \
+            else cfg.learning_rate_late
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        vel = obs_slices(self.spec).vel
+        n = len(self.obs_rows)
+        losses = []
+        self.policy.train()
+        for _ in range(cfg.updates):
+            idx = self.rng.integers(0, n, min(cfg.minibatch, n))
+            x = torch.as_tensor(self.obs_rows[idx])
+            y = torch.as_tensor(self.label_rows[idx])
+            drop = torch.as_tensor(self.rng.random(len(idx)) < cfg.vel_dropout)
+            x[drop, vel] = 0.0
+            loss = torch.mean((self.policy(x) - y) ** 2)
+            self.optimizer.zero_grad()
+            loss.backward()
+            self.optimizer.step()
+            losses.append(loss.item())
+        self.policy.eval()
+        idx = self.rng.integers(0, n, min(8192, n))
+        full, zeroed = vel_reliance(self.policy, torch.as_tensor(self.obs_rows[idx]),
+                                    torch.as_tensor(self.label_rows[idx]), self.spec)
+        return {"loss": float(np.mean(losses)), "mse": full, "mse_without_vel": zeroed,
+                "rows": float(n), "lr": lr}
+
+    def validate(self) -> dict[str, float]:
+        """The student on validation200 (deterministic mean, no safety filter)."""
+        from mrnav_ros.core.metrics import summarize
+        from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
+
+        scenes = prepare_scenes(self.spec, ["validation200"], [], seed=0)
+        results = run_episodes(StudentController(self.policy, self.spec), scenes, self.spec,
+                               horizon=self.cfg.horizon)
+        summary = summarize([r.record for r in results], self.spec)
+        return {"val_success": float(summary["success_rate"]),
+                "val_efficiency": float(summary["efficiency"]),
+                "val_connectivity": float(summary["connectivity"])}
+
+    def train(self) -> dict[str, float]:
+        """Run iterations until the budget; checkpoint and log as it goes."""
+        cfg = self.cfg
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        row: dict[str, float] = {}
+        start = time.monotonic() - self.elapsed
+        while self.iteration < cfg.iterations:
+            if cfg.time_budget and time.monotonic() - start >= cfg.time_budget:
+                break
+            t0 = time.monotonic()
+            row = {"iteration": float(self.iteration), "beta": self.beta,
+                   **self.rollout(), **self.fit()}
+            self.iteration += 1
+            if cfg.eval_every and self.iteration % cfg.eval_every == 0:
+                row.update(self.validate())
+                key = (row["val_success"], row["val_efficiency"])
+                if key > self.best:
+                    self.best = key
+                    self._save(self.run_dir / BEST_NAME, data=False)
+            self.elapsed = time.monotonic() - start
+            row["elapsed"] = self.elapsed
+            row["seconds"] = time.monotonic() - t0
+            self.history.append(row)
+            print("mrnav-distill: " + " ".join(f"{k}={v:.4g}" for k, v in row.items()),
+                  file=sys.stderr, flush=True)
+            if self.iteration % cfg.checkpoint_every == 0 or self.iteration == cfg.iterations:
+                self._save(self.run_dir / CHECKPOINT_NAME, data=True)
+        self._save(self.run_dir / CHECKPOINT_NAME, data=True)
+        return row
+
+    # --- checkpoints -------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue (the data set is saved beside it)."""
+        return {
+            "format": FORMAT, "format_version": 1, "kind": "distill",
+            # A PPO config, so that mrnav-train --init-from and mrnav-eval --checkpoint read it.
+            "config": {"mode": "joint", "policy_frame": self.cfg.policy_frame,
+                       "safety_margin": -1.0},
+            "distill": self.cfg.to_dict(), "teacher": self.teacher_cfg.to_dict(),
+            "team_spec": self.spec.to_dict(), "command": self.command,
+            "iteration": self.iteration, "elapsed": self.elapsed, "best": list(self.best),
+            "history": self.history,
+            "policy": self.policy.state_dict(), "value": self.value.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "numpy_rng": json.dumps(self.rng.bit_generator.state),
+            "world_state": self.world.get_state() if hasattr(self.world, "get_state") else None,
+        }
+
+    def _save(self, path: Path, data: bool) -> None:
+        """Write ``path`` (and the data set) atomically."""
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)
+        if data:
+            tmp_data = self.run_dir / (DATA_NAME + ".tmp.npz")
+            np.savez(tmp_data, obs=self.obs_rows, labels=self.label_rows)
+            os.replace(tmp_data, self.run_dir / DATA_NAME)
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, **changes: Any) -> DistillTrainer:
+        """Continue the run in ``run_dir`` (``changes``: budget fields such as iterations)."""
+        from mrnav_ros.train.checkpoints import load_checkpoint
+
+        run_dir = Path(run_dir)
+        state = load_checkpoint(run_dir / CHECKPOINT_NAME)
+        if state.get("kind") != "distill":
+            raise ConfigError(f"{run_dir}: not a distillation checkpoint")
+        cfg = DistillConfig.from_dict({**state["distill"], **changes}, source=str(run_dir))
+        spec = TeamSpec.from_dict(state["team_spec"], source=str(run_dir))
+        trainer = cls(cfg, spec, run_dir, TeacherConfig(**{
+            k: tuple(v) if isinstance(v, list) else v for k, v in state["teacher"].items()}),
+            command=state["command"])
+        trainer.policy.load_state_dict(state["policy"])
+        trainer.value.load_state_dict(state["value"])
+        trainer.optimizer.load_state_dict(state["optimizer"])
+        trainer.iteration = int(state["iteration"])
+        trainer.elapsed = float(state["elapsed"])
+        trainer.best = tuple(state["best"])
+        trainer.history = list(state["history"])
+        trainer.rng.bit_generator.state = json.loads(state["numpy_rng"])
+        data = run_dir / DATA_NAME
+        if data.is_file():
+            with np.load(data) as d:
+                trainer.obs_rows, trainer.label_rows = d["obs"], d["labels"]
+        return trainer
+
+
+def export_student(checkpoint: str | Path, onnx_path: str | Path) -> Path:
+    """Export the student of a distillation checkpoint (:func:`train.export.export_policy`)."""
+    from mrnav_ros.train.checkpoints import load_checkpoint
+    from mrnav_ros.train.export import export_policy
+
+    state = load_checkpoint(checkpoint)
+    spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
+    policy = RobotPolicy(spec, frame=state["config"]["policy_frame"])
+    policy.load_state_dict(state["policy"])
+    training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
+                "teacher": state["teacher"], "iterations": state["iteration"],
+                "wall_time_s": state["elapsed"], "config": state["config"]}
+    return export_policy(policy, spec, onnx_path, training, None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``mrnav-distill``: a DAgger run (see the module docstring)."""
+    import argparse
+
+    from mrnav_ros.evaluation.evaluate import parse_overrides
+
+    parser = argparse.ArgumentParser(prog="mrnav-distill", description=__doc__.split("\n")[0])
+    parser.add_argument("--run-dir", default=None, help="output directory (new run)")
+    parser.add_argument("--resume", default=None, metavar="RUN_DIR",
+                        help="continue the run in RUN_DIR; budget options may change")
+    parser.add_argument("--team", default=None, help="team spec YAML (default config/team.yaml)")
+    parser.add_argument("--teacher-options", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override TeacherConfig fields")
+    group = parser.add_argument_group("DistillConfig fields")
+    for f in dataclasses.fields(DistillConfig):
+        kind = type(f.default)
+        flag = "--" + f.name.replace("_", "-")
+        if kind is bool:
+            group.add_argument(flag, dest=f.name, default=None,
+                               action=argparse.BooleanOptionalAction)
+        else:
+            group.add_argument(flag, dest=f.name, default=None, type=kind)
+    args = parser.parse_args(argv)
+    changes = {f.name: v for f in dataclasses.fields(DistillConfig)
+               if (v := getattr(args, f.name)) is not None}
+    command = ["mrnav-distill", *(sys.argv[1:] if argv is None else argv)]
+    try:
+        if args.resume:
+            if args.run_dir or args.team or args.teacher_options:
+                raise ConfigError("--resume takes the run's own settings; drop --run-dir, "
+                                  "--team and --teacher-options")
+            trainer = DistillTrainer.resume(args.resume, **changes)
+        else:
+            if not args.run_dir:
+                raise ConfigError("give --run-dir (new run) or --resume RUN_DIR")
+            if (Path(args.run_dir) / CHECKPOINT_NAME).exists():
+                raise ConfigError(f"{args.run_dir} already holds a run; use --resume")
+            trainer = DistillTrainer(
+                DistillConfig(**changes), TeamSpec.load(args.team), args.run_dir,
+                parse_overrides(TeacherConfig(), args.teacher_options, "--teacher-options"),
+                command=command)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"mrnav-distill: error: {exc}", file=sys.stderr)
+        return 2
+    trainer.train()
+    best = trainer.run_dir / BEST_NAME
+    source = best if best.is_file() else trainer.checkpoint_path
+    out = export_student(source, trainer.run_dir / "policy.onnx")
+    print(f"mrnav-distill: {trainer.iteration} iterations; exported {out} from {source.name}",
+          file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

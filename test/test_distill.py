@@ -1,0 +1,164 @@
+"""DAgger distillation (mrnav_ros.train.distill) and the safe checkpoint loader."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from mrnav_ros.core.spec import ConfigError, TeamSpec  # noqa: E402
+from mrnav_ros.train.checkpoints import load_checkpoint  # noqa: E402
+from mrnav_ros.train.distill import (  # noqa: E402
+    CHECKPOINT_NAME,
+    DATA_NAME,
+    DistillConfig,
+    DistillTrainer,
+    export_student,
+    main,
+    vel_reliance,
+)
+
+SPEC = TeamSpec()
+TINY = dict(num_envs=3, num_steps=5, iterations=2, updates=3, minibatch=32, eval_every=0,
+            checkpoint_every=1, pool_size=8, symmetries=False, torch_threads=1)
+
+
+def test_aggregation_keeps_every_labelled_state(tmp_path) -> None:
+    trainer = DistillTrainer(DistillConfig(**TINY), SPEC, tmp_path / "run")
+    trainer.train()
+    rows = TINY["iterations"] * TINY["num_steps"] * TINY["num_envs"] * SPEC.n_robots
+    assert trainer.obs_rows.shape == (rows, SPEC.obs_dim)
+    assert trainer.label_rows.shape == (rows, 2)
+    assert np.isfinite(trainer.label_rows).all()
+    assert (np.linalg.norm(trainer.label_rows, axis=1) <= SPEC.v_max + 1e-5).all()
+    # What was saved for a resume is the same data set.
+    with np.load(tmp_path / "run" / DATA_NAME) as data:
+        np.testing.assert_array_equal(data["obs"], trainer.obs_rows)
+        np.testing.assert_array_equal(data["labels"], trainer.label_rows)
+
+
+def test_labels_are_the_teachers_for_the_states_visited(tmp_path) -> None:
+    trainer = DistillTrainer(DistillConfig(**{**TINY, "iterations": 1}), SPEC, tmp_path / "r")
+    first_obs = trainer.obs.copy()
+    expected = trainer.teacher.actions(trainer.world.positions, trainer.world.headings)
+    trainer.rollout()
+    n = TINY["num_envs"] * SPEC.n_robots
+    np.testing.assert_array_equal(trainer.obs_rows[:n], first_obs.reshape(n, -1))
+    np.testing.assert_array_equal(trainer.label_rows[:n], expected.reshape(n, 2))
+
+
+def test_data_set_is_capped_oldest_first(tmp_path) -> None:
+    trainer = DistillTrainer(DistillConfig(**{**TINY, "max_rows": 50}), SPEC, tmp_path / "r")
+    trainer.rollout()
+    newest = trainer.obs_rows[-10:].copy()
+    trainer.rollout()
+    assert len(trainer.obs_rows) == 50
+    assert not np.array_equal(trainer.obs_rows[-10:], newest)
+
+
+def test_resume_continues_the_run_with_its_data(tmp_path) -> None:
+    run = tmp_path / "run"
+    DistillTrainer(DistillConfig(**TINY), SPEC, run).train()
+    before = load_checkpoint(run / CHECKPOINT_NAME)
+    resumed = DistillTrainer.resume(run, iterations=3)
+    assert resumed.iteration == before["iteration"] == 2
+    assert len(resumed.obs_rows) == 2 * TINY["num_steps"] * TINY["num_envs"] * SPEC.n_robots
+    for key, value in before["policy"].items():
+        torch.testing.assert_close(resumed.policy.state_dict()[key], value)
+    resumed.train()
+    assert resumed.iteration == 3
+    assert len(resumed.history) == 3
+
+
+def test_cli_trains_exports_and_the_runtime_loads_it(tmp_path) -> None:
+    from mrnav_ros.runtime.policy import OnnxPolicy
+
+    run = tmp_path / "cli"
+    args = ["--run-dir", str(run)] + [
+        f"--{k.replace('_', '-')}" if v is True else f"--no-{k.replace('_', '-')}"
+        if v is False else f"--{k.replace('_', '-')}={v}" for k, v in TINY.items()]
+    assert main(args) == 0
+    policy = OnnxPolicy.load(run / "policy.onnx", SPEC, safety="off")
+    obs = np.zeros((SPEC.n_robots, SPEC.obs_dim), np.float32)
+    assert policy.act(obs).shape == (SPEC.n_robots, 2)
+    assert main(["--run-dir", str(run)]) == 2  # a run is there: resume it instead
+    assert main(["--resume", str(run), "--iterations", "3"]) == 0
+    assert load_checkpoint(run / CHECKPOINT_NAME)["iteration"] == 3
+    assert export_student(run / CHECKPOINT_NAME, tmp_path / "again.onnx").is_file()
+
+
+def test_checkpoint_feeds_ppo_fine_tuning(tmp_path) -> None:
+    from mrnav_ros.train.ppo import PPOConfig, PPOTrainer
+
+    run = tmp_path / "run"
+    DistillTrainer(DistillConfig(**{**TINY, "iterations": 1}), SPEC, run).train()
+    ppo = PPOTrainer(PPOConfig(num_envs=2, num_steps=4, total_steps=8, tensorboard=False,
+                               progress_bar=False, init_from=str(run / CHECKPOINT_NAME)),
+                     SPEC, tmp_path / "ppo")
+    student = load_checkpoint(run / CHECKPOINT_NAME)["policy"]
+    for key, value in student.items():
+        torch.testing.assert_close(ppo.policy.state_dict()[key], value)
+
+
+def test_vel_reliance_sees_a_student_that_copies_its_last_command() -> None:
+    from mrnav_ros.core.observation import obs_slices
+    from mrnav_ros.train.networks import RobotPolicy
+
+    policy = RobotPolicy(SPEC, frame="body")
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.normal(0, 0.3, (256, SPEC.obs_dim)), dtype=torch.float32)
+    full, zeroed = vel_reliance(policy, obs, policy(obs).detach(), SPEC)
+    assert full == pytest.approx(0.0, abs=1e-12)
+    # A student that copies o_v is perfect with it and no better than zero without it.
+    vel = obs_slices(SPEC).vel
+    labels = obs[:, vel].clone()
+
+    def copier(x: torch.Tensor) -> torch.Tensor:
+        return x[:, vel]
+
+    full, zeroed = vel_reliance(copier, obs, labels, SPEC)
+    assert full == 0.0
+    assert zeroed == pytest.approx(torch.mean(labels ** 2).item())
+
+
+def test_config_rejects_meaningless_values() -> None:
+    for bad in ({"num_envs": 0}, {"beta0": 1.5}, {"vel_dropout": -0.1},
+                {"policy_frame": "world"}, {"learning_rate": float("nan")}):
+        with pytest.raises(ConfigError, match="DistillConfig"):
+            DistillConfig(**bad)
+    with pytest.raises(ConfigError, match="unknown"):
+        DistillConfig.from_dict({"num_envs": 2, "gain": 1})
+
+
+def test_loader_refuses_a_pickle_with_a_payload(tmp_path) -> None:
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "mrnav_ros.train.checkpoint", "policy": Payload()}, path)
+    with pytest.raises(ConfigError, match="refused to load"):
+        load_checkpoint(path)
+    assert not marker.exists()
+    # The evaluator's --checkpoint goes through the same loader.
+    from mrnav_ros.evaluation.controllers import CheckpointController
+
+    with pytest.raises(ConfigError, match="refused to load"):
+        CheckpointController(path, SPEC)
+    assert not marker.exists()
+
+
+def test_loader_reads_numpy_state_and_rejects_foreign_files(tmp_path) -> None:
+    path = tmp_path / "ok.pt"
+    torch.save({"format": "mrnav_ros.train.checkpoint", "rng": np.random.get_state(),
+                "stats": np.arange(3.0), "scalar": np.float64(2.5)}, path)
+    state = load_checkpoint(path)
+    assert state["scalar"] == 2.5 and state["stats"].tolist() == [0.0, 1.0, 2.0]
+    torch.save({"weights": torch.zeros(2)}, path)
+    with pytest.raises(ConfigError, match="not an mrnav_ros training checkpoint"):
+        load_checkpoint(path)
