@@ -285,6 +285,18 @@ def _malformed(case: str) -> Any:
         return scan_msg(np.full(n, 1.0), angle_increment=0.0)
     if case == "empty":
         return scan_msg(np.zeros(0))
+    if case == "count_disagrees":  # 1081 ranges under a 720-beam header
+        msg = scan_msg(np.full(n, 1.0))
+        msg.ranges = np.full(1081, 1.0, np.float32).tolist()
+        return msg
+    if case == "one_beam_more":  # what some drivers publish: still the header's circle
+        msg = scan_msg(np.full(n, 1.0))
+        msg.ranges = np.full(n + 1, 1.0, np.float32).tolist()
+        return msg
+    if case == "range_limits_swapped":
+        return scan_msg(np.full(n, 1.0), range_min=12.0, range_max=0.15)
+    if case == "nan_range_max":
+        return scan_msg(np.full(n, 1.0), range_max=math.nan)
     if case == "negative_and_tiny":
         r = np.full(n, 1.0)
         r[::2] = -1.0
@@ -297,7 +309,8 @@ def _malformed(case: str) -> Any:
 MALFORMED = {  # case -> whether the node may still drive on it
     "wrong_count": True, "all_inf": True, "reversed": True, "negative_and_tiny": True,
     "nan": False, "all_nan": False, "partial_arc": False, "nan_angles": False,
-    "zero_increment": False, "empty": False,
+    "zero_increment": False, "empty": False, "one_beam_more": True,
+    "count_disagrees": False, "range_limits_swapped": False, "nan_range_max": False,
 }
 
 

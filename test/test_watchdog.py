@@ -209,6 +209,31 @@ def test_scan_problem_cases() -> None:
     assert scan_problem(with_nan, -math.pi, 0.01, allow_nan=True) == ""
 
 
+def test_scan_problem_checks_the_header_against_the_data() -> None:
+    # rplidar_ros / sllidar_ros: increment = (max - min) / (count - 1), in float32.
+    n = 720
+    a0, a1 = np.float32(-math.pi), np.float32(math.pi)
+    inc = float(np.float32((a1 - a0) / (n - 1)))
+    ranges = np.full(n, 3.0, np.float32)
+    header = dict(angle_max=float(a1), range_min=0.15, range_max=12.0)
+    assert scan_problem(ranges, float(a0), inc, **header) == ""
+    # Drivers that end angle_max at the last bin's edge: one beam more or less is fine.
+    assert scan_problem(np.full(n + 1, 3.0, np.float32), float(a0), inc, **header) == ""
+    assert scan_problem(np.full(n - 1, 3.0, np.float32), float(a0), inc, **header) == ""
+    # 1081 ranges under a 720-beam header: refused, naming both counts.
+    why = scan_problem(np.full(1081, 3.0, np.float32), float(a0), inc, **header)
+    assert "1081 ranges" in why and "720.0" in why
+    assert "1081 ranges" not in scan_problem(np.full(1081, 3.0, np.float32), float(a0),
+                                             2 * math.pi / 1080, **header)
+    assert "angle_max" in scan_problem(ranges, float(a0), inc, angle_max=math.nan)
+    # A reversed scan (negative increment) agrees with its header too.
+    assert scan_problem(ranges, float(a1), -inc, angle_max=float(a0)) == ""
+    for lo, hi in ((12.0, 0.15), (0.15, 0.15), (-0.1, 12.0), (math.nan, 12.0),
+                   (0.15, math.inf), (0.15, -1.0)):
+        assert "range limits" in scan_problem(ranges, float(a0), inc, angle_max=float(a1),
+                                              range_min=lo, range_max=hi), (lo, hi)
+
+
 def test_throttle_and_latency_window() -> None:
     th = Throttle(2.0)
     assert [th.ready(t) for t in (0.0, 1.0, 1.99, 2.0, 3.0, 4.5)] == \

@@ -334,7 +334,9 @@ class PolicyNode(Node):
     def _on_scan(self, msg: LaserScan) -> None:
         now = self._now()
         ranges = np.asarray(msg.ranges, dtype=np.float32)
-        problem = scan_problem(ranges, msg.angle_min, msg.angle_increment, self.allow_nan)
+        problem = scan_problem(ranges, msg.angle_min, msg.angle_increment, self.allow_nan,
+                               angle_max=msg.angle_max, range_min=msg.range_min,
+                               range_max=msg.range_max)
         self._scan = msg
         self.watchdog.mark("scan", now, not problem, problem)
         if self.tick_on_scan and now - self._last_tick >= self.control_period * 0.999:

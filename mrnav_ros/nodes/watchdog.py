@@ -33,6 +33,7 @@ import numpy as np
 from mrnav_ros.core.spec import TeamSpec
 
 __all__ = [
+    "COUNT_SLACK",
     "Decision",
     "GoalLatch",
     "InputProblem",
@@ -363,13 +364,26 @@ def take_pose(watchdog: InputWatchdog, name: str, now: float,
     return pose
 
 
+COUNT_SLACK = 1.5
+"""How far ``len(ranges)`` may be from the header's ``(angle_max - angle_min) /
+angle_increment + 1`` [beams]. rplidar_ros and sllidar_ros set ``angle_increment = (angle_max -
+angle_min) / (count - 1)``, which agrees exactly up to float32 rounding; other drivers publish
+one beam more or less than that formula (an ``angle_max`` at the end of the last beam's bin
+rather than at its centre). Anything farther off means the header does not describe the
+ranges, and laying them out by it would put obstacles at the wrong bearings."""
+
+
 def scan_problem(ranges: np.ndarray, angle_min: float, angle_increment: float,
-                 allow_nan: bool = False) -> str:
+                 allow_nan: bool = False, angle_max: float | None = None,
+                 range_min: float | None = None, range_max: float | None = None) -> str:
     """Why a LaserScan cannot be used at all ("" if it can); cheap, run on every message.
 
     Unusable: no ranges, a non-finite ``angle_min``/``angle_increment``, a zero increment, or
     (unless ``allow_nan``) any NaN range. REP-117 calls a NaN range an invalid measurement;
     by default the node refuses such a scan rather than guess what the beam would have seen.
+    Given the rest of the header, also: a non-finite ``angle_max``, a beam count that
+    disagrees with the header by more than :data:`COUNT_SLACK`, and range limits that are not
+    finite or not ``0 <= range_min < range_max`` (with them every return would be misread).
     """
     if ranges.size == 0:
         return "no ranges"
@@ -377,6 +391,21 @@ def scan_problem(ranges: np.ndarray, angle_min: float, angle_increment: float,
         return "angle_min or angle_increment is not finite"
     if angle_increment == 0.0:
         return "angle_increment is zero"
+    if angle_max is not None:
+        if not math.isfinite(angle_max):
+            return "angle_max is not finite"
+        expected = (angle_max - angle_min) / angle_increment + 1.0
+        if abs(ranges.size - expected) > COUNT_SLACK:
+            return (f"{ranges.size} ranges, but the header's angles give {expected:.1f} "
+                    f"(angle_min {angle_min:.4f}, angle_max {angle_max:.4f}, "
+                    f"angle_increment {angle_increment:.6f})")
+    if range_min is not None or range_max is not None:
+        lo = 0.0 if range_min is None else range_min
+        hi = math.inf if range_max is None else range_max
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return f"range limits are not finite (range_min {lo}, range_max {hi})"
+        if not 0.0 <= lo < hi:
+            return f"range limits make no sense (range_min {lo}, range_max {hi})"
     if not allow_nan and bool(np.isnan(ranges).any()):
         return "contains NaN ranges"
     return ""
