@@ -330,15 +330,16 @@ class ApfController:
 class TeacherController:
     """The distillation teacher (:mod:`mrnav_ros.sim.teacher`) as a team controller.
 
-    ``use_plan`` (default) gives each robot the track of :func:`baselines.planner.plan_team`
-    as its route and its planned goal place (about 1.3 s per scene at reset); where the
-    planner finds no plan, or with ``use_plan`` off, the teacher places the team itself.
+    By default the teacher places the team and routes it itself (what the distillation uses).
+    ``use_plan`` gives each robot the track of :func:`baselines.planner.plan_team` as its route
+    and its planned goal place instead (about 1.3 s per scene at reset; where the planner
+    finds no plan, the teacher places the team itself).
     """
 
     deterministic = True
 
     def __init__(self, spec: TeamSpec, config: Any = None, name: str = "teacher",
-                 use_plan: bool = True) -> None:
+                 use_plan: bool = False) -> None:
         from mrnav_ros.sim.teacher import TeacherConfig
 
         self.spec = spec

@@ -432,13 +432,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "sides=1.05,1.2,1.4,1.6,1.8,2.2)")
     parser.add_argument("--teacher", action="store_true",
                         help="evaluate the map-aware distillation teacher "
-                        "(mrnav_ros.sim.teacher, routes from the reference planner): the "
-                        "expert the student learns from, not a method the robots run")
+                        "(mrnav_ros.sim.teacher): the expert the student learns from, not a "
+                        "method the robots run")
     parser.add_argument("--teacher-options", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override TeacherConfig fields (e.g. gain=1.2)")
-    parser.add_argument("--teacher-no-plan", action="store_true",
-                        help="the teacher places the team and routes it itself instead of "
-                        "following the reference planner's tracks")
+    parser.add_argument("--teacher-plan", action="store_true",
+                        help="the teacher follows the reference planner's tracks and goal "
+                        "places instead of placing and routing the team itself")
     parser.add_argument("--names", nargs="+", default=None,
                         help="method names: policy groups, then checkpoint groups, then APF, "
                         "then the planner, then the teacher")
@@ -548,7 +548,7 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
 
         teacher = TeacherController(spec, parse_overrides(TeacherConfig(), args.teacher_options,
                                                           "--teacher-options"),
-                                    use_plan=not args.teacher_no_plan)
+                                    use_plan=args.teacher_plan)
         groups.append(("teacher", "teacher", [teacher],
                        {"teacher": teacher.config.to_dict(), "plan": teacher.use_plan}))
     if args.names is not None:

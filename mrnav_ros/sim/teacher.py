@@ -72,7 +72,7 @@ class TeacherConfig:
 
     clearance_pref: float = 0.35
     """Air beyond R that the field's paths prefer [m]."""
-    clearance_weight: float = 3.0
+    clearance_weight: float = 6.0
     """Extra cost per metre at zero air (quadratic ramp up to ``clearance_pref``)."""
     lookahead: float = 1.2
     """Path length from the robot to the carrot [m]."""
@@ -91,7 +91,7 @@ class TeacherConfig:
     side of an obstacle into it, and stalls them)."""
     pair_margin: float = 0.08
     """Gap beyond 2R that the safety cap keeps between teammates after a step [m]."""
-    obstacle_margin: float = 0.1
+    obstacle_margin: float = 0.03
     """Air beyond R that the safety cap keeps from obstacles after a step [m]."""
     route_weight: float = 1.0
     """Extra cost factor per metre away from the team's route (0: no route)."""
@@ -103,6 +103,11 @@ class TeacherConfig:
     """Weight of a candidate step's progress along the robot's own field [per m]."""
     wish_weight: float = 0.3
     """Weight of a candidate velocity's squared distance from the wish [per (m/s)^2]."""
+    yield_range: float = 0.5
+    """Gap beyond 2R within which a robot backs away from a teammate of higher priority that
+    heads its way [m]."""
+    yield_gain: float = 1.5
+    """Back away [m/s per m of gap inside ``yield_range``]."""
     tie_weight: float = 5.0
     """Weight of the lateral tie-break in the priority key [per m across the centroid's line
     to the goal]."""
@@ -378,7 +383,8 @@ def teacher_actions(positions: np.ndarray, headings: np.ndarray, slots: np.ndarr
     params = np.array([spec.radius, spec.v_max, spec.dt, c.resolution, c.lookahead,
                        c.sight_clearance, c.gain, c.spacing, c.spacing_gain, c.cohesion,
                        c.cohesion_gain, c.pair_margin, c.obstacle_margin,
-                       c.progress_weight, c.wish_weight, c.tie_weight],
+                       c.progress_weight, c.wish_weight, c.tie_weight, c.yield_range,
+                       c.yield_gain],
                       np.float64)
     fix = np.zeros(b, np.bool_) if fixed is None else np.asarray(fixed, np.bool_).reshape(b)
     _actions(pos, head, g, cost, clearance, STEP_TABLE, _permutations(n), fix, _FAN, params,
@@ -510,10 +516,11 @@ def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
              out):  # pragma: no cover - numba
     radius, v_max, dt, res, lookahead, need, gain = params[0:7]
     spacing, spacing_gain, cohesion, cohesion_gain, pair_margin, obs_margin = params[7:13]
-    progress_weight, wish_weight, tie_weight = params[13:16]
+    progress_weight, wish_weight, tie_weight, yield_range, yield_gain = params[13:18]
     path = np.empty((int(math.ceil(lookahead / res)) + 2, 2))
     b_count, n = pos.shape[0], pos.shape[1]
     vel = np.zeros((n, 2))
+    wish = np.zeros((n, 2))
     chosen = np.zeros((n, 2))
     decided = np.zeros(n, np.bool_)
     mine = np.zeros(n)
@@ -561,6 +568,7 @@ def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
             if norm > v_max:
                 vx, vy = vx * v_max / norm, vy * v_max / norm
             vel[r, 0], vel[r, 1] = vx, vy
+            wish[r, 0], wish[r, 1] = vx, vy
         # Spacing and cohesion: equal and opposite along each pair's line.
         for r in range(n):
             for q in range(r + 1, n):
@@ -579,13 +587,28 @@ def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
                 vel[r, 1] += push * uy
                 vel[q, 0] -= push * ux
                 vel[q, 1] -= push * uy
-        # Choose in order of priority, the robot farthest from its place first: it must keep
-        # half of each gap to the robots still to choose, which then keep clear of its step.
+        # Yielding: a robot backs away from a teammate of higher priority (nearer its place)
+        # whose wish heads its way.
+        for r in range(n):
+            for q in range(n):
+                if q == r or mine[q] >= mine[r]:
+                    continue
+                dx = pos[b, r, 0] - pos[b, q, 0]
+                dy = pos[b, r, 1] - pos[b, q, 1]
+                d = math.hypot(dx, dy)
+                if 1e-9 < d < 2 * radius + yield_range \
+                        and wish[q, 0] * dx + wish[q, 1] * dy > 0:
+                    back = yield_gain * (2 * radius + yield_range - d) / d
+                    vel[r, 0] += back * dx
+                    vel[r, 1] += back * dy
+        # Choose in order of priority, the robot nearest its place first. A robot's step
+        # keeps 2R + pair_margin (swept) from the steps of those that chose before it and
+        # from where the others stand now, so those that choose later can always stand.
         decided[:] = False
         for _ in range(n):
             r = -1
             for q in range(n):
-                if not decided[q] and (r < 0 or mine[q] > mine[r]):
+                if not decided[q] and (r < 0 or mine[q] < mine[r]):
                     r = q
             wx, wy = vel[r, 0], vel[r, 1]
             norm = math.hypot(wx, wy)
@@ -612,18 +635,13 @@ def _actions(pos, head, slots, cost, clear, steps, perms, fixed, fan, params,
                         continue
                     qx, qy = pos[b, q, 0], pos[b, q, 1]
                     d = math.hypot(qx - x, qy - y)
-                    if decided[q]:
-                        # Its step is known: keep 2R + pair_margin over the whole step, or
-                        # no less than now where it is already closer.
-                        gap = _swept_gap(x, y, cx, cy, qx, qy, chosen[q, 0], chosen[q, 1], dt)
-                        if gap < min(2 * radius + pair_margin, d) - 1e-9:
-                            ok = False
-                            break
-                    elif d > 1e-9:
-                        allow = max(0.0, d - 2 * radius - pair_margin) / (2 * dt)
-                        if (cx * (qx - x) + cy * (qy - y)) / d > allow + 1e-9:
-                            ok = False
-                            break
+                    qvx, qvy = (chosen[q, 0], chosen[q, 1]) if decided[q] else (0.0, 0.0)
+                    # Keep 2R + pair_margin over the whole step, or no less than now where
+                    # the pair is already closer.
+                    gap = _swept_gap(x, y, cx, cy, qx, qy, qvx, qvy, dt)
+                    if gap < min(2 * radius + pair_margin, d) - 1e-9:
+                        ok = False
+                        break
                 if not ok:
                     continue
                 if f == 0 or _chord_clear(clear[b], x, y, x + cx * dt, y + cy * dt, res,
