@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import json
 import math
 import os
 import signal
@@ -104,19 +103,20 @@ def write_linear_policy(folder: Path, spec: TeamSpec, weight: np.ndarray | None 
     """Write ``<folder>/<name>.onnx`` computing ``action = obs @ weight + bias`` + its sidecar.
 
     ``weight`` is ``(obs_dim, 2)`` (default zeros). Returns the .onnx path. The sidecar has
-    the keys :meth:`OnnxPolicy.load` checks (format, version, sha256, team_spec, obs_dim).
+    the keys :meth:`OnnxPolicy.load` checks (format, version, sha256, team_spec, the
+    observation and action descriptions) and is stamped (:func:`train.sidecar.stamp`).
     """
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
+    from mrnav_ros.core.observation import action_description, observation_description
     from mrnav_ros.runtime.policy import (
         FORMAT_VERSION,
         INPUT_NAME,
         OUTPUT_NAME,
         SIDECAR_FORMAT,
-        file_sha256,
-        sidecar_path,
     )
+    from mrnav_ros.train.sidecar import stamp
 
     folder.mkdir(parents=True, exist_ok=True)
     if weight is None:
@@ -141,15 +141,14 @@ def write_linear_policy(folder: Path, spec: TeamSpec, weight: np.ndarray | None 
         "format": SIDECAR_FORMAT,
         "format_version": FORMAT_VERSION,
         "onnx_file": path.name,
-        "onnx_sha256": file_sha256(path),
         "input": INPUT_NAME,
         "output": OUTPUT_NAME,
-        "obs": {"obs_dim": spec.obs_dim},
+        "obs": observation_description(spec),
+        "action": action_description(spec),
         "team_spec": spec.to_dict(),
         "training": {"note": "test model: a fixed linear map, not a trained policy"},
     }
-    sidecar_path(path).write_text(json.dumps(sidecar, indent=2))
-    return path
+    return stamp(path, sidecar)
 
 
 def goal_seeking_weight(spec: TeamSpec, gain: float = 1.0) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mrnav_ros.core.observation import clip_action, obs_slices
+from mrnav_ros.core.observation import clip_action, obs_slices, observation_description
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.runtime.policy import (
     FORMAT_VERSION,
@@ -178,7 +178,7 @@ def test_onnx_input_width_must_match_obs_dim(tmp_path):
     export_policy(make_policy(small), small, path, {})
     side = json.loads(sidecar_path(path).read_text())
     side["team_spec"] = SPEC.to_dict()
-    side["obs"]["obs_dim"] = SPEC.obs_dim
+    side["obs"] = observation_description(SPEC)
     sidecar_path(path).write_text(json.dumps(side))
     with pytest.raises(ModelError, match=r"ONNX input shape \['batch', 32\], expected"):
         OnnxPolicy.load(path, SPEC)
@@ -223,9 +223,61 @@ def test_safety_filter_recorded_in_the_sidecar_is_applied_by_default(tmp_path):
     plain = tmp_path / "plain.onnx"
     export_policy(make_policy(), SPEC, plain, {"note": "test"})
     assert OnnxPolicy.load(plain, SPEC).safety is None
-    # A broken record is refused like any other sidecar defect.
+    # A broken record is refused like any other sidecar defect (even when stamped).
+    from mrnav_ros.train.sidecar import restamp
+
     side = json.loads(sidecar_path(path).read_text())
     side["safety_filter"] = {"margin": -1.0}
     sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="edited"):
+        OnnxPolicy.load(path, SPEC)
+    restamp(path)
     with pytest.raises(ModelError, match="margin"):
         OnnxPolicy.load(path, SPEC)
+
+
+def test_sidecar_must_describe_the_runtime_observation(tmp_path):
+    """A sidecar with goal and velocity swapped in the layout is refused, not driven."""
+    path = tmp_path / "policy.onnx"
+    export_policy(make_policy(SPEC), SPEC, path, {})
+    side = json.loads(sidecar_path(path).read_text())
+    layout = side["obs"]["layout"]
+    layout["vel"], layout["goal"] = layout["goal"], layout["vel"]
+    sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="obs is not the one this runtime builds.*layout"):
+        OnnxPolicy.load(path, SPEC)
+
+
+def test_model_and_sidecar_vouch_for_each_other(tmp_path):
+    """Any edit of the sidecar, even one the other checks accept, is caught by the model."""
+    from mrnav_ros.train.sidecar import restamp
+
+    path = tmp_path / "policy.onnx"
+    export_policy(make_policy(SPEC), SPEC, path, {"note": "original"})
+    OnnxPolicy.load(path, SPEC)
+    original = sidecar_path(path).read_text()
+    side = json.loads(original)
+    side["safety_filter"] = {"margin": 0.5, "n_project": 4, "teammates": True}
+    sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="edited"):
+        OnnxPolicy.load(path, SPEC)
+    # Restamping (a deliberate act) makes the pair consistent again.
+    restamp(path)
+    assert OnnxPolicy.load(path, SPEC).safety.margin == 0.5
+    # A model without the stamp (exported before format_version 2) is refused.
+    import onnx
+
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    onnx.save(model, str(path))
+    side = json.loads(sidecar_path(path).read_text())
+    side["onnx_sha256"] = file_sha256(path)
+    sidecar_path(path).write_text(json.dumps(side))
+    with pytest.raises(ModelError, match="edited"):
+        OnnxPolicy.load(path, SPEC)
+
+
+def test_shipped_model_is_stamped():
+    from mrnav_ros.resources import model_path
+
+    OnnxPolicy.load(model_path("mrnav_policy.onnx"), SPEC)

@@ -26,10 +26,12 @@ from mrnav_ros.core.spec import TeamSpec
 
 __all__ = [
     "ObsSlices",
+    "action_description",
     "broadcasts_to",
     "body_to_world",
     "clip_action",
     "obs_slices",
+    "observation_description",
     "observe_robot",
     "observe_team",
     "team_obs_dim",
@@ -153,6 +155,37 @@ class ObsSlices(Mapping[str, slice]):
 def obs_slices(spec: TeamSpec) -> ObsSlices:
     """Named slices (``vel``, ``goal``, ``mates``, ``lidar``) into the vector for ``spec``."""
     return ObsSlices(spec.n_robots, spec.n_beams)
+
+
+def observation_description(spec: TeamSpec) -> dict[str, Any]:
+    """The observation as a model's sidecar records it, and as the runtime checks it.
+
+    Names, slices (and so their order), units, beam angles and widths: a model whose sidecar
+    differs in any of these was trained on another observation.
+    """
+    layout = obs_slices(spec)
+    return {
+        "obs_dim": spec.obs_dim,
+        "dtype": "float32",
+        "frame": "body (world rotated by the robot's fixed heading, REP-103)",
+        "layout": {name: [s.start, s.stop] for name, s in layout.items()},
+        "units": {"vel": "m/s (last applied command)", "goal": "m (goal - robot)",
+                  "mates": "m (teammate - robot, increasing teammate index)",
+                  "lidar": "m (sector minimum, capped at lidar_range)"},
+        "beam_angles_rad": [float(a) for a in spec.beam_angles()],
+        "beam_half_width_rad": float(spec.beam_half_width),
+        "beam_half_width_deg": float(spec.beam_half_width_deg),
+        "lidar_range": float(spec.lidar_range),
+    }
+
+
+def action_description(spec: TeamSpec) -> dict[str, Any]:
+    """The action as a model's sidecar records it, and as the runtime checks it."""
+    return {
+        "frame": "body", "units": "m/s", "shape": [2], "v_max": float(spec.v_max),
+        "meaning": "deterministic Gaussian mean of the robot-level policy, unclipped",
+        "clip": "the runtime norm-clips to v_max (core.observation.clip_action)",
+    }
 
 
 def team_obs_dim(spec: TeamSpec) -> int:

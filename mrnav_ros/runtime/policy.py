@@ -28,14 +28,18 @@ from typing import Any
 
 import numpy as np
 
-from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, resolve_safety
 from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, TeamSpec, spec_differences
 
 SIDECAR_FORMAT = "mrnav_ros.policy"
 """Value of the sidecar's ``format`` key."""
-FORMAT_VERSION = 1
-"""Sidecar format version this loader reads (and ``mrnav-export`` writes)."""
+FORMAT_VERSION = 2
+"""Sidecar format version this loader reads (and ``mrnav-export`` writes). Version 2 added the
+mutual check of model and sidecar (:data:`SIDECAR_DIGEST_KEY`); ``mrnav-export --restamp``
+brings a version-1 model up to date."""
+SIDECAR_DIGEST_KEY = "mrnav_sidecar_sha256"
+"""ONNX metadata key holding :func:`sidecar_digest` of the model's sidecar."""
 INPUT_NAME = "obs"
 """Name of the ONNX graph's input."""
 OUTPUT_NAME = "action"
@@ -49,6 +53,24 @@ class ModelError(RuntimeError):
 def sidecar_path(onnx_path: str | Path) -> Path:
     """The JSON sidecar that belongs to ``onnx_path`` (same name, ``.json`` suffix)."""
     return Path(onnx_path).with_suffix(".json")
+
+
+def _short(value: Any, width: int = 80) -> str:
+    """``repr(value)``, cut to ``width`` characters for an error message."""
+    text = repr(value)
+    return text if len(text) <= width else text[:width - 3] + "..."
+
+
+def sidecar_digest(sidecar: dict[str, Any]) -> str:
+    """sha256 of the sidecar's canonical JSON, leaving out ``onnx_sha256``.
+
+    The ONNX file carries this digest in its metadata and the sidecar carries the ONNX file's
+    sha256, so each file vouches for the other (the sidecar's own field is left out, or the
+    two would depend on each other).
+    """
+    body = {k: v for k, v in sidecar.items() if k != "onnx_sha256"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def file_sha256(path: str | Path) -> str:
@@ -118,9 +140,20 @@ class OnnxPolicy:
             raise ModelError(f"{path}: trained for a different team spec: " + "; ".join(diffs))
         ignored = spec_differences(
             trained, spec, tuple(k for k in spec.to_dict() if k not in SPEC_FIELDS_CHECKED))
-        obs_dim = sidecar.get("obs", {}).get("obs_dim")
+        obs = sidecar.get("obs")
+        obs_dim = obs.get("obs_dim") if isinstance(obs, dict) else None
         if obs_dim != spec.obs_dim:
             raise ModelError(f"{side}: obs_dim {obs_dim!r}, robot spec gives {spec.obs_dim}")
+        for key, want in (("obs", observation_description(spec)),
+                          ("action", action_description(spec))):
+            got = sidecar.get(key)
+            got = got if isinstance(got, dict) else {}
+            differ = sorted(k for k in set(want) | set(got) if got.get(k) != want.get(k))
+            if differ:
+                detail = "; ".join(f"{k}: sidecar {_short(got.get(k))}, runtime "
+                                   f"{_short(want.get(k))}" for k in differ[:3])
+                raise ModelError(f"{side}: the model's {key} is not the one this runtime "
+                                 f"builds ({detail})")
         session = cls._session_for(path)
         inputs, outputs = session.get_inputs(), session.get_outputs()
         if len(inputs) != 1 or inputs[0].name != INPUT_NAME or len(outputs) != 1 \
@@ -137,6 +170,11 @@ class OnnxPolicy:
         out_shape = outputs[0].shape
         if len(out_shape) != 2 or out_shape[1] != 2:
             raise ModelError(f"{path}: ONNX output shape {out_shape}, expected (batch, 2)")
+        digest = session.get_modelmeta().custom_metadata_map.get(SIDECAR_DIGEST_KEY)
+        if digest != sidecar_digest(sidecar):
+            raise ModelError(f"{side}: does not match the sidecar {path.name} was exported with "
+                             f"(the sidecar was edited, or belongs to another export); "
+                             f"re-export the model")
         try:
             chosen = resolve_safety(safety, sidecar.get("safety_filter"))
         except SafetyFilterError as exc:

@@ -4,6 +4,10 @@
 - :mod:`mrnav_ros.train.ppo`: config, rollout buffer, GAE, losses and the training loop.
 - :mod:`mrnav_ros.train.cli`: the ``mrnav-train`` console script.
 - :mod:`mrnav_ros.train.export`: the ``mrnav-export`` console script (ONNX + JSON sidecar).
+- :mod:`mrnav_ros.train.sidecar`: stamping a model and its sidecar so that each vouches for
+  the other.
+- :mod:`mrnav_ros.train.checkpoints`: reading checkpoints without running their code.
+- :mod:`mrnav_ros.train.distill`: DAgger from the map-aware teacher (``mrnav-distill``).
 
 Nothing here is imported on the robot: the robot side uses :mod:`mrnav_ros.runtime`.
 

@@ -21,7 +21,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import warnings
 from pathlib import Path
@@ -30,7 +29,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from mrnav_ros.core.observation import obs_slices
+from mrnav_ros.core.observation import action_description, observation_description
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.runtime.policy import (
@@ -38,7 +37,6 @@ from mrnav_ros.runtime.policy import (
     INPUT_NAME,
     OUTPUT_NAME,
     SIDECAR_FORMAT,
-    file_sha256,
     sidecar_path,
 )
 from mrnav_ros.train.checkpoints import (
@@ -48,6 +46,7 @@ from mrnav_ros.train.checkpoints import (
     load_checkpoint,
 )
 from mrnav_ros.train.networks import RobotPolicy
+from mrnav_ros.train.sidecar import restamp, stamp
 
 OPSET = 17
 """ONNX opset of the exported graph."""
@@ -62,24 +61,6 @@ class _DeterministicPolicy(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.policy(obs)
-
-
-def obs_spec(spec: TeamSpec) -> dict[str, Any]:
-    """The observation description stored in the sidecar."""
-    layout = obs_slices(spec)
-    return {
-        "obs_dim": spec.obs_dim,
-        "dtype": "float32",
-        "frame": "body (world rotated by the robot's fixed heading, REP-103)",
-        "layout": {name: [s.start, s.stop] for name, s in layout.items()},
-        "units": {"vel": "m/s (last applied command)", "goal": "m (goal - robot)",
-                  "mates": "m (teammate - robot, increasing teammate index)",
-                  "lidar": "m (sector minimum, capped at lidar_range)"},
-        "beam_angles_rad": [float(a) for a in spec.beam_angles()],
-        "beam_half_width_rad": float(spec.beam_half_width),
-        "beam_half_width_deg": float(spec.beam_half_width_deg),
-        "lidar_range": float(spec.lidar_range),
-    }
 
 
 def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
@@ -108,25 +89,16 @@ def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
         "format": SIDECAR_FORMAT,
         "format_version": FORMAT_VERSION,
         "onnx_file": onnx_path.name,
-        "onnx_sha256": file_sha256(onnx_path),
         "onnx_opset": OPSET,
         "input": INPUT_NAME,
         "output": OUTPUT_NAME,
-        "obs": obs_spec(spec),
-        "action": {
-            "frame": "body", "units": "m/s", "shape": [2], "v_max": float(spec.v_max),
-            "meaning": "deterministic Gaussian mean of the robot-level policy, unclipped",
-            "clip": "the runtime norm-clips to v_max (core.observation.clip_action)",
-        },
+        "obs": observation_description(spec),
+        "action": action_description(spec),
         "team_spec": spec.to_dict(),
         "safety_filter": None if safety is None else safety.to_dict(),
         "training": training,
     }
-    side = sidecar_path(onnx_path)
-    tmp_side = side.with_name(side.name + ".tmp")
-    tmp_side.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp_side, side)
-    return onnx_path
+    return stamp(onnx_path, sidecar)
 
 
 def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None) -> Path:
@@ -160,11 +132,19 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
 def main(argv: list[str] | None = None) -> int:
     """Console script ``mrnav-export CHECKPOINT_OR_RUN_DIR [--out PATH]``."""
     parser = argparse.ArgumentParser(prog="mrnav-export", description=__doc__.split("\n")[0])
-    parser.add_argument("checkpoint", help="checkpoint.pt or a run directory holding one")
+    parser.add_argument("checkpoint", help="checkpoint.pt or a run directory holding one (with "
+                        "--restamp: an exported .onnx)")
+    parser.add_argument("--restamp", action="store_true",
+                        help="re-stamp an exported model and its sidecar so that each vouches "
+                        "for the other (models exported before format_version 2)")
     parser.add_argument("--out", default=None,
                         help="output .onnx path (default: <run dir>/policy.onnx); the sidecar "
                              "is written next to it with a .json suffix")
     args = parser.parse_args(argv)
+    if args.restamp:
+        path = restamp(args.checkpoint)
+        print(f"restamped {path} and {sidecar_path(path)}")
+        return 0
     path = export_checkpoint(args.checkpoint, args.out)
     print(f"exported {path} and {sidecar_path(path)}")
     return 0
