@@ -15,7 +15,9 @@
     odom_topic: odom              # nav_msgs/Odometry, twist in base_link
     cmd_vel_topic: cmd_vel
     status_topic: status          # diagnostic_msgs/DiagnosticArray
-    goal_topic: /team/goal        # reliable + transient-local
+    goal_topic: /team/goal        # latched (transient-local) or volatile publishers, e.g. RViz
+                                  #   "2D Goal Pose": goal_topic /goal_pose, goal_type pose,
+                                  #   goal_timeout 0
     goal_type: point              # point (PointStamped) or pose (PoseStamped)
     # The exported policy: a name under models/ or a path; its .json sidecar must sit next to it.
     model_path: mrnav_policy.onnx
@@ -33,6 +35,8 @@
     allow_nan_ranges: false       # true: NaN ranges are ignored (REP-117 "invalid"), not refused
     cmd_vel_stamped: false        # true: geometry_msgs/TwistStamped instead of Twist
     base_frame: base_link         # frame_id of TwistStamped
+    world_frame: world            # frame of the mocap poses; a goal in another frame is refused
+                                  #   ("" = any frame; an empty goal frame_id counts as this one)
     tick_on_scan: false           # true: run a control step on a scan arrival (rate-limited)
     warn_period: 2.0              # [s] between repeated stale-input warnings
     safety_filter: model          # lidar speed cap after the policy (not in the paper):

@@ -280,10 +280,15 @@ class WorldHarness:
         scan_reliable: publish the scan reliable (like rplidar_ros) or best effort.
         pose_best_effort: publish mocap poses best effort (like vrpn_mocap) or reliable.
         stamped: record ``cmd_vel`` as TwistStamped (else Twist).
+        goal_qos: the goal publisher's QoS (default latched, ``qos.GOAL_QOS``; ``"default"``:
+            rclpy's default, reliable and volatile, as RViz and most scripts publish).
+        goal_pose: publish the goal as a PoseStamped on ``/goal_pose`` (RViz's "2D Goal Pose").
+        goal_frame: the goal's ``header.frame_id``.
     """
 
     def __init__(self, context: Any, robot: str = "robot1", scan_reliable: bool = True,
-                 pose_best_effort: bool = True, stamped: bool = True) -> None:
+                 pose_best_effort: bool = True, stamped: bool = True, goal_qos: Any = None,
+                 goal_pose: bool = False, goal_frame: str = "world") -> None:
         """Create the publishers and the cmd_vel/status recorders."""
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped, PoseStamped, Twist, TwistStamped
@@ -297,12 +302,16 @@ class WorldHarness:
         self.node = Node("world_harness", context=context)
         self.robot = robot
         self._types = {"clock": Clock, "scan": LaserScan, "odom": Odometry,
-                       "goal": PointStamped, **{f"pose {n}": PoseStamped for n in TEAM}}
+                       "goal": PoseStamped if goal_pose else PointStamped,
+                       **{f"pose {n}": PoseStamped for n in TEAM}}
         self._topics = {"clock": "/clock", "scan": f"/{robot}/scan", "odom": f"/{robot}/odom",
-                        "goal": "/team/goal", **{f"pose {n}": f"/vrpn_mocap/{n}/pose"
-                                                 for n in TEAM}}
+                        "goal": "/goal_pose" if goal_pose else "/team/goal",
+                        **{f"pose {n}": f"/vrpn_mocap/{n}/pose" for n in TEAM}}
+        self.goal_pose = goal_pose
+        self.goal_frame = goal_frame
         pose_qos = qos.MOCAP_PUBLISHER_QOS if pose_best_effort else qos.SCAN_PUBLISHER_QOS
-        self._qos = {"clock": qos.COMMAND_QOS, "odom": qos.COMMAND_QOS, "goal": qos.GOAL_QOS,
+        goal_qos = qos.GOAL_QOS if goal_qos is None else 10 if goal_qos == "default" else goal_qos
+        self._qos = {"clock": qos.COMMAND_QOS, "odom": qos.COMMAND_QOS, "goal": goal_qos,
                      "scan": qos.SCAN_PUBLISHER_QOS if scan_reliable
                      else qos.MOCAP_PUBLISHER_QOS, **{f"pose {n}": pose_qos for n in TEAM}}
         self.pubs = {name: self._make_pub(name) for name in self._types}
@@ -388,8 +397,9 @@ class WorldHarness:
                 msg.header.stamp = stamp
                 self.pose_pubs[name].publish(msg)
         if "goal" in streams:
-            msg = point_msg(*self.goal)
+            msg = pose_msg(*self.goal) if self.goal_pose else point_msg(*self.goal)
             msg.header.stamp = stamp
+            msg.header.frame_id = self.goal_frame
             self.pubs["goal"].publish(msg)
 
     def advance(self, executor: Any, dt: float, spins: int = 3) -> None:

@@ -60,8 +60,16 @@ class GuideRig:
         h.t = round(h.t + dt, 9)
         h.publish({"clock"})
         assert spin_until(self.executor, lambda: self.node._now() >= h.t - 1e-9), "clock lost"
-        h.publish((h.streams if streams is None else streams) - {"clock"})
-        for _ in range(5):
+        sent = (h.streams if streams is None else streams) - {"clock"}
+        h.publish(sent)
+        watched = [name for name in sent if name in self.node.watchdog.names]
+
+        def received() -> bool:
+            ages = [self.node.watchdog.age(name, h.t) for name in watched]
+            return all(age is not None and age <= 1e-9 for age in ages)
+
+        assert spin_until(self.executor, received), "message lost"
+        for _ in range(2):
             self.executor.spin_once(timeout_sec=0.005)
 
     def close(self) -> None:

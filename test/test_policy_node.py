@@ -249,6 +249,42 @@ def test_nan_inputs_zero_command(rig_factory: Any, models: dict[str, Path], case
     assert speeds(rig.harness.commands)[-1] == 0.0
 
 
+@pytest.mark.parametrize("how", ["latched", "rclpy_default", "rviz_goal_pose"])
+def test_goal_from_latched_and_volatile_publishers(rig_factory: Any, models: dict[str, Path],
+                                                   how: str) -> None:
+    # rclpy's default publisher QoS (reliable, volatile) and RViz's "2D Goal Pose"
+    # (PoseStamped on /goal_pose, reliable, volatile) never matched a transient-local-only
+    # subscription: the node reported "goal never received".
+    kwargs: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
+    if how == "rclpy_default":
+        kwargs = {"goal_qos": "default"}
+    elif how == "rviz_goal_pose":
+        kwargs = {"goal_qos": "default", "goal_pose": True}
+        extra = {"goal_topic": "/goal_pose", "goal_type": "pose"}
+    rig = rig_factory(models["goal"], harness_kwargs=kwargs, **extra)
+    rig.run(1.0)
+    assert rig.node.decision.state is PolicyState.DRIVING, rig.node.decision.describe()
+    assert speeds(rig.harness.commands)[-1] > 0.0
+
+
+@pytest.mark.parametrize("frame", ["map", "odom"])
+def test_goal_in_another_frame_is_refused(rig_factory: Any, models: dict[str, Path],
+                                          frame: str) -> None:
+    rig = rig_factory(models["goal"], harness_kwargs={"goal_frame": frame})
+    rig.run(1.0)
+    assert rig.node.decision.state is PolicyState.STALE
+    assert f"goal is in frame '{frame}'" in rig.node.decision.describe()
+    assert speeds(rig.harness.commands).max() == 0.0
+
+
+def test_goal_without_a_frame_counts_as_the_world_frame(rig_factory: Any,
+                                                        models: dict[str, Path]) -> None:
+    rig = rig_factory(models["goal"], harness_kwargs={"goal_frame": ""})
+    rig.run(1.0)
+    assert rig.node.decision.state is PolicyState.DRIVING, rig.node.decision.describe()
+
+
 def _zero_quaternion(harness: WorldHarness) -> None:
     original = harness.pose_pubs["robot1"].publish
 

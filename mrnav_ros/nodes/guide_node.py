@@ -39,7 +39,7 @@ from mrnav_ros.nodes.policy_node import (
     pose_topics,
     team_names,
 )
-from mrnav_ros.nodes.qos import GOAL_QOS, SENSOR_QOS
+from mrnav_ros.nodes.qos import GOAL_QOS, SENSOR_QOS, subscribe_goal
 from mrnav_ros.nodes.watchdog import InputWatchdog, Throttle, take_pose
 from mrnav_ros.resources import ResourceNotFound
 
@@ -96,7 +96,7 @@ class GuideNode(Node):
         self.published = 0
         self._warn = Throttle(float(p["warn_period"]))
         self.guide_pub = self.create_publisher(PointStamped, p["guide_topic"], GOAL_QOS)
-        self.create_subscription(PointStamped, p["goal_topic"], self._on_goal, GOAL_QOS)
+        subscribe_goal(self, PointStamped, p["goal_topic"], self._on_goal)
         for name, topic in topics.items():
             self.create_subscription(PoseStamped, topic,
                                      lambda msg, name=name: self._on_pose(name, msg), SENSOR_QOS)

@@ -51,7 +51,7 @@ from mrnav_ros.core.observation import body_to_world, clip_action, observe_robot
 from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.qos import COMMAND_QOS, GOAL_QOS, SENSOR_QOS, STATUS_QOS
+from mrnav_ros.nodes.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS, subscribe_goal
 from mrnav_ros.nodes.watchdog import (
     Decision,
     GoalLatch,
@@ -62,6 +62,7 @@ from mrnav_ros.nodes.watchdog import (
     Throttle,
     beams_from_scan,
     decide,
+    goal_point,
     safe_command,
     scan_problem,
     take_pose,
@@ -209,6 +210,7 @@ class PolicyNode(Node):
             raise StartupError(f"goal_type must be 'point' or 'pose', got {goal_type!r}")
         self.stamped = bool(p["cmd_vel_stamped"])
         self.base_frame = p["base_frame"]
+        self.world_frame = p["world_frame"]
         self.tick_on_scan = bool(p["tick_on_scan"])
 
         try:
@@ -258,7 +260,7 @@ class PolicyNode(Node):
             self.create_subscription(PoseStamped, topic,
                                      lambda msg, name=name: self._on_pose(name, msg), SENSOR_QOS)
         goal_msg = PointStamped if goal_type == "point" else PoseStamped
-        self.create_subscription(goal_msg, p["goal_topic"], self._on_goal, GOAL_QOS)
+        subscribe_goal(self, goal_msg, p["goal_topic"], self._on_goal)
 
         self.control_timer = None
         if not self.tick_on_scan:
@@ -294,6 +296,7 @@ class PolicyNode(Node):
             "allow_nan_ranges": False,
             "cmd_vel_stamped": False,
             "base_frame": "base_link",
+            "world_frame": "world",
             "tick_on_scan": False,
             "warn_period": 2.0,
             "safety_filter": "model",
@@ -355,11 +358,12 @@ class PolicyNode(Node):
             self._poses[name] = pose
 
     def _on_goal(self, msg: PointStamped | PoseStamped) -> None:
-        point = msg.point if isinstance(msg, PointStamped) else msg.pose.position
-        ok = math.isfinite(point.x) and math.isfinite(point.y)
-        if ok:
-            self._goal = np.array([point.x, point.y])
-        self.watchdog.mark("goal", self._now(), ok, "" if ok else "contains NaN or inf")
+        goal = goal_point(msg, self.world_frame)
+        if isinstance(goal, str):
+            self.watchdog.mark("goal", self._now(), False, goal)
+            return
+        self._goal = goal
+        self.watchdog.mark("goal", self._now())
 
     # ---------------------------------------------------------------------------- control
     def _decide(self, now: float) -> Decision:

@@ -4,13 +4,16 @@
   volatile, keep last 5): a best-effort subscriber matches both reliable publishers (Slamtec
   ``rplidar_ros`` publishes its scan reliable) and best-effort ones (``vrpn_mocap`` publishes
   poses best effort; a reliable subscriber would never connect to it).
-- The team goal must reach late joiners: reliable + transient-local, depth 1, for both the
-  publisher and the subscriber.
+- The team goal must reach late joiners: it is published reliable + transient-local, depth 1,
+  and subscribed twice (:func:`subscribe_goal`): transient-local for latched publishers and
+  volatile for those with rclpy's default QoS (RViz's "2D Goal Pose", a script).
 - Commands (cmd_vel), status and simulation outputs use the ROS default (reliable, volatile,
   depth 10) unless stated here.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from rclpy.qos import (
     DurabilityPolicy,
@@ -23,12 +26,14 @@ from rclpy.qos import (
 __all__ = [
     "COMMAND_QOS",
     "GOAL_QOS",
+    "GOAL_VOLATILE_QOS",
     "LATCHED_QOS",
     "MOCAP_PUBLISHER_QOS",
     "SCAN_PUBLISHER_QOS",
     "SENSOR_QOS",
     "STATUS_QOS",
     "scan_publisher_qos",
+    "subscribe_goal",
 ]
 
 SENSOR_QOS: QoSProfile = qos_profile_sensor_data
@@ -41,6 +46,26 @@ GOAL_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 """The team goal, publisher and subscriber: late joiners get the last goal."""
+
+GOAL_VOLATILE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""The second goal subscription: it matches publishers with rclpy's default QoS (reliable,
+volatile), RViz's "2D Goal Pose" among them, which a transient-local subscription does not."""
+
+
+def subscribe_goal(node: Any, msg_type: Any, topic: str, callback: Any) -> list[Any]:
+    """Subscribe ``callback`` to the goal on ``topic`` from latched and volatile publishers.
+
+    Two subscriptions: :data:`GOAL_QOS` (transient-local, so a late joiner gets the last goal
+    of a latched publisher) and :data:`GOAL_VOLATILE_QOS` (which a volatile publisher also
+    matches). A latched publisher's goal then arrives twice, which a goal can bear.
+    """
+    return [node.create_subscription(msg_type, topic, callback, GOAL_QOS),
+            node.create_subscription(msg_type, topic, callback, GOAL_VOLATILE_QOS)]
 
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,

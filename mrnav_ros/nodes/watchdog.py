@@ -44,6 +44,7 @@ __all__ = [
     "beams_from_scan",
     "centroid_distance",
     "decide",
+    "goal_point",
     "planar_pose",
     "safe_command",
     "scan_problem",
@@ -346,6 +347,24 @@ def planar_pose(px: float, py: float, qx: float, qy: float, qz: float,
     if math.isnan(yaw):
         return "orientation is not a valid quaternion"
     return float(px), float(py), yaw
+
+
+def goal_point(msg: Any, world_frame: str) -> np.ndarray | str:
+    """The goal ``(2,)`` of a ``PointStamped`` or ``PoseStamped`` (duck-typed), or why not.
+
+    The goal must be finite and stated in ``world_frame``, the motion-capture frame the
+    robots' poses are in. An empty ``header.frame_id`` counts as that frame (scripts often
+    leave it unset); any other frame is refused rather than read as if it were the world's:
+    the node has no tf2 to transform it. ``world_frame`` empty accepts every frame.
+    """
+    point = msg.pose.position if hasattr(msg, "pose") else msg.point
+    frame = str(msg.header.frame_id)
+    if world_frame and frame and frame.lstrip("/") != world_frame.lstrip("/"):
+        return (f"goal is in frame {frame!r}, the poses are in {world_frame!r}: publish it in "
+                f"{world_frame!r} (the node does not transform frames)")
+    if not (math.isfinite(point.x) and math.isfinite(point.y)):
+        return "contains NaN or inf"
+    return np.array([float(point.x), float(point.y)])
 
 
 def take_pose(watchdog: InputWatchdog, name: str, now: float,
