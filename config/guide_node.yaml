@@ -4,6 +4,10 @@
 mrnav_guide:
   ros__parameters:
     map: narrow_passageway        # scenario name or YAML path: its obstacles are the map
+    map_topic: ""                 # e.g. /map: a nav_msgs/OccupancyGrid (map_server,
+                                  #   slam_toolbox) in world_frame instead of `map`
+    map_unknown: occupied         # unknown (-1) map cells count as occupied | free
+    map_occupied_threshold: 65    # [%] map cells at or above this are obstacles
     team: [robot1, robot2, robot3]
     team_config: ""               # "" = config/team.yaml
     pose_topic_format: /vrpn_mocap/{name}/pose

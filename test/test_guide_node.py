@@ -146,3 +146,54 @@ def test_new_goal_rebuilds_the_field_and_nan_goal_is_refused(ctx: Any) -> None:
 def test_bad_parameters_refuse_to_start(ctx: Any, name: str, value: Any, match: str) -> None:
     with pytest.raises(StartupError, match=match):
         make_node(ctx, **{name: value})
+
+
+def _grid_msg(occ: Any, frame: str = "world") -> Any:
+    from nav_msgs.msg import OccupancyGrid
+
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame
+    msg.info.resolution = float(occ.resolution)
+    msg.info.height, msg.info.width = (int(n) for n in occ.data.shape)
+    msg.info.origin.orientation.w = 1.0
+    msg.data = occ.data.reshape(-1).tolist()
+    return msg
+
+
+@pytest.mark.parametrize("frame", ["world", "map"])
+def test_guide_points_from_an_occupancy_grid_on_a_topic(ctx: Any, frame: str) -> None:
+    # A lab's map from map_server: nav_msgs/OccupancyGrid on /map, transient-local. Here it is
+    # rendered from the groove scenario, and the guide points must match the file's within a
+    # cell; a map in another frame is refused (no guide points at all).
+    from mrnav_ros.core.occupancy import map_from_scenario
+    from mrnav_ros.nodes.qos import LATCHED_QOS
+
+    rig = GuideRig(ctx, map_topic="/map")
+    try:
+        from nav_msgs.msg import OccupancyGrid
+
+        pub = rig.harness.node.create_publisher(OccupancyGrid, "/map", LATCHED_QOS)
+        pub.publish(_grid_msg(map_from_scenario(GROOVE, SPEC, 0.05), frame))
+        arrived = spin_until(rig.executor, lambda: rig.node.map_free is not None)
+        assert arrived == (frame == "world")
+        rig.step()
+        rig.node.tick()
+        if frame != "world":
+            assert rig.node.map_free is None and rig.node.published == 0
+            return
+        want = GuideField(GROOVE, SPEC).guide_point(GROOVE.starts.mean(axis=0))
+        assert rig.node.last_guide is not None
+        assert np.linalg.norm(rig.node.last_guide - want) <= 0.1 * math.sqrt(2) + 1e-9
+    finally:
+        rig.close()
+
+
+def test_no_guide_point_before_the_map_arrives(ctx: Any) -> None:
+    rig = GuideRig(ctx, map_topic="/map")
+    try:
+        for _ in range(3):
+            rig.step()
+            rig.node.tick()
+        assert rig.node.field is None and rig.node.published == 0
+    finally:
+        rig.close()

@@ -175,16 +175,26 @@ class GuideField:
     """The cost-to-go field of one scenario and its guide points."""
 
     def __init__(self, scenario: Scenario, spec: TeamSpec,
-                 config: GuideConfig | None = None) -> None:
+                 config: GuideConfig | None = None, free: np.ndarray | None = None) -> None:
+        """The field of ``scenario``'s obstacles and goal.
+
+        ``free``: the planner's free cells given directly (for example a lab's map,
+        :func:`core.occupancy.free_from_map`) instead of the scenario's obstacles; the
+        scenario then gives only the goal and the start.
+        """
         self.config = config or GuideConfig()
         self.spec = spec
         self.goal = np.asarray(scenario.goal, dtype=np.float64).copy()
-        grid = ClearanceGrid(scenario.obstacles, spec, self.config.resolution,
-                             self.config.margin)
-        self.res = grid.res
-        gi, gj = grid.cells(self.goal)
+        self.res = float(self.config.resolution)
+        m = int(math.ceil(spec.arena_size / self.res - 1e-9))
+        if free is None:
+            free = ClearanceGrid(scenario.obstacles, spec, self.res, self.config.margin).free
+        elif np.shape(free) != (m, m):
+            raise ValueError(f"GuideField: free cells must have shape ({m}, {m}), got "
+                             f"{np.shape(free)}")
+        gi, gj = np.clip(np.floor(self.goal / self.res).astype(int), 0, m - 1)
         self.goal_cell = (int(gi), int(gj))
-        free = grid.free.copy()
+        free = np.array(free, dtype=bool)
         free[self.goal_cell] = True
         self.free = free
         """The clearance grid's free cells (and the goal's)."""
