@@ -39,6 +39,16 @@ fi
 export ROS_LOG_DIR="${ROS_LOG_DIR:-${HOME:-/tmp}/.ros/log}"
 node="$(command -v mrnav-policy-node || true)"
 if [[ -z "$node" ]]; then
+    # A colcon install puts the console scripts in <prefix>/lib/mrnav_ros (for ros2 run).
+    IFS=: read -ra prefixes <<< "${AMENT_PREFIX_PATH:-}"
+    for prefix in "${prefixes[@]}"; do
+        if [[ -x "$prefix/lib/mrnav_ros/mrnav-policy-node" ]]; then
+            node="$prefix/lib/mrnav_ros/mrnav-policy-node"
+            break
+        fi
+    done
+fi
+if [[ -z "$node" ]]; then
     echo "robot.sh: mrnav-policy-node is not installed in this environment" \
          "(pip install --no-deps . or a colcon build)" >&2
     exit 2
