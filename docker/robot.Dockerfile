@@ -39,6 +39,6 @@ RUN source /opt/ros/jazzy/setup.bash \
     && colcon build --packages-select mrnav_ros \
     && rm -rf build log
 
-ENV MRNAV_NO_VENV=1
+ENV MRNAV_NO_VENV=1 MRNAV_PY=python3
 ENTRYPOINT ["/usr/local/bin/robot-entrypoint.sh"]
 CMD ["1"]
