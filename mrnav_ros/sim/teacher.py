@@ -35,18 +35,21 @@ Per step (:func:`teacher_actions`, one compiled call for the whole batch):
    place itself where the stretch reaches it). The wish is ``gain * (carrot - p)``, capped at
    v_max, plus equal and opposite spacing (closer than ``2R + spacing``) and cohesion (farther
    than ``cohesion``) terms.
-3. **Choice, by priority.** Robots choose one after the other, the one with the highest key
-   first (its cost to go plus ``tie_weight`` times its lateral offset across the centroid's
-   line to its places, a tie-break that the robots' relative positions show). Each takes, of
-   its wish, standing still and a fan of 48 headings and speeds, the velocity with the best
+3. **Yielding.** A robot within ``2R + yield_range`` of a teammate of higher priority whose
+   wish heads its way adds a push away from it (``yield_gain``) to its own wish.
+4. **Choice, by priority.** The priority key is the cost to go plus ``tie_weight`` times the
+   lateral offset across the centroid's line to the places (a tie-break that the robots'
+   relative positions show); the lowest key chooses first. Each robot takes, of its wish,
+   standing still and a fan of 48 headings and speeds, the velocity with the best
    ``progress_weight * (decrease of its cost over the step) - wish_weight * |v - wish|^2``
-   that (a) closes at most half the gap beyond ``2R + pair_margin`` towards each teammate that
-   has not chosen yet, (b) keeps ``2R + pair_margin`` over the whole step from each teammate
-   that has (swept), and (c) keeps ``obstacle_margin`` of air along the step, or no less than
-   it has now. Standing still always meets (a)-(c), so a label never drives into anything the
-   grid shows.
+   that (a) keeps ``2R + pair_margin`` over the whole step (swept) from each teammate that has
+   chosen (moving by its choice) and from each that has not (standing where it is), or no
+   less than the pair has now, and (b) keeps ``obstacle_margin`` of air along the step, or no
+   less than it has now. Standing still always meets (b), and (a) against teammates that
+   chose before it, since those kept clear of where it stands; so a label never drives into
+   anything the grid shows.
 
-The cost of a label is about 8 us per team-step in a batch of 64 (``mrnav-bench-sim --teacher``).
+The cost of a label is about 9 us per team-step in a batch of 64 (``mrnav-bench-sim --teacher``).
 """
 
 from __future__ import annotations
