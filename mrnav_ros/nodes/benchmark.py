@@ -36,6 +36,19 @@ TARGET_MS = 1.0
 """Target median processing time per tick [ms] (resampling + observation + inference)."""
 
 
+def _proc_usage(pid: int) -> tuple[float, float] | None:
+    """``(resident memory [MB], CPU time [s])`` of process ``pid`` from /proc (Linux), or None."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    rss_kb = next((float(line.split()[1]) for line in status.splitlines()
+                   if line.startswith("VmRSS:")), math.nan)
+    ticks = float(fields[11]) + float(fields[12])  # utime + stime (fields 14, 15 of stat)
+    return rss_kb / 1024.0, ticks / os.sysconf("SC_CLK_TCK")
+
+
 def _stats(samples: list[float] | np.ndarray) -> tuple[float, float]:
     a = np.asarray(samples, dtype=np.float64) * 1e3
     return float(np.median(a)), float(np.quantile(a, 0.99))
@@ -217,7 +230,10 @@ def bench_latency(model: Path, scan_count: int, samples: int, rate: float) -> di
         next_scan = time.monotonic() + 0.5
         warmup = 20
         sent = 0
+        usage0: tuple[float, float] | None = None
         while len(latencies) < samples + warmup and sent < 3 * (samples + warmup) + 50:
+            if usage0 is None and len(latencies) >= warmup:
+                usage0, count0 = _proc_usage(proc.pid), len(latencies)
             now = time.monotonic()
             if now >= next_scan:
                 publish_state()
@@ -231,8 +247,14 @@ def bench_latency(model: Path, scan_count: int, samples: int, rate: float) -> di
         end = latencies[warmup:]
         if not end:
             raise RuntimeError("no commands received; see " + log.name)
-        return {"e2e": _stats(end), "inbound": _stats(inbound[warmup:]), "n": len(end),
-                "sent": sent}
+        usage1 = _proc_usage(proc.pid)
+        out = {"e2e": _stats(end), "inbound": _stats(inbound[warmup:]), "n": len(end),
+               "sent": sent}
+        if usage0 is not None and usage1 is not None and len(latencies) > count0:
+            # The node's whole CPU time (ticks, callbacks, DDS threads) per command published.
+            out["rss_mb"] = usage1[0]
+            out["cpu_ms_per_tick"] = 1e3 * (usage1[1] - usage0[1]) / (len(latencies) - count0)
+        return out
     finally:
         executor.shutdown(timeout_sec=0.5)
         node.destroy_node()
@@ -287,6 +309,10 @@ def main(argv: list[str] | None = None) -> int:
                                 ("e2e", "scan published -> cmd received")):
                 med, p99 = lat[name]
                 print(f"  {label:<46s} {med:8.3f} {p99:8.3f}")
+            if "rss_mb" in lat:
+                print(f"\npolicy node process: resident memory {lat['rss_mb']:.0f} MB, CPU "
+                      f"{lat['cpu_ms_per_tick']:.2f} ms per tick (all its threads, ticks on "
+                      f"each scan at {args.rate:g} Hz)")
         med = tick["processing"][0]
         verdict = "meets" if med <= TARGET_MS else "MISSES"
         print(f"\nmedian processing {med:.3f} ms per tick {verdict} the {TARGET_MS:g} ms target")
