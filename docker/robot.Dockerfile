@@ -1,5 +1,5 @@
 # The robot's policy node in a ROS 2 Jazzy container (Ubuntu 24.04, Python 3.12), for a Jetson
-# on JetPack 6 (native Jazzy) or a TX2 on JetPack 4 (Ubuntu 18.04: Jazzy only in a container).
+# on JetPack 4-6 (Ubuntu 18.04-22.04, where Jazzy has no binary packages) or any arm64 host.
 #
 #   docker build -f docker/robot.Dockerfile -t mrnav-robot .
 #   docker run --rm --network host --ipc host -e ROS_DOMAIN_ID=0 mrnav-robot 1
