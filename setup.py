@@ -58,6 +58,7 @@ setup(
             "mrnav-team-monitor = mrnav_ros.nodes.team_monitor:main",
             "mrnav-guide-node = mrnav_ros.nodes.guide_node:main",
             "mrnav-bench-node = mrnav_ros.nodes.benchmark:main",
+            "mrnav-bench-soak = mrnav_ros.nodes.soak:main",
         ],
     },
 )
