@@ -36,7 +36,7 @@ TARGET_MS = 1.0
 """Target median processing time per tick [ms] (resampling + observation + inference)."""
 
 
-def _proc_usage(pid: int) -> tuple[float, float] | None:
+def proc_usage(pid: int) -> tuple[float, float] | None:
     """``(resident memory [MB], CPU time [s])`` of process ``pid`` from /proc (Linux), or None."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
@@ -233,7 +233,7 @@ def bench_latency(model: Path, scan_count: int, samples: int, rate: float) -> di
         usage0: tuple[float, float] | None = None
         while len(latencies) < samples + warmup and sent < 3 * (samples + warmup) + 50:
             if usage0 is None and len(latencies) >= warmup:
-                usage0, count0 = _proc_usage(proc.pid), len(latencies)
+                usage0, count0 = proc_usage(proc.pid), len(latencies)
             now = time.monotonic()
             if now >= next_scan:
                 publish_state()
@@ -247,7 +247,7 @@ def bench_latency(model: Path, scan_count: int, samples: int, rate: float) -> di
         end = latencies[warmup:]
         if not end:
             raise RuntimeError("no commands received; see " + log.name)
-        usage1 = _proc_usage(proc.pid)
+        usage1 = proc_usage(proc.pid)
         out = {"e2e": _stats(end), "inbound": _stats(inbound[warmup:]), "n": len(end),
                "sent": sent}
         if usage0 is not None and usage1 is not None and len(latencies) > count0:

@@ -35,18 +35,6 @@ __all__ = ["main"]
 TEAM = ("robot1", "robot2", "robot3")
 
 
-def _usage(pid: int) -> tuple[float, float] | None:
-    """``(resident memory [MB], CPU time [s])`` of ``pid`` from /proc, or None."""
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    rss = next((float(line.split()[1]) / 1024.0 for line in status.splitlines()
-                if line.startswith("VmRSS:")), float("nan"))
-    return rss, (float(fields[11]) + float(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _start(name: str, args: list[str], logs: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     log = (logs / f"{name}.log").open("w")
@@ -76,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from sensor_msgs.msg import LaserScan
 
     from mrnav_ros.nodes import qos
+    from mrnav_ros.nodes.benchmark import proc_usage
     from mrnav_ros.resources import config_path
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -131,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         end_warmup = time.monotonic() + args.warmup
         while time.monotonic() < end_warmup:
             executor.spin_once(timeout_sec=0.05)
-        start = {k: _usage(p.pid) for k, p in procs.items()}
+        start = {k: proc_usage(p.pid) for k, p in procs.items()}
         t0 = time.monotonic()
         measuring[0] = True
         end = t0 + 60.0 * args.minutes
@@ -145,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                 next_report += 60.0
         span = time.monotonic() - t0
         measuring[0] = False
-        stop = {k: _usage(p.pid) for k, p in procs.items()}
+        stop = {k: proc_usage(p.pid) for k, p in procs.items()}
         alive = {k: p.poll() is None for k, p in procs.items()}
         period = 1.0 / 2.0
         print(f"\nmeasured {span:.0f} s")

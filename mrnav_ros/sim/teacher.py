@@ -236,12 +236,9 @@ def team_route(scenario: Scenario, goal: np.ndarray, clear: np.ndarray, weight: 
     cost = np.full((m, m), np.inf)
     weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weight, cost)
     centres = (np.arange(m) + 0.5) * res
-    start = np.asarray(scenario.starts, dtype=np.float64).mean(axis=0)
-    reach = np.argwhere(np.isfinite(cost))
-    if len(reach) == 0:
+    near = _nearest_cell(np.isfinite(cost), scenario.start_centroid, res)
+    if near is None:
         return np.asarray(goal, dtype=np.float64)[None]
-    near = reach[np.argmin(np.hypot(centres[reach[:, 0]] - start[0],
-                                    centres[reach[:, 1]] - start[1]))]
     path = np.empty((m * m, 2))
     count, _ = _descend(cost, clear, STEP_TABLE, centres[near[0]], centres[near[1]],
                         float(goal[0]), float(goal[1]), res, np.inf, path)
@@ -267,18 +264,22 @@ def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05
 def start_cost(scenario: Scenario, clear: np.ndarray, weight: np.ndarray,
                res: float) -> np.ndarray:
     """``(m, m)`` path cost of ``weight`` from the free cell nearest the start centroid."""
-    m = clear.shape[0]
     free = clear >= 0.0
-    centres = (np.arange(m) + 0.5) * res
-    start = np.asarray(scenario.starts, dtype=np.float64).mean(axis=0)
-    cells = np.argwhere(free)
-    cost = np.full((m, m), np.inf)
-    if len(cells) == 0:
-        return cost
-    near = cells[np.argmin(np.hypot(centres[cells[:, 0]] - start[0],
-                                    centres[cells[:, 1]] - start[1]))]
-    weighted_dijkstra(free, int(near[0]), int(near[1]), float(res), STEP_TABLE, weight, cost)
+    cost = np.full(free.shape, np.inf)
+    near = _nearest_cell(free, scenario.start_centroid, res)
+    if near is not None:
+        weighted_dijkstra(free, int(near[0]), int(near[1]), float(res), STEP_TABLE, weight,
+                          cost)
     return cost
+
+
+def _nearest_cell(cells: np.ndarray, point: np.ndarray, res: float) -> np.ndarray | None:
+    """Index ``(2,)`` of the ``True`` cell of ``cells`` whose centre is nearest ``point``."""
+    idx = np.argwhere(cells)
+    if len(idx) == 0:
+        return None
+    centres = (idx + 0.5) * res
+    return idx[int(np.argmin(np.hypot(*(centres - np.asarray(point, np.float64)).T)))]
 
 
 def goal_placement(goal: np.ndarray, clear: np.ndarray, spec: TeamSpec,
