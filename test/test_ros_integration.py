@@ -391,6 +391,26 @@ def test_robot_script_runs_the_node_in_its_namespace(tmp_path: Path) -> None:
     assert usage.returncode == 2 and "robot.sh <id>" in usage.stdout
 
 
+def test_robot_script_uses_the_active_venv_and_its_installed_node(tmp_path: Path) -> None:
+    # A robot installed as the README says (an active venv with the package installed) must
+    # run that install: no second .venv built from requirements/, and the installed console
+    # script with the installed params file, never `python -m` on the checkout's source.
+    venv = Path(sys.executable).parent.parent
+    with domain_lease() as domain:
+        env = dict(ros_env(domain), VIRTUAL_ENV=str(venv),
+                   PATH=f"{venv / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}")
+        env.pop("MRNAV_NO_VENV", None)
+        env.pop("MRNAV_PY", None)
+        proc = subprocess.run(["bash", str(REPO / "scripts" / "robot.sh"), "1", "-p",
+                               f"model_path:={tmp_path / 'missing.onnx'}"],
+                              cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "[mrnav venv]" not in proc.stderr  # the active venv was used as it is
+    assert f"node={venv / 'bin' / 'mrnav-policy-node'}" in proc.stderr
+    assert "params=" in proc.stderr and "policy_node.yaml" in proc.stderr
+    assert "missing.onnx" in proc.stderr
+
+
 def test_sim_script_serves_a_scenario_until_sigterm(tmp_path: Path) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
