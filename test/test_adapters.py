@@ -7,7 +7,8 @@ import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from mrnav_ros.core.metrics import EpisodeStatus
-from mrnav_ros.core.scenarios import Scenario, random_scenario, validate_scenario
+from mrnav_ros.core.random_scenes import random_scenario
+from mrnav_ros.core.scenarios import Scenario, validate_scenario
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.sim.gym_vector import MultiRobotNavVectorEnv
 from mrnav_ros.sim.pettingzoo_env import MultiRobotNavParallelEnv

@@ -21,7 +21,7 @@ from mrnav_ros.baselines.apf import (
     nearest_obstacle_points,
     noise_directions,
 )
-from mrnav_ros.core import geometry
+from mrnav_ros.core import collision, geometry
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
@@ -338,15 +338,15 @@ def test_step_limit_never_lets_a_step_touch_anything(seed: int, noise_gain: floa
     field = ObstacleField.from_polygons(polys, SPEC)
     while True:   # a random contact-free team, biased to be close to things
         p = rng.uniform(0.4, 9.6, size=(1, 2)) + rng.normal(0.0, 0.7, size=(3, 2))
-        if not (geometry.circle_hits_obstacles(p, SPEC.radius, obstacles).any()
-                or geometry.robots_collide(p, SPEC.radius)):
+        if not (collision.circle_hits_obstacles(p, SPEC.radius, obstacles).any()
+                or collision.robots_collide(p, SPEC.radius)):
             break
     gains = ApfGains(noise_gain=noise_gain, obstacle_gain=0.5)   # weak repulsion: pushy
     noise = noise_directions(rng, (3,))
     v = apf_velocity(p, rng.uniform(1, 9, 2), field, SPEC, gains, noise=noise)
     q = p + SPEC.dt * v
-    assert not geometry.swept_circle_hits_obstacles(p, q, SPEC.radius, obstacles).any()
-    assert not geometry.swept_robots_collide(p, q, SPEC.radius)
+    assert not collision.swept_circle_hits_obstacles(p, q, SPEC.radius, obstacles).any()
+    assert not collision.swept_robots_collide(p, q, SPEC.radius)
 
 
 def test_step_limit_scales_without_turning_and_spares_moving_away() -> None:

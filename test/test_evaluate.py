@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mrnav_ros.core.geometry import ObstacleSet, swept_circle_hits_obstacles
+from mrnav_ros.core.collision import swept_circle_hits_obstacles
+from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import obs_slices, world_to_body
 from mrnav_ros.core.scenarios import Scenario, load_scenario

@@ -7,10 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from mrnav_ros.core.clearance import ClearanceGrid
 from mrnav_ros.core.guide import cost_to_go
 from mrnav_ros.core.reward import RewardTerms, team_reward, with_progress
-from mrnav_ros.core.scenarios import ClearanceGrid, Scenario, evaluation_suite, validate_scenario
+from mrnav_ros.core.scenarios import Scenario, validate_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.core.suites import evaluation_suite
 from mrnav_ros.sim.geodesic import GeodesicFields, goal_field
 from mrnav_ros.sim.world import BatchedWorld
 

@@ -9,24 +9,24 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import LineString, MultiLineString, Point, Polygon
 
+from mrnav_ros.core.collision import (
+    circle_hits_obstacles,
+    point_segment_distance,
+    robots_collide,
+    segment_segment_distance,
+    swept_circle_hits_obstacles,
+    swept_robots_collide,
+)
 from mrnav_ros.core.geometry import (
     GeometryError,
     ObstacleSet,
     arena_wall_segments,
-    cast_rays,
-    circle_hits_obstacles,
-    lidar_scan,
     point_in_polygon,
-    point_segment_distance,
     polygon_signed_area,
-    robots_collide,
-    sector_ranges,
-    segment_segment_distance,
     segments_intersect,
-    swept_circle_hits_obstacles,
-    swept_robots_collide,
     validate_polygon,
 )
+from mrnav_ros.core.lidar import cast_rays, lidar_scan, sector_ranges
 from mrnav_ros.core.spec import TeamSpec
 
 SPEC = TeamSpec()

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from mrnav_ros.core.clearance import ClearanceGrid
 from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.occupancy import OccupancyMap, free_from_map, map_from_scenario
-from mrnav_ros.core.scenarios import ClearanceGrid, load_scenario, named_scenarios
+from mrnav_ros.core.scenarios import load_scenario, named_scenarios
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
 SPEC = TeamSpec.load()

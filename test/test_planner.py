@@ -11,7 +11,7 @@ import pytest
 import shapely
 
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController, plan_team
-from mrnav_ros.core.geometry import robots_collide
+from mrnav_ros.core.collision import robots_collide
 from mrnav_ros.core.metrics import EpisodeStatus as Status
 from mrnav_ros.core.scenarios import Scenario, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
@@ -175,7 +175,8 @@ def test_cli_planner_method(tmp_path: Path) -> None:
 def test_steps_round_a_corner_end_where_a_chord_would_cut_it() -> None:
     """A path wrapped round a box corner: no step's straight chord comes closer than R + c/2."""
     from mrnav_ros.baselines import planner
-    from mrnav_ros.core.geometry import ObstacleSet, swept_circle_hits_obstacles
+    from mrnav_ros.core.collision import swept_circle_hits_obstacles
+    from mrnav_ros.core.geometry import ObstacleSet
 
     cfg = PlannerConfig()
     obstacles = ObstacleSet.from_polygons([box(4.0, 4.0, 6.0, 6.0)], SPEC)
@@ -213,7 +214,7 @@ def test_cli_planner_options(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 def test_random100_plans_are_safe_and_never_beat_the_bound() -> None:
     """Two independent computations of the same scenes: a feasible plan vs. the upper bound."""
-    from mrnav_ros.core.scenarios import evaluation_suite
+    from mrnav_ros.core.suites import evaluation_suite
 
     for sc in evaluation_suite("random100", SPEC)[:3]:
         plan = plan_team(sc, SPEC)

@@ -29,7 +29,9 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from mrnav_ros.core.geometry import ObstacleSet, circle_hits_obstacles, lidar_scan
+from mrnav_ros.core.collision import circle_hits_obstacles
+from mrnav_ros.core.geometry import ObstacleSet
+from mrnav_ros.core.lidar import lidar_scan
 from mrnav_ros.core.scan import (
     BOUNDARY_TOLERANCE,
     ResampledScan,

@@ -19,20 +19,19 @@ from hypothesis import given
 from hypothesis import strategies as st
 from shapely.geometry import LineString, Point, Polygon, box
 
-from mrnav_ros.core import scenarios as sc
+from mrnav_ros.core import geometry, random_scenes
+from mrnav_ros.core.clearance import ClearanceGrid, team_can_reach_goal
+from mrnav_ros.core.random_scenes import RandomSceneParams, random_scenario
 from mrnav_ros.core.scenarios import (
-    RandomSceneParams,
     Scenario,
     ScenarioError,
-    evaluation_suite,
     load_scenario,
     named_scenarios,
-    random_scenario,
     save_scenario,
-    team_can_reach_goal,
     validate_scenario,
 )
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.core.suites import evaluation_suite
 from mrnav_ros.resources import config_path, scenario_dir
 
 SPEC = TeamSpec()
@@ -413,10 +412,10 @@ def test_random_scenes_obey_the_parameters(randoms: list[Scenario]) -> None:
         assert s.headings is None and s.n_robots == SPEC.n_robots
         for q, poly in zip(s.obstacles, polys):
             assert poly.is_valid and poly.exterior.is_ccw
-            assert p.size_min - 1e-3 <= sc.polygon_diameter(q) <= p.size_max + 1e-3
+            assert p.size_min - 1e-3 <= geometry.polygon_diameter(q) <= p.size_max + 1e-3
             # inside the arena with the wall gap
             assert q.min() >= p.wall_gap - 1e-9 and q.max() <= L - p.wall_gap + 1e-9
-            assert poly.area == pytest.approx(sc.polygon_area(q), rel=1e-9)
+            assert poly.area == pytest.approx(geometry.polygon_area(q), rel=1e-9)
         coverage = sum(poly.area for poly in polys) / L ** 2
         assert p.coverage_min - 1e-3 <= coverage <= p.coverage_max + 1e-3
         for i in range(len(polys)):
@@ -435,7 +434,7 @@ def test_random_scenes_obey_the_parameters(randoms: list[Scenario]) -> None:
         # At least one robot-sized obstacle lies across the straight start-goal line.
         line = LineString([s.start_centroid, s.goal])
         assert any(line.distance(poly) <= p.blocker_distance + 1e-6
-                   and sc.polygon_diameter(q) >= p.blocker_size_min - 1e-3
+                   and geometry.polygon_diameter(q) >= p.blocker_size_min - 1e-3
                    for q, poly in zip(s.obstacles, polys))
 
 
@@ -488,7 +487,7 @@ def test_default_params_come_from_the_documented_yaml() -> None:
     assert RandomSceneParams.load() == RandomSceneParams()
     data = yaml.safe_load(config_path("random_scenes.yaml").read_text())["random_scenes"]
     assert set(data) == {f.name for f in dataclasses.fields(RandomSceneParams)}
-    assert set(data["shape_weights"]) == set(sc.SHAPE_KINDS)
+    assert set(data["shape_weights"]) == set(random_scenes.SHAPE_KINDS)
     # random_scenario without params uses that file
     assert random_scenario(2, SPEC) == random_scenario(2, SPEC, PARAMS)
 
@@ -551,8 +550,8 @@ def test_grid_solvability_is_sandwiched_by_the_exact_free_space() -> None:
     checked = rejected = wide = 0
     while checked < 30:
         try:
-            polys, starts, goal = sc._attempt(rng, SPEC, PARAMS)
-        except sc._Attempt:
+            polys, starts, goal = random_scenes._attempt(rng, SPEC, PARAMS)
+        except random_scenes._Attempt:
             continue
         checked += 1
         s = Scenario("raw", tuple(polys), starts, goal)
@@ -562,7 +561,7 @@ def test_grid_solvability_is_sandwiched_by_the_exact_free_space() -> None:
         rejected += not solvable
         if shapely_connected(s, R + margin + res / math.sqrt(2) + 1e-6):
             wide += 1
-            grid = sc.ClearanceGrid(s.obstacles, SPEC, res, margin)
+            grid = ClearanceGrid(s.obstacles, SPEC, res, margin)
             reach = grid.component(s.starts)
             i, j = grid.cells(np.vstack([s.starts, s.goal[None]]))
             assert reach[i, j].all(), "exact free space connects but the grid does not"
@@ -589,7 +588,7 @@ def test_named_suite_and_unknown_suite() -> None:
 
 
 def test_validation_suite_is_disjoint_from_the_benchmark_and_the_training_pools() -> None:
-    from mrnav_ros.core.scenarios import RANDOM100_SEEDS, VALIDATION200_SEEDS
+    from mrnav_ros.core.suites import RANDOM100_SEEDS, VALIDATION200_SEEDS
     from mrnav_ros.sim.world import POOL_SEED_BASE
 
     assert len(set(VALIDATION200_SEEDS)) == 200

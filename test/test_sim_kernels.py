@@ -13,8 +13,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mrnav_ros.core import geometry
-from mrnav_ros.core.scenarios import random_scenario
+from mrnav_ros.core import collision, geometry, lidar
+from mrnav_ros.core.random_scenes import random_scenario
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.sim import kernels
 
@@ -80,7 +80,7 @@ def test_lidar_matches_reference_on_generated_scenes(random_scenes):
     got = scan(SPEC, table, positions, headings, scene_of)
     assert got.dtype == np.float32 and got.shape == (b, 3, SPEC.n_beams)
     for e in range(b):
-        want = geometry.lidar_scan(positions[e].astype(np.float64),
+        want = lidar.lidar_scan(positions[e].astype(np.float64),
                                    headings[e].astype(np.float64), sets[scene_of[e]], SPEC)
         np.testing.assert_allclose(got[e], want, rtol=0, atol=ATOL, err_msg=f"env {e}")
     # Not vacuous: many beams see something, many see nothing.
@@ -104,7 +104,7 @@ def test_lidar_matches_reference_for_other_specs(spec):
     headings = rng.uniform(-4.0, 4.0, (b, spec.n_robots)).astype(np.float32)
     got = scan(spec, table, positions, headings, scene_of)
     for e in range(b):
-        want = geometry.lidar_scan(positions[e].astype(np.float64),
+        want = lidar.lidar_scan(positions[e].astype(np.float64),
                                    headings[e].astype(np.float64), sets[scene_of[e]], spec)
         np.testing.assert_allclose(got[e], want, rtol=0, atol=ATOL, err_msg=f"env {e}")
 
@@ -129,15 +129,15 @@ def test_single_segment_and_teammates_property(x, y, heading, ax, ay, bx, by):
     positions = np.array([[[x, y], [x + 1.3, y - 0.4], [x - 0.2, y + 1.6]]], np.float32)
     headings = np.array([[heading, 0.3, -2.0]], np.float32)
     pos = positions[0].astype(np.float64)
-    assume(geometry.point_segment_distance(pos[0], seg)[0] > 1e-6)
+    assume(collision.point_segment_distance(pos[0], seg)[0] > 1e-6)
     got = scan(spec, table, positions, headings, [0])[0]
     obstacles = geometry.ObstacleSet(seg, np.array([-1], np.int32), [], np.zeros((0, 3)))
-    plain = geometry.lidar_scan(pos, headings[0].astype(np.float64), obstacles, spec)
+    plain = lidar.lidar_scan(pos, headings[0].astype(np.float64), obstacles, spec)
     hw = spec.beam_half_width
     for i in range(3):
         directions = float(headings[0, i]) + spec.beam_angles()
         mates = np.array([[*pos[j], spec.radius] for j in range(3) if j != i])
-        wide, narrow = (geometry.sector_ranges(pos[i], directions, hw + d, seg, mates,
+        wide, narrow = (lidar.sector_ranges(pos[i], directions, hw + d, seg, mates,
                                                spec.lidar_range) for d in (1e-9, -1e-9))
         assert (got[i] >= wide - ATOL).all() and (got[i] <= narrow + ATOL).all(), (
             f"robot {i}: {got[i]} not within [{wide}, {narrow}]")
@@ -180,7 +180,7 @@ def test_back_face_culling_exact_for_either_orientation_and_from_inside():
     for scene in (0, 1):
         got = scan(SPEC, table, positions, headings, np.full(b, scene))
         for e in range(b):
-            want = geometry.lidar_scan(positions[e].astype(np.float64),
+            want = lidar.lidar_scan(positions[e].astype(np.float64),
                                        headings[e].astype(np.float64), obst, SPEC)
             np.testing.assert_allclose(got[e], want, rtol=0, atol=ATOL,
                                        err_msg=f"scene {scene} env {e}")
@@ -226,7 +226,7 @@ def test_swept_obstacle_collisions_match_reference(random_scenes):
     step = rng.normal(0, 0.6, (b, 3, 2)) * rng.choice([0.0, 1.0, 4.0], (b, 1, 1))
     p1 = (p0 + step).astype(np.float32)
     got = clearance(table, p0, p1, scene_of) < SPEC.radius
-    want = np.stack([geometry.swept_circle_hits_obstacles(
+    want = np.stack([collision.swept_circle_hits_obstacles(
         p0[e].astype(np.float64), p1[e].astype(np.float64), SPEC.radius, sets[scene_of[e]])
         for e in range(b)])
     np.testing.assert_array_equal(got, want)
@@ -244,7 +244,7 @@ def test_clearance_is_the_exact_distance_below_reach(random_scenes):
     for e in range(100):
         obst = sets[scene_of[e]]
         a, b = p0[e, 0].astype(np.float64), p1[e, 0].astype(np.float64)
-        want = geometry.segment_segment_distance(a, b, obst.segments).min()
+        want = collision.segment_segment_distance(a, b, obst.segments).min()
         if obst.inside_any_polygon(np.stack([a, b])).any() or obst.outside_arena(
                 np.stack([a, b])).any():
             want = 0.0
@@ -268,11 +268,11 @@ def test_no_tunnelling_through_a_thin_wall(dt):
     spec, obst, table = thin_wall()
     p0 = np.array([[[3.9, 5.0]]], np.float32)
     p1 = p0 + dt * np.array([[[2.5 / dt * 1.0, 0.0]]], np.float32)  # ends at x = 6.4
-    assert not geometry.circle_hits_obstacles(p1[0, 0].astype(np.float64), 0.5, obst)
-    assert not geometry.circle_hits_obstacles(p0[0, 0].astype(np.float64), 0.5, obst)
+    assert not collision.circle_hits_obstacles(p1[0, 0].astype(np.float64), 0.5, obst)
+    assert not collision.circle_hits_obstacles(p0[0, 0].astype(np.float64), 0.5, obst)
     got = clearance(table, p0, p1, [0], arena=0.0)
     assert got[0, 0] == 0.0
-    assert geometry.swept_circle_hits_obstacles(p0[0], p1[0], 0.5, obst).all()
+    assert collision.swept_circle_hits_obstacles(p0[0], p1[0], 0.5, obst).all()
     # Passing beside the wall's end is no collision; grazing closer than R is.
     assert clearance(table, p0 + [0, 3.6], p1 + [0, 3.6], [0], arena=0.0)[0, 0] > 0.5
     assert clearance(table, p0 + [0, 3.4], p1 + [0, 3.4], [0], arena=0.0)[0, 0] < 0.5
@@ -303,7 +303,7 @@ def test_robot_pairs_match_reference():
     p0 = rng.uniform(0, 4, (b, 3, 2)).astype(np.float32)
     p1 = (p0 + rng.normal(0, 1.0, (b, 3, 2))).astype(np.float32)
     got = kernels.swept_pair_distance(p0, p1) < 2 * SPEC.radius
-    want = geometry.swept_robots_collide(p0.astype(np.float64), p1.astype(np.float64),
+    want = collision.swept_robots_collide(p0.astype(np.float64), p1.astype(np.float64),
                                          SPEC.radius)
     np.testing.assert_array_equal(got, want)
     assert 0.2 < want.mean() < 0.95
@@ -312,7 +312,7 @@ def test_robot_pairs_match_reference():
 def test_robots_crossing_head_on_collide_although_end_points_are_apart():
     p0 = np.array([[[2.0, 5.0], [4.0, 5.0]]], np.float32)
     p1 = np.array([[[4.0, 5.0], [2.0, 5.0]]], np.float32)  # swap places through each other
-    assert not geometry.robots_collide(p1.astype(np.float64), 0.5).any()
+    assert not collision.robots_collide(p1.astype(np.float64), 0.5).any()
     assert kernels.swept_pair_distance(p0, p1)[0] == 0.0
     # Side by side, 1.2 m apart, moving in parallel: closest distance stays 1.2.
     q0 = np.array([[[2.0, 5.0], [2.0, 6.2]]], np.float32)

@@ -23,7 +23,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import MarkerArray
 
-from mrnav_ros.core.geometry import ObstacleSet, cast_rays
+from mrnav_ros.core.geometry import ObstacleSet
+from mrnav_ros.core.lidar import cast_rays
 from mrnav_ros.core.scan import resample_scan
 from mrnav_ros.core.scenarios import load_scenario
 from mrnav_ros.core.spec import TeamSpec
@@ -151,7 +152,7 @@ def test_scan_is_rplidar_shaped_and_matches_ray_casting(rig: Any) -> None:
 
 def test_scan_resamples_to_the_exact_sector_lidar(rig: Any) -> None:
     """resample(published scan) ~ the training lidar (dense sampling can only read longer)."""
-    from mrnav_ros.core.geometry import lidar_scan
+    from mrnav_ros.core.lidar import lidar_scan
 
     r = rig(scan_count=1440)
     r.steps(2)

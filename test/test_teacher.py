@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from mrnav_ros.core.observation import body_to_world
-from mrnav_ros.core.scenarios import Scenario, evaluation_suite
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.core.suites import evaluation_suite
 from mrnav_ros.sim.teacher import (
     TeacherConfig,
     TeacherFields,

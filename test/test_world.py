@@ -10,17 +10,14 @@ import math
 import numpy as np
 import pytest
 
-from mrnav_ros.core import geometry
+from mrnav_ros.core import collision, geometry, lidar
 from mrnav_ros.core.metrics import EpisodeRecord, EpisodeStatus, episode_status
 from mrnav_ros.core.observation import body_to_world, clip_action, observe_team
+from mrnav_ros.core.random_scenes import random_scenario
 from mrnav_ros.core.reward import goal_distance, team_reward
-from mrnav_ros.core.scenarios import (
-    RANDOM100_SEEDS,
-    Scenario,
-    random_scenario,
-    validate_scenario,
-)
+from mrnav_ros.core.scenarios import Scenario, validate_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.core.suites import RANDOM100_SEEDS
 from mrnav_ros.sim import world as world_mod
 from mrnav_ros.sim.noise import SimNoise
 from mrnav_ros.sim.world import DEFAULT_HORIZON, BatchedWorld, SceneSource
@@ -77,10 +74,10 @@ def test_step_matches_core_definitions(scenes, obstacle_sets, backend):
         v1 = body_to_world(clip_action(a, SPEC.v_max), heads)
         p1 = p0 + DT * v1
         hit = np.array([
-            geometry.swept_circle_hits_obstacles(p0[b], p1[b], SPEC.radius,
+            collision.swept_circle_hits_obstacles(p0[b], p1[b], SPEC.radius,
                                                  obstacle_sets[names[b]]).any()
             for b in range(w.n_envs)])
-        hit |= geometry.swept_robots_collide(p0, p1, SPEC.radius)
+        hit |= collision.swept_robots_collide(p0, p1, SPEC.radius)
         np.testing.assert_array_equal(out.collided, hit)
         terms = team_reward(p0, p1, v0, v1, goal, hit, SPEC)
         for name, value in terms._asdict().items():
@@ -90,7 +87,7 @@ def test_step_matches_core_definitions(scenes, obstacle_sets, backend):
         np.testing.assert_array_equal(out.status, status)
         np.testing.assert_array_equal(out.done, status != 0)
         np.testing.assert_array_equal(out.truncated, status == EpisodeStatus.TIMEOUT)
-        ranges = np.stack([geometry.lidar_scan(p1[b], heads[b], obstacle_sets[names[b]], SPEC)
+        ranges = np.stack([lidar.lidar_scan(p1[b], heads[b], obstacle_sets[names[b]], SPEC)
                            for b in range(w.n_envs)])
         want = observe_team(p1, heads, v1, goal, ranges)
         np.testing.assert_allclose(out.terminal_obs, want, rtol=0, atol=1e-5)
@@ -206,7 +203,7 @@ def test_auto_reset_isolation_and_valid_new_episode(scenes, obstacle_sets):
         np.testing.assert_array_equal(w.positions[b], s.starts.astype(np.float32))
         np.testing.assert_array_equal(w.goal[b], s.goal.astype(np.float32))
         assert (w.velocities[b] == 0).all() and (np.abs(w.headings[b]) <= math.pi).all()
-        ranges = geometry.lidar_scan(w.positions[b], w.headings[b], obstacle_sets[s.name], SPEC)
+        ranges = lidar.lidar_scan(w.positions[b], w.headings[b], obstacle_sets[s.name], SPEC)
         want = observe_team(w.positions[b], w.headings[b], w.velocities[b], w.goal[b], ranges)
         np.testing.assert_allclose(out.obs[b], want, rtol=0, atol=1e-5)
         assert not np.array_equal(out.obs[b], out.terminal_obs[b])
@@ -365,7 +362,7 @@ def test_goal_curriculum_pulls_goals_towards_the_start_into_free_space(scenes, o
     assert pulled.mean() > 0.5 and np.median(frac[pulled]) <= 0.3 + 1e-6
     for b in np.flatnonzero(pulled):
         obst = obstacle_sets[w.scenario(b).name]
-        assert not geometry.circle_hits_obstacles(w.goal[b].astype(float),
+        assert not collision.circle_hits_obstacles(w.goal[b].astype(float),
                                                   world_mod.PULLED_GOAL_CLEARANCE - 1e-6, obst)
         assert (w.goal[b] >= world_mod.PULLED_GOAL_CLEARANCE - 1e-4).all()
         assert (w.goal[b] <= SPEC.arena_size - world_mod.PULLED_GOAL_CLEARANCE + 1e-4).all()
@@ -527,7 +524,7 @@ def test_pool_symmetries_are_valid_scenes_with_matching_geometry(monkeypatch, tm
         np.testing.assert_allclose(w.positions[0], s.starts, atol=1e-6)
         np.testing.assert_allclose(w.goal[0], s.goal, atol=1e-6)
         obst = geometry.ObstacleSet.from_polygons(s.obstacles, SPEC)
-        ranges = geometry.lidar_scan(w.positions[0], w.headings[0], obst, SPEC)
+        ranges = lidar.lidar_scan(w.positions[0], w.headings[0], obst, SPEC)
         want = observe_team(w.positions[0], w.headings[0], w.velocities[0], w.goal[0], ranges)
         np.testing.assert_allclose(w.obs[0], want, rtol=0, atol=1e-5)
     assert variants[0].name == "random_2000006" and variants[9].name == "random_2000007~sym1"
@@ -582,7 +579,7 @@ def test_fresh_random_scene_at_every_reset():
         assert int(s.name.split("_")[1]) not in RANDOM100_SEEDS
         np.testing.assert_array_equal(w.positions[b], s.starts.astype(np.float32))
         obst = geometry.ObstacleSet.from_polygons(s.obstacles, SPEC)
-        ranges = geometry.lidar_scan(w.positions[b], w.headings[b], obst, SPEC)
+        ranges = lidar.lidar_scan(w.positions[b], w.headings[b], obst, SPEC)
         np.testing.assert_allclose(lidar_part(w.obs[b]), ranges, rtol=0, atol=1e-5)
 
 

@@ -11,9 +11,9 @@ the attainable efficiency on a scene lies between the two.
 The plan of one scene (:func:`plan_team`):
 
 1. Each robot's shortest grid path from its start to every cell: :func:`core.guide.cost_to_go`
-   over the 16-neighbourhood of :class:`core.scenarios.ClearanceGrid` (cell centres at least
+   over the 16-neighbourhood of :class:`core.clearance.ClearanceGrid` (cell centres at least
    R + ``margin`` from obstacles and the border).
-2. Goal placements: :func:`core.scenarios.goal_formations` (N-gon and line, 12 rotations)
+2. Goal placements: :func:`core.formations.goal_formations` (N-gon and line, 12 rotations)
    for every side in ``sides``, keeping those whose discs stand clear. Each placement and each
    assignment of robots to its places is ranked by its longest grid path, then by the sum.
 3. For the best ``candidates`` of them, each robot's grid path is shortened by string pulling
@@ -22,8 +22,8 @@ The plan of one scene (:func:`plan_team`):
    ``v_max * L_i / L_max`` so that all arrive together. A step whose straight chord would cut
    a corner of the path closer than R + ``clearance`` / 2 to an obstacle ends at the corner.
 4. A timed plan is kept only if no two robots come closer than 2R + ``clearance`` during any
-   step (the swept test of :func:`core.geometry.swept_robots_collide`) and no robot touches an
-   obstacle (:func:`core.geometry.swept_circle_hits_obstacles`). Where robots meet, they wait
+   step (the swept test of :func:`core.collision.swept_robots_collide`) and no robot touches an
+   obstacle (:func:`core.collision.swept_circle_hits_obstacles`). Where robots meet, they wait
    at their starts: every combination of delays of 0..``max_delay`` steps with at least one
    robot not waiting, the shortest longest wait first, and the first that works is kept.
 5. The plan chosen is the one whose centroid first comes within ``eps_g - tolerance`` of the
@@ -45,17 +45,19 @@ from typing import Any
 
 import numpy as np
 
-from mrnav_ros.core.geometry import (
-    ObstacleSet,
+from mrnav_ros.core.clearance import ClearanceGrid
+from mrnav_ros.core.collision import (
     circle_hits_obstacles,
     swept_circle_hits_obstacles,
     swept_robots_collide,
 )
+from mrnav_ros.core.formations import goal_formations
+from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.guide import cost_to_go, descend
 from mrnav_ros.core.metrics import connectivity_violation
 from mrnav_ros.core.observation import clip_action, world_to_body
 from mrnav_ros.core.reward import goal_distance
-from mrnav_ros.core.scenarios import ClearanceGrid, Scenario, goal_formations
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
 __all__ = ["PlannerConfig", "TeamPlan", "plan_team", "PlannerController"]

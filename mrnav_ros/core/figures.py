@@ -71,18 +71,18 @@ def _check_positions(array: Any, n: int, name: str) -> np.ndarray:
 
 def scene_ranges(scenario: Scenario, spec: TeamSpec, positions: np.ndarray | None = None,
                  headings: np.ndarray | None = None) -> np.ndarray:
-    """(N, n_beams) lidar readings (``geometry.lidar_scan``) at ``positions`` (default: starts).
+    """(N, n_beams) lidar readings (``core.lidar.lidar_scan``) at ``positions`` (default: starts).
 
     ``headings`` default to the scenario's, or 0 when the scenario leaves them random.
     """
-    from mrnav_ros.core import geometry
+    from mrnav_ros.core import geometry, lidar
 
     pos = scenario.starts if positions is None else np.asarray(positions, dtype=np.float64)
     if headings is None:
         headings = scenario.headings if scenario.headings is not None else np.zeros(len(pos))
     obstacles = geometry.ObstacleSet.from_polygons(list(scenario.obstacles), spec)
-    return np.asarray(geometry.lidar_scan(pos, np.asarray(headings, dtype=np.float64),
-                                          obstacles, spec))
+    return np.asarray(lidar.lidar_scan(pos, np.asarray(headings, dtype=np.float64),
+                                       obstacles, spec))
 
 
 def draw_scene(ax: Any, scenario: Scenario, spec: TeamSpec, trajectory: Any = None,
@@ -180,7 +180,7 @@ def render_scene(path: str | Path, scenario: Scenario, spec: TeamSpec, trajector
     """Render one scene to an image file (format from the suffix, e.g. ``.png``); return it.
 
     With ``show_lidar`` and no ``ranges``, the readings at the drawn positions are computed
-    with ``geometry.lidar_scan``. ``plan``: as in :func:`draw_scene`.
+    with ``core.lidar.lidar_scan``. ``plan``: as in :func:`draw_scene`.
     """
     from matplotlib.figure import Figure
 

@@ -16,14 +16,10 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from mrnav_ros.core.scenarios import (
-    RANDOM100_SEEDS,
-    RandomSceneParams,
-    load_scenario,
-    named_scenarios,
-    random_scenario,
-)
+from mrnav_ros.core.random_scenes import RandomSceneParams, random_scenario
+from mrnav_ros.core.scenarios import load_scenario, named_scenarios
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.core.suites import RANDOM100_SEEDS
 
 PROG = "mrnav-gallery"
 TITLES = {

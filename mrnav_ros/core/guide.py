@@ -6,7 +6,7 @@ higher level path planning algorithm to avoid such failures". This module is tha
 the form the evaluator (``mrnav-eval --guide-points``) and any node that knows the map can use:
 
 1. :class:`GuideField` rasterises one scenario's obstacles on the generator's clearance grid
-   (:class:`core.scenarios.ClearanceGrid`: cells whose centre is at least R + ``margin`` from
+   (:class:`core.clearance.ClearanceGrid`: cells whose centre is at least R + ``margin`` from
    every obstacle and from the arena border) and computes the cost-to-go to the goal over the
    8-connected free cells (Dijkstra by wavefront relaxation; a diagonal step needs both of the
    cells it cuts past to be free). The goal's own cell always counts as free.
@@ -35,8 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core.clearance import ClearanceGrid
 from mrnav_ros.core.observation import obs_slices, world_to_body
-from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
 __all__ = ["NEIGHBOURHOODS", "STEPS", "STRETCH", "GuideConfig", "GuideField", "GuidePlanner",

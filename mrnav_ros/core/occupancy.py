@@ -3,7 +3,7 @@
 A lab's map comes from map_server or slam_toolbox: a row-major grid of ``width x height`` cells
 of ``resolution`` metres, its cell (0, 0) corner at ``origin`` (x, y, yaw) in the world frame,
 values 0..100 (occupancy probability in percent) or -1 (unknown). :func:`free_from_map` turns
-it into the cells of the guide planner's grid (:class:`core.scenarios.ClearanceGrid`'s layout:
+it into the cells of the guide planner's grid (:class:`core.clearance.ClearanceGrid`'s layout:
 cell ``(i, j)`` has centre ``((i + 0.5) res, (j + 0.5) res)`` in the arena) whose centre is at
 least ``R + margin`` from every blocked map cell and from the arena border, i.e. the map
 inflated by the robot. :func:`map_from_scenario` renders a scenario's polygons into such a map
@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core.collision import point_polygon_distance
 from mrnav_ros.core.geometry import point_in_polygon
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
@@ -99,7 +100,7 @@ def free_from_map(occ: OccupancyMap, spec: TeamSpec, resolution: float, margin: 
     occupied_thresh is 0.65) or, with ``unknown="occupied"``, when it is unknown; guide cells
     outside the map count as unknown. Blocked cells are inflated by ``R + margin`` plus half a
     map cell's diagonal (an obstacle may lie anywhere in its cell), and the arena border keeps
-    ``R + margin`` as in :class:`core.scenarios.ClearanceGrid`.
+    ``R + margin`` as in :class:`core.clearance.ClearanceGrid`.
     """
     if not 0 < threshold <= 100:
         raise ConfigError(f"occupancy map: threshold must be in 1..100, got {threshold!r}")
@@ -139,8 +140,6 @@ def map_from_scenario(scenario: Scenario, spec: TeamSpec, resolution: float = 0.
     x, y = np.meshgrid(c, c, indexing="xy")  # rows y, columns x
     pts = np.stack([x.ravel(), y.ravel()], axis=1)
     occupied = np.zeros(pts.shape[0], bool)
-    from mrnav_ros.core.scenarios import point_polygon_distance
-
     for poly in scenario.obstacles:
         poly = np.asarray(poly, dtype=np.float64)
         occupied |= point_in_polygon(pts, poly)

@@ -3,7 +3,7 @@
 ``resample_scan`` turns one dense scan into the ``n_beams`` readings the policy was trained
 on: each output beam is the minimum of the valid dense returns inside its sector
 (docs/architecture.md, "Beam reading" and "Scan resampling"), which is the same conservative
-measurement the simulated lidar (``geometry.lidar_scan``) computes exactly.
+measurement the simulated lidar (``core.lidar.lidar_scan``) computes exactly.
 
 ``emulate_rplidar_scan`` renders the dense scan an RPLIDAR A2 driver would publish in a known
 scene (exact ray casting), for the ROS simulation node and for tests.
@@ -17,7 +17,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mrnav_ros.core.geometry import ObstacleSet, cast_rays
+from mrnav_ros.core.geometry import ObstacleSet
+from mrnav_ros.core.lidar import cast_rays
 from mrnav_ros.core.spec import TeamSpec
 
 __all__ = ["ResampledScan", "ScanError", "emulate_rplidar_scan", "resample_scan"]

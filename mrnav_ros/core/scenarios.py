@@ -1,4 +1,4 @@
-"""Navigation scenarios: named scenes from YAML, a seeded random generator, evaluation suites.
+"""Navigation scenarios: the Scenario type, its YAML file schema, validation, the named scenes.
 
 A :class:`Scenario` is everything an episode needs besides the team spec: the polygonal
 obstacles, the robots' start positions, the team's goal (for the centroid) and optionally fixed
@@ -16,34 +16,23 @@ every level, every number must be a finite int/float)::
     headings: [yaw, ...]        # optional: spec.n_robots fixed yaws [rad]; omit or null = random
 
 Validation (:func:`validate_scenario`, run by :func:`load_scenario` and on every generated
-scene): each polygon is valid (``geometry.validate_polygon``) and inside the arena; there are
-``spec.n_robots`` starts; each start disc (radius R) lies inside the arena and overlaps no
-obstacle and no wall (``geometry``'s rule: closer than R is an overlap, exactly touching is
-not); no two robots overlap (distance < 2R, per ``geometry.robots_collide``); every pair of
-robots starts within the communication range d (a team that starts disconnected is rejected:
-the connectivity term would punish it before it moved);
-the goal lies at least goal_eps inside the arena and its goal_eps disc overlaps no obstacle; the
-start centroid is not already in the goal zone. Errors are :class:`ScenarioError` and read
+scene): each polygon is valid (``core.geometry.validate_polygon``) and inside the arena;
+there are ``spec.n_robots`` starts; each start disc (radius R) lies inside the arena and overlaps
+no obstacle and no wall (``core.collision``'s rule: closer than R is an overlap, exactly
+touching is not); no two robots overlap (distance < 2R, per ``core.collision.robots_collide``);
+every pair of robots starts within the communication range d (a team that starts disconnected
+is rejected: the connectivity term would punish it before it moved); the goal lies at least
+goal_eps inside the arena and its goal_eps disc overlaps no obstacle; the start centroid is not
+already in the goal zone. Errors are :class:`ScenarioError` and read
 ``<file>: field '<field>': <what is wrong>``.
 
-The random generator (:func:`random_scenario`) draws scenes like the paper's Fig. "Random
-scenarios" from :class:`RandomSceneParams` (``config/random_scenes.yaml`` documents every
-default): 4-10 convex and concave obstacles, 0.5-2.5 m across (size = diameter), covering
-8-20 % of the arena (a target drawn first, met exactly), at least one of them (>= 1 m across)
-on the straight line from the start centroid to a goal >= 5 m away, and a solvability check on
-a clearance grid (see :func:`team_can_reach_goal`). It is rejection sampling, deterministic per
-seed (``np.random.default_rng(seed)``) and pure numpy; about 30-50 ms CPU per scene here, about
-a third of the laid-out scenes being rejected as unsolvable.
-
-:func:`evaluation_suite` defines the fixed benchmark suites: ``"random100"`` (the paper's 100
-random scenes, seeds 10000..10099 with the code defaults of :class:`RandomSceneParams`, so
-editing the training YAML never changes the benchmark) and ``"named"`` (the five named scenes).
+Random scenes come from :mod:`mrnav_ros.core.random_scenes`, the fixed benchmark suites from
+:mod:`mrnav_ros.core.suites`, the clearance grid from :mod:`mrnav_ros.core.clearance`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hashlib
 import math
 from pathlib import Path
@@ -52,30 +41,16 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from mrnav_ros.core import geometry
+from mrnav_ros.core import collision, geometry
 from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
 
 __all__ = [
-    "CONCAVE_KINDS",
-    "ClearanceGrid",
     "NAMED_SCENARIOS",
-    "RANDOM100_SEEDS",
-    "VALIDATION200_SEEDS",
-    "SHAPE_KINDS",
-    "SUITES",
-    "RandomSceneParams",
     "Scenario",
     "ScenarioError",
-    "evaluation_suite",
-    "goal_formations",
-    "point_polygon_distance",
     "load_scenario",
     "named_scenarios",
-    "polygon_area",
-    "polygon_diameter",
-    "random_scenario",
     "save_scenario",
-    "team_can_reach_goal",
     "validate_scenario",
 ]
 
@@ -89,35 +64,8 @@ NAMED_SCENARIOS: tuple[str, ...] = (
 """The paper's named simulation scenes (Figs. "Avoid obstacles of different shapes" and
 "Navigation in narrow scenarios"), one YAML file each in ``config/scenarios/``."""
 
-RANDOM100_SEEDS: tuple[int, ...] = tuple(10_000 + i for i in range(100))
-"""Seeds of the ``random100`` evaluation suite (paper Sec. IV-C: 100 random scenarios)."""
-
-VALIDATION200_SEEDS: tuple[int, ...] = tuple(20_000 + i for i in range(200))
-"""Seeds of the ``validation200`` suite: the same distribution as ``random100``, disjoint from it
-and from the training pools (``mrnav_ros.sim.world.POOL_SEED_BASE`` = 2,000,000 upwards), for
-choosing among checkpoints without touching the benchmark."""
-
-SUITES: tuple[str, ...] = ("random100", "named", "validation200")
-"""Names accepted by :func:`evaluation_suite`."""
-
-SHAPE_KINDS: tuple[str, ...] = (
-    "rectangle",
-    "triangle",
-    "convex",
-    "l_shape",
-    "groove",
-    "cross",
-    "star",
-)
-"""Obstacle shapes of the random generator; the last four are concave."""
-
-CONCAVE_KINDS: frozenset[str] = frozenset({"l_shape", "groove", "cross", "star"})
-"""The concave members of SHAPE_KINDS."""
-
 _SCENARIO_KEYS = ("name", "obstacles", "starts", "goal", "headings")
 _OBSTACLE_KEYS = ("vertices",)
-_ROUND_DECIMALS = 4
-"""Generated coordinates are rounded to 0.1 mm so suites hash the same on every platform."""
 
 
 class ScenarioError(ConfigError):
@@ -344,7 +292,7 @@ def _first_hit(centre: np.ndarray, radius: float, polygons: Sequence[np.ndarray]
                spec: TeamSpec, where: str) -> int:
     """Index of the first polygon a disc overlaps (called once a hit is known)."""
     for j, poly in enumerate(polygons):
-        if geometry.circle_hits_obstacles(centre, radius, _polygon_set([poly], spec, where)):
+        if collision.circle_hits_obstacles(centre, radius, _polygon_set([poly], spec, where)):
             return j
     return -1  # pragma: no cover - the packed and the single-polygon tests agree
 
@@ -375,7 +323,7 @@ def validate_scenario(scenario: Scenario, spec: TeamSpec, where: str | None = No
             raise _fail(where, f"starts[{i}]", f"robot at ({p[0]:g}, {p[1]:g}) overlaps the arena "
                                                f"wall (needs R={radius:g} <= x, y <= "
                                                f"{size - radius:g})")
-    hits = np.asarray(geometry.circle_hits_obstacles(starts, radius, obstacles))
+    hits = np.asarray(collision.circle_hits_obstacles(starts, radius, obstacles))
     if hits.any():
         i = int(np.argmax(hits))
         j = _first_hit(starts[i], radius, polygons, spec, where)
@@ -383,7 +331,7 @@ def validate_scenario(scenario: Scenario, spec: TeamSpec, where: str | None = No
     if n > 1:
         gaps = np.linalg.norm(starts[:, None, :] - starts[None, :, :], axis=-1)
         iu = np.triu_indices(n, 1)
-        if bool(np.any(geometry.robots_collide(starts, radius))):
+        if bool(np.any(collision.robots_collide(starts, radius))):
             k = int(np.argmin(gaps[iu]))
             i, j = int(iu[0][k]), int(iu[1][k])
             raise _fail(where, f"starts[{j}]",
@@ -403,7 +351,7 @@ def validate_scenario(scenario: Scenario, spec: TeamSpec, where: str | None = No
     for j, poly in enumerate(polygons):
         if bool(np.asarray(geometry.point_in_polygon(goal, poly))):
             raise _fail(where, "goal", f"goal lies inside obstacle {j}")
-    if geometry.circle_hits_obstacles(goal, eps, obstacles):
+    if collision.circle_hits_obstacles(goal, eps, obstacles):
         j = _first_hit(goal, eps, polygons, spec, where)
         raise _fail(where, "goal", f"goal is closer than goal_eps = {eps:g} m to obstacle {j}")
     dist = float(np.linalg.norm(starts.mean(axis=0) - goal))
@@ -458,591 +406,3 @@ def save_scenario(scenario: Scenario, path: str | Path) -> Path:
     body = yaml.safe_dump(scenario.to_dict(), sort_keys=False, default_flow_style=None)
     path.write_text(header + body)
     return path
-
-
-# --------------------------------------------------------------------------- random scenes
-
-
-@dataclasses.dataclass(frozen=True)
-class RandomSceneParams:
-    """Distribution of random scenes (``config/random_scenes.yaml`` documents each default)."""
-
-    n_obstacles_min: int = 4
-    """Fewest obstacles per scene."""
-    n_obstacles_max: int = 10
-    """Most obstacles per scene."""
-    size_min: float = 0.5
-    """Smallest obstacle size [m]; size = diameter (largest vertex-to-vertex distance)."""
-    size_max: float = 2.5
-    """Largest obstacle size [m]."""
-    coverage_min: float = 0.08
-    """Smallest fraction of the arena area covered by obstacles."""
-    coverage_max: float = 0.20
-    """Largest fraction of the arena area covered by obstacles."""
-    shape_weights: Mapping[str, float] = dataclasses.field(default_factory=lambda: {
-        "rectangle": 1.0, "triangle": 1.0, "convex": 1.0,
-        "l_shape": 1.0, "groove": 1.0, "cross": 1.0, "star": 1.0,
-    })
-    """Relative frequency of each shape kind (SHAPE_KINDS; missing kinds weigh 0)."""
-    min_goal_distance: float = 5.0
-    """Smallest distance from the start centroid to the goal [m]."""
-    blocker_offset: float = 0.5
-    """The blocking obstacle's centre lies within this distance of the start-goal segment [m]."""
-    blocker_distance: float = 0.5
-    """Some obstacle of size >= blocker_size_min must come this close to the start-goal
-    segment [m]."""
-    blocker_size_min: float = 1.0
-    """Smallest size of that blocking obstacle [m] (default: a robot diameter, not a pebble)."""
-    obstacle_gap: float = 0.2
-    """Smallest distance between two obstacles [m]."""
-    wall_gap: float = 0.1
-    """Smallest distance between an obstacle and the arena border [m]."""
-    start_clearance: float = 0.2
-    """Smallest gap between a start robot disc and any obstacle or wall [m]."""
-    goal_clearance: float = 0.3
-    """The goal is at least R + this from every obstacle and wall [m]."""
-    formation_side_min: float = 1.3
-    """Shortest side of the start formation (regular N-gon) before jitter [m]."""
-    formation_side_max: float = 2.0
-    """Longest side of the start formation before jitter [m]."""
-    formation_jitter: float = 0.1
-    """Each start robot is moved by up to this much in x and y [m]."""
-    grid_resolution: float = 0.1
-    """Cell size of the solvability clearance grid [m]."""
-    path_margin: float = 0.1
-    """Solvability: a path of cells with clearance >= R + path_margin must exist [m]."""
-    max_attempts: int = 500
-    """Whole-scene rejection-sampling attempts before giving up."""
-    placement_tries: int = 40
-    """Placement tries per obstacle within one attempt."""
-
-    def __post_init__(self) -> None:
-        """Reject inconsistent values with a message naming the field."""
-        weights = dict(self.shape_weights)
-        unknown = sorted(set(weights) - set(SHAPE_KINDS))
-        if unknown:
-            raise ConfigError(f"random scene params: field 'shape_weights': unknown shape(s) "
-                              f"{unknown}; known: {list(SHAPE_KINDS)}")
-        checks = {
-            "n_obstacles_min": 0 <= self.n_obstacles_min,
-            "n_obstacles_max": self.n_obstacles_min <= self.n_obstacles_max,
-            "size_min": 0 < self.size_min,
-            "size_max": self.size_min <= self.size_max,
-            "coverage_min": 0 <= self.coverage_min < 1,
-            "coverage_max": self.coverage_min <= self.coverage_max < 1,
-            "shape_weights": all(math.isfinite(w) and w >= 0 for w in weights.values())
-            and (sum(weights.values()) > 0 or self.n_obstacles_max == 0),
-            "min_goal_distance": self.min_goal_distance >= 0,
-            "blocker_offset": self.blocker_offset >= 0,
-            "blocker_distance": self.blocker_distance >= 0,
-            "blocker_size_min": self.size_min <= self.blocker_size_min <= self.size_max,
-            "obstacle_gap": self.obstacle_gap >= 0,
-            "wall_gap": self.wall_gap >= 0,
-            "start_clearance": self.start_clearance >= 0,
-            "goal_clearance": self.goal_clearance >= 0,
-            "formation_side_min": self.formation_side_min > 0,
-            "formation_side_max": self.formation_side_min <= self.formation_side_max,
-            "formation_jitter": self.formation_jitter >= 0,
-            "grid_resolution": 0 < self.grid_resolution <= 0.5,
-            "path_margin": self.path_margin >= self.grid_resolution / math.sqrt(2),
-            "max_attempts": self.max_attempts >= 1,
-            "placement_tries": self.placement_tries >= 1,
-        }
-        for name, ok in checks.items():
-            value = getattr(self, name)
-            if isinstance(value, float) and not math.isfinite(value):
-                ok = False
-            if not ok:
-                raise ConfigError(f"random scene params: invalid value {name}={value!r}")
-        object.__setattr__(self, "shape_weights", {k: float(weights.get(k, 0.0))
-                                                   for k in SHAPE_KINDS})
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any],
-                  source: str = "<dict>") -> "RandomSceneParams":
-        """Build params from a mapping, rejecting unknown keys and wrong types."""
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in fields)
-        if unknown:
-            raise ConfigError(f"{source}: unknown random scene key(s) {unknown}; "
-                              f"known keys: {sorted(fields)}")
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            where = f"{source}: field {key!r}"
-            if key == "shape_weights":
-                if not isinstance(value, dict):
-                    raise ConfigError(f"{where} must be a mapping shape -> weight")
-                kwargs[key] = {str(k): _config_number(v, f"{where}[{k!r}]", float)
-                               for k, v in value.items()}
-            else:
-                kind = int if fields[key].type in ("int", int) else float
-                kwargs[key] = _config_number(value, where, kind)
-        try:
-            return cls(**kwargs)
-        except ConfigError as exc:
-            raise ConfigError(f"{source}: {exc}") from None
-
-    @classmethod
-    def load(cls, path: str | Path | None = None) -> "RandomSceneParams":
-        """Load ``config/random_scenes.yaml`` (or ``path``).
-
-        The keys may sit at the top level or under a ``random_scenes:`` key.
-        """
-        if path is None:
-            from mrnav_ros.resources import config_path
-
-            path = config_path("random_scenes.yaml")
-        data = load_yaml_mapping(path)
-        data = data.get("random_scenes", data)
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: field 'random_scenes' must be a mapping")
-        return cls.from_dict(data, source=str(path))
-
-
-def _config_number(value: Any, where: str, kind: type) -> float | int:
-    """An int or finite float from YAML, else ConfigError."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
-    if kind is int:
-        if float(value) != int(value):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
-        return int(value)
-    if not math.isfinite(float(value)):
-        raise ConfigError(f"{where} must be finite, got {value!r}")
-    return float(value)
-
-
-@functools.lru_cache(maxsize=4)
-def _default_params(path: str, mtime: float) -> RandomSceneParams:
-    """The YAML defaults, cached per file version (the simulator calls at every reset)."""
-    return RandomSceneParams.load(path)
-
-
-def _yaml_params() -> RandomSceneParams:
-    """``RandomSceneParams.load()`` with caching."""
-    from mrnav_ros.resources import config_path
-
-    path = config_path("random_scenes.yaml")
-    return _default_params(str(path), path.stat().st_mtime)
-
-
-# ---- polygon measures (numpy, private to the generator; collision semantics live in geometry)
-
-
-def polygon_area(vertices: np.ndarray) -> float:
-    """Area of a simple polygon (shoelace formula, orientation-free) [m^2]."""
-    v = np.asarray(vertices, dtype=np.float64)
-    x, y = v[:, 0], v[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
-def polygon_diameter(vertices: np.ndarray) -> float:
-    """Largest vertex-to-vertex distance [m] (the generator's obstacle "size")."""
-    v = np.asarray(vertices, dtype=np.float64)
-    return float(np.max(np.linalg.norm(v[:, None, :] - v[None, :, :], axis=-1)))
-
-
-def _edges(poly: np.ndarray) -> np.ndarray:
-    """(K, 4) edges [x1, y1, x2, y2] of a closed polygon."""
-    return np.concatenate([poly, np.roll(poly, -1, axis=0)], axis=1)
-
-
-def _point_edge_distance(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """(M,) distance from each point to the nearest of the segments ``edges`` (E, 4)."""
-    return np.min(geometry.point_segment_distance(points, edges), axis=-1)
-
-
-def _inside(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """(M,) points inside ``poly`` (``geometry.point_in_polygon``)."""
-    return np.asarray(geometry.point_in_polygon(points, poly), dtype=bool)
-
-
-def point_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """(M,) distance from each point to the polygon region (0 inside)."""
-    dist = _point_edge_distance(points, _edges(poly))
-    return np.where(_inside(points, poly), 0.0, dist)
-
-
-# ---- shapes: unit diameter, centred at the vertex mean
-
-
-def _shape(kind: str, rng: np.random.Generator) -> np.ndarray:
-    """A random polygon of the given kind, counter-clockwise, before scaling."""
-    if kind == "rectangle":
-        aspect = rng.uniform(0.25, 1.0)
-        return np.array([[-1, -aspect], [1, -aspect], [1, aspect], [-1, aspect]]) * 0.5
-    if kind == "triangle":
-        while True:
-            angles = np.sort(rng.uniform(0.0, 2 * math.pi, 3))
-            gaps = np.diff(np.append(angles, angles[0] + 2 * math.pi))
-            if gaps.min() > math.pi / 4:
-                return np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    if kind == "convex":
-        k = int(rng.integers(5, 9))
-        while True:
-            angles = np.sort(rng.uniform(0.0, 2 * math.pi, k))
-            gaps = np.diff(np.append(angles, angles[0] + 2 * math.pi))
-            if gaps.min() > 0.3 and gaps.max() < math.pi * 0.9:
-                break
-        squash = rng.uniform(0.5, 1.0)
-        return np.stack([np.cos(angles), squash * np.sin(angles)], axis=1)
-    if kind == "l_shape":
-        h, t = rng.uniform(0.6, 1.0), rng.uniform(0.3, 0.45)
-        return np.array([[0, 0], [1, 0], [1, t], [t, t], [t, h], [0, h]])
-    if kind == "groove":
-        h, t = rng.uniform(0.6, 1.0), rng.uniform(0.18, 0.28)
-        return np.array([[0, 0], [1, 0], [1, h], [1 - t, h], [1 - t, t], [t, t], [t, h], [0, h]])
-    if kind == "cross":
-        t = rng.uniform(0.25, 0.45) / 2
-        arm = np.array([[0.5, -t], [0.5, t], [t, t]])
-        out = []
-        for quarter in range(4):
-            c, s = math.cos(quarter * math.pi / 2), math.sin(quarter * math.pi / 2)
-            out.extend(arm @ np.array([[c, s], [-s, c]]))
-        return np.array(out)
-    if kind == "star":
-        k = int(rng.integers(5, 9))
-        inner = rng.uniform(0.45, 0.7)
-        angles = np.arange(2 * k) * math.pi / k
-        radii = np.where(np.arange(2 * k) % 2 == 0, 1.0, inner)
-        return np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
-    raise ValueError(f"unknown shape kind {kind!r}")
-
-
-def _unit_shape(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """A shape scaled to diameter 1 and centred at its vertex mean, with its area."""
-    poly = np.asarray(_shape(kind, rng), dtype=np.float64)
-    poly = poly - poly.mean(axis=0)
-    poly = poly / polygon_diameter(poly)
-    return poly, polygon_area(poly)
-
-
-def _rotate(poly: np.ndarray, angle: float) -> np.ndarray:
-    """Rotate about the origin by ``angle`` (CCW)."""
-    c, s = math.cos(angle), math.sin(angle)
-    return poly @ np.array([[c, s], [-s, c]])
-
-
-def _formation(n: int, side: float) -> np.ndarray:
-    """(n, 2) regular n-gon of side ``side`` centred at the origin (a segment for n=2)."""
-    if n == 1:
-        return np.zeros((1, 2))
-    circum = side / (2.0 * math.sin(math.pi / n))
-    angles = np.arange(n) * 2.0 * math.pi / n
-    return circum * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-
-
-class ClearanceGrid:
-    """Cells whose centre is at least R + margin from every obstacle and the arena border.
-
-    ``free[i, j]`` is the cell whose centre is ``((i + 0.5) res, (j + 0.5) res)``. Used by the
-    generator's solvability check and by the guide-point planner (:mod:`core.guide`).
-    """
-
-    def __init__(self, polygons: Sequence[np.ndarray], spec: TeamSpec, resolution: float,
-                 margin: float) -> None:
-        self.res = resolution
-        self.size = spec.arena_size
-        self.m = int(math.ceil(spec.arena_size / resolution - 1e-9))
-        self.need = spec.radius + margin
-        c = (np.arange(self.m) + 0.5) * resolution
-        self.centres = c
-        x, y = np.meshgrid(c, c, indexing="ij")
-        # The border counts even without walls: the arena is where the team lives.
-        free = ((x >= self.need) & (x <= self.size - self.need)
-                & (y >= self.need) & (y <= self.size - self.need))
-        for poly in polygons:
-            lo = poly.min(axis=0) - self.need
-            hi = poly.max(axis=0) + self.need
-            i0, j0 = np.maximum(np.floor(lo / resolution).astype(int), 0)
-            i1, j1 = np.minimum(np.ceil(hi / resolution).astype(int) + 1, self.m)
-            if i0 >= i1 or j0 >= j1:
-                continue
-            sub = np.stack([x[i0:i1, j0:j1].ravel(), y[i0:i1, j0:j1].ravel()], axis=1)
-            keep = free[i0:i1, j0:j1].ravel()
-            if not keep.any():
-                continue
-            dist = np.full(sub.shape[0], np.inf)
-            dist[keep] = point_polygon_distance(sub[keep], poly)
-            blocked = (dist < self.need).reshape(i1 - i0, j1 - j0)
-            free[i0:i1, j0:j1] &= ~blocked
-        self.free = free
-
-    def cells(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index (i, j) of the cell containing each point (clipped to the grid)."""
-        idx = np.clip(np.floor(np.asarray(points) / self.res).astype(int), 0, self.m - 1)
-        return idx[..., 0], idx[..., 1]
-
-    def component(self, seeds: np.ndarray) -> np.ndarray:
-        """4-connected free cells reachable from the free cells among ``seeds`` (M, 2)."""
-        reach = np.zeros_like(self.free)
-        i, j = self.cells(seeds)
-        reach[i, j] = self.free[i, j]
-        while True:
-            grown = reach.copy()
-            grown[1:, :] |= reach[:-1, :]
-            grown[:-1, :] |= reach[1:, :]
-            grown[:, 1:] |= reach[:, :-1]
-            grown[:, :-1] |= reach[:, 1:]
-            grown &= self.free
-            if np.array_equal(grown, reach):
-                return reach
-            reach = grown
-
-
-def goal_formations(goal: Any, spec: TeamSpec, side: float) -> np.ndarray:
-    """(C, N, 2) candidate team placements with centroid at ``goal``: polygon and line.
-
-    The start-like N-gon of side ``side`` and the line of robots ``side`` apart, each in 12
-    rotations 30 deg apart (C = 24). Used by the solvability test and the reference planner.
-    """
-    goal = np.asarray(goal, dtype=np.float64)
-    n = spec.n_robots
-    out = []
-    for angle in np.arange(12) * math.pi / 6:
-        out.append(_rotate(_formation(n, side), angle))
-        line = (np.arange(n) - (n - 1) / 2.0)[:, None] * side
-        out.append(line * np.array([math.cos(angle), math.sin(angle)]))
-    return goal + np.stack(out)
-
-
-def team_can_reach_goal(scenario: Scenario, spec: TeamSpec, resolution: float = 0.1,
-                        margin: float = 0.1) -> bool:
-    """Solvability test used by the generator (grid clearance map, no policy involved).
-
-    True iff, on a grid of ``resolution`` cells, every robot's start cell and every robot cell of
-    at least one team placement centred at the goal (the start-like N-gon or a line, side
-    2R + margin, 12 rotations) lie in one 4-connected component of cells whose centre is at
-    least R + margin from all obstacles and the arena border. With ``margin >= resolution /
-    sqrt(2)`` each such grid path is a continuous path along which a robot disc of radius R
-    touches nothing, so the centroid can reach the goal with the team in line formation.
-    """
-    grid = ClearanceGrid(scenario.obstacles, spec, resolution, margin)
-    reach = grid.component(scenario.starts)
-    si, sj = grid.cells(scenario.starts)
-    if not reach[si, sj].all():
-        return False
-    candidates = goal_formations(scenario.goal, spec, 2 * spec.radius + margin)
-    inside = np.all((candidates >= grid.need) & (candidates <= spec.arena_size - grid.need),
-                    axis=(1, 2))
-    gi, gj = grid.cells(candidates)
-    return bool(np.any(inside & reach[gi, gj].all(axis=1)))
-
-
-class _Attempt(Exception):
-    """One rejection-sampling attempt failed; start over."""
-
-
-def _sample_team(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Start positions (N, 2) and goal (2,) at least min_goal_distance apart."""
-    n, radius, size = spec.n_robots, spec.radius, spec.arena_size
-    for _ in range(200):
-        side = rng.uniform(p.formation_side_min, p.formation_side_max)
-        offsets = _rotate(_formation(n, side), rng.uniform(0, 2 * math.pi))
-        offsets = offsets + rng.uniform(-p.formation_jitter, p.formation_jitter, (n, 2))
-        offsets -= offsets.mean(axis=0)
-        if n > 1:
-            gaps = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)[np.triu_indices(n, 1)]
-            if gaps.min() < 2 * radius + 0.05 or gaps.max() > spec.comm_range - 0.05:
-                continue
-        pad = radius + p.start_clearance
-        lo = pad - offsets.min(axis=0)
-        hi = size - pad - offsets.max(axis=0)
-        if np.any(lo >= hi):
-            continue
-        centroid = rng.uniform(lo, hi)
-        gpad = radius + p.goal_clearance
-        goal = rng.uniform(gpad, size - gpad, 2)
-        if np.linalg.norm(goal - centroid) < max(p.min_goal_distance, spec.goal_eps * 1.01):
-            continue
-        return np.round(centroid + offsets, _ROUND_DECIMALS), np.round(goal, _ROUND_DECIMALS)
-    raise _Attempt
-
-
-def _sample_shapes(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
-                   ) -> list[tuple[str, np.ndarray]]:
-    """Kinds and polygons with sizes in range whose total area hits a drawn coverage target.
-
-    The coverage target is drawn first (uniform in range); the count and the shapes are
-    redrawn until the target is reachable with sizes in range (so scenes with few obstacles
-    have lower coverage). With unit-diameter areas a_i and random u_i in [0, 1], sizes are
-    ``s_i^2 = min(size_max^2, size_min^2 + lam * u_i * (size_max^2 - size_min^2))`` with the
-    ``lam`` (bisection) that makes ``sum a_i s_i^2`` equal the target.
-    """
-    arena = spec.arena_size ** 2
-    target = rng.uniform(p.coverage_min, p.coverage_max) * arena
-    kinds = list(p.shape_weights)
-    weights = np.array([p.shape_weights[k] for k in kinds])
-    lo2, hi2 = p.size_min ** 2, p.size_max ** 2
-    for _ in range(50):
-        n = int(rng.integers(p.n_obstacles_min, p.n_obstacles_max + 1))
-        if n == 0:
-            if p.coverage_min == 0.0:
-                return []
-            continue
-        chosen = rng.choice(len(kinds), size=n, p=weights / weights.sum())
-        shapes = [(kinds[c], *_unit_shape(kinds[c], rng)) for c in chosen]
-        areas = np.array([a for _, _, a in shapes])
-        if not lo2 * areas.sum() <= target <= hi2 * areas.sum():
-            continue
-        u = rng.uniform(0.05, 1.0, n)
-
-        def covered(lam: float) -> float:
-            return float(np.dot(areas, np.minimum(hi2, lo2 + lam * u * (hi2 - lo2))))
-
-        lam_lo, lam_hi = 0.0, 1.0 / float(u.min())
-        for _ in range(40):
-            mid = 0.5 * (lam_lo + lam_hi)
-            lam_lo, lam_hi = (mid, lam_hi) if covered(mid) < target else (lam_lo, mid)
-        sizes = np.sqrt(np.minimum(hi2, lo2 + lam_hi * u * (hi2 - lo2)))
-        return [(kind, poly * size) for (kind, poly, _), size in zip(shapes, sizes)]
-    raise _Attempt
-
-
-def _place(poly: np.ndarray, centre: np.ndarray, angle: float) -> np.ndarray:
-    """Rotate ``poly`` about its vertex mean, move it to ``centre``, round to 0.1 mm."""
-    return np.round(_rotate(poly, angle) + centre, _ROUND_DECIMALS)
-
-
-def _bounding_circle(poly: np.ndarray) -> tuple[np.ndarray, float]:
-    """Vertex mean and the largest vertex distance from it."""
-    centre = poly.mean(axis=0)
-    return centre, float(np.max(np.linalg.norm(poly - centre, axis=1)))
-
-
-def _fits(poly: np.ndarray, placed: list[tuple[np.ndarray, np.ndarray, float]],
-          starts: np.ndarray, goal: np.ndarray, spec: TeamSpec, p: RandomSceneParams) -> bool:
-    """Whether a placed polygon keeps all clearances (border, starts, goal, other obstacles).
-
-    ``placed`` holds (polygon, centre, reach) of the obstacles already placed.
-    """
-    size = spec.arena_size
-    if poly.min() < p.wall_gap or poly.max() > size - p.wall_gap:
-        return False
-    centre, reach = _bounding_circle(poly)
-    points = np.vstack([starts, goal[None]])
-    need = np.append(np.full(len(starts), spec.radius + p.start_clearance),
-                     spec.radius + p.goal_clearance)
-    near = np.linalg.norm(points - centre, axis=1) < reach + need
-    if near.any() and np.any(point_polygon_distance(points[near], poly) < need[near]):
-        return False
-    close = [q for q, q_centre, q_reach in placed
-             if math.dist(q_centre, centre) < reach + q_reach + p.obstacle_gap]
-    if not close:
-        return True
-    edges = np.concatenate([_edges(q) for q in close])
-    lo, hi = poly.min(axis=0) - p.obstacle_gap, poly.max(axis=0) + p.obstacle_gap
-    keep = ((np.maximum(edges[:, 0], edges[:, 2]) >= lo[0])
-            & (np.minimum(edges[:, 0], edges[:, 2]) <= hi[0])
-            & (np.maximum(edges[:, 1], edges[:, 3]) >= lo[1])
-            & (np.minimum(edges[:, 1], edges[:, 3]) <= hi[1]))
-    if keep.any():
-        gaps = geometry.segment_segment_distance(poly, np.roll(poly, -1, axis=0), edges[keep])
-        if float(np.min(gaps)) < p.obstacle_gap:
-            return False
-    # No edge comes close, so each polygon lies wholly inside or outside the other.
-    return not any(_inside(poly[:1], q)[0] or _inside(q[:1], poly)[0] for q in close)
-
-
-def _segment_polygon_distance(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> float:
-    """Distance from segment ab to a polygon region (0 if they meet)."""
-    if _inside(a[None], poly)[0]:
-        return 0.0
-    return float(np.min(geometry.segment_segment_distance(a, b, _edges(poly))))
-
-
-def _attempt(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
-             ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
-    """One rejection-sampling attempt: obstacles, starts, goal (raises _Attempt).
-
-    A random obstacle of size >= blocker_size_min is placed first, across the straight
-    start-goal line; the others follow largest first, uniformly in the arena.
-    """
-    starts, goal = _sample_team(rng, spec, p)
-    centroid = starts.mean(axis=0)
-    shapes = _sample_shapes(rng, spec, p)
-    sizes = np.array([polygon_diameter(poly) for _, poly in shapes])
-    order = list(np.argsort(-sizes, kind="stable"))
-    if shapes:
-        big = np.flatnonzero(sizes >= p.blocker_size_min)
-        if big.size == 0:
-            raise _Attempt
-        blocker = int(rng.choice(big))
-        order.remove(blocker)
-        order.insert(0, blocker)
-    placed: list[tuple[np.ndarray, np.ndarray, float]] = []
-    direction = goal - centroid
-    normal = np.array([-direction[1], direction[0]]) / max(np.linalg.norm(direction), 1e-12)
-    size = spec.arena_size
-    for rank, index in enumerate(order):
-        poly = shapes[index][1]
-        reach = float(np.max(np.linalg.norm(poly, axis=1)))
-        for _ in range(p.placement_tries):
-            if rank == 0:  # the blocker, across the straight start-goal line
-                centre = centroid + rng.uniform(0.3, 0.7) * direction
-                centre = centre + rng.uniform(-p.blocker_offset, p.blocker_offset) * normal
-            else:
-                lo, hi = reach + p.wall_gap, size - reach - p.wall_gap
-                if lo >= hi:
-                    raise _Attempt
-                centre = rng.uniform(lo, hi, 2)
-            candidate = _place(poly, centre, rng.uniform(0, 2 * math.pi))
-            if _fits(candidate, placed, starts, goal, spec, p):
-                placed.append((candidate, *_bounding_circle(candidate)))
-                break
-        else:
-            raise _Attempt
-    polygons = [q for q, _, _ in placed]
-    if polygons and not any(polygon_diameter(q) >= p.blocker_size_min - 1e-3
-                            and _segment_polygon_distance(centroid, goal, q)
-                            <= p.blocker_distance for q in polygons):
-        raise _Attempt
-    return polygons, starts, goal
-
-
-def random_scenario(seed: int, spec: TeamSpec,
-                    params: RandomSceneParams | None = None) -> Scenario:
-    """A random solvable scene, the same for the same (seed, spec, params).
-
-    ``params`` defaults to ``config/random_scenes.yaml``. Raises :class:`ScenarioError` if no
-    scene satisfies the constraints within ``params.max_attempts`` attempts.
-    """
-    p = _yaml_params() if params is None else params
-    rng = np.random.default_rng(seed)
-    source = f"generated:seed={seed}"
-    for _ in range(p.max_attempts):
-        try:
-            polygons, starts, goal = _attempt(rng, spec, p)
-        except _Attempt:
-            continue
-        scenario = Scenario(name=f"random_{seed}", obstacles=tuple(polygons), starts=starts,
-                            goal=goal, headings=None, source=source)
-        if not team_can_reach_goal(scenario, spec, p.grid_resolution, p.path_margin):
-            continue
-        # A bug check: every generated scene passes the loader's validation.
-        return validate_scenario(scenario, spec)
-    raise ScenarioError(f"{source}: no valid scene found in {p.max_attempts} attempts; "
-                        "loosen config/random_scenes.yaml (coverage, sizes, goal distance)")
-
-
-# --------------------------------------------------------------------------- suites
-
-
-@functools.lru_cache(maxsize=8)
-def _suite(name: str, spec: TeamSpec) -> tuple[Scenario, ...]:
-    """Build a suite once per (name, spec)."""
-    seeds = {"random100": RANDOM100_SEEDS, "validation200": VALIDATION200_SEEDS}.get(name)
-    if seeds is not None:
-        params = RandomSceneParams()
-        return tuple(random_scenario(seed, spec, params) for seed in seeds)
-    if name == "named":
-        return tuple(load_scenario(n, spec) for n in NAMED_SCENARIOS)
-    raise ScenarioError(f"evaluation suite {name!r}: unknown suite; known: {list(SUITES)}")
-
-
-def evaluation_suite(name: str, spec: TeamSpec) -> list[Scenario]:
-    """The fixed scenes of a suite: ``"random100"``, ``"named"`` or ``"validation200"``."""
-    if name not in SUITES:
-        raise ScenarioError(f"evaluation suite {name!r}: unknown suite; known: {list(SUITES)}")
-    return list(_suite(name, spec))

@@ -15,7 +15,7 @@ The bound relaxes the task; everything it leaves out can only make a real team s
 
 The computation, on a grid of ``resolution`` (default 0.1 m):
 1. free cells: centres at least ``R - resolution / sqrt(2)`` from every obstacle and the border
-   (:class:`core.scenarios.ClearanceGrid` with a negative margin), so every cell that holds a
+   (:class:`core.clearance.ClearanceGrid` with a negative margin), so every cell that holds a
    free point is free;
 2. each robot's path length to every cell: :func:`core.guide.cost_to_go` from its start cell
    over the 16-neighbourhood, divided by that neighbourhood's worst stretch
@@ -46,9 +46,11 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core.clearance import ClearanceGrid
 from mrnav_ros.core.guide import STRETCH, cost_to_go
-from mrnav_ros.core.scenarios import SUITES, ClearanceGrid, Scenario
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.suites import SUITES
 from mrnav_ros.evaluation.evaluate import json_safe, prepare_scenes
 
 __all__ = ["SceneBound", "efficiency_bound", "main", "reachable_centroids", "robot_path_lengths",

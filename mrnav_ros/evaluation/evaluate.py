@@ -17,7 +17,7 @@ sensitivity runs; the defaults are the documented baseline).
 
 Protocol (the same for every method and model, so their numbers compare):
 
-- Scenes: ``--suite random100`` (``core.scenarios.evaluation_suite``, the paper's 100 random
+- Scenes: ``--suite random100`` (``core.suites.evaluation_suite``, the paper's 100 random
   scenes with fixed seeds) and/or ``--scenes all|block,gear,...`` (named scenes or scenario
   files). Without either, both random100 and all named scenes run.
 - Each scene is ONE episode. All scenes run at once in one ``sim.world.BatchedWorld`` (B =
@@ -64,14 +64,9 @@ from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
 from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
 from mrnav_ros.core.safety import parse_safety_choice
-from mrnav_ros.core.scenarios import (
-    SUITES,
-    Scenario,
-    evaluation_suite,
-    load_scenario,
-    named_scenarios,
-)
+from mrnav_ros.core.scenarios import Scenario, load_scenario, named_scenarios
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.suites import SUITES, evaluation_suite
 from mrnav_ros.evaluation.controllers import (
     ApfController,
     CheckpointController,
@@ -126,6 +121,8 @@ class EpisodeResult:
     """Undiscounted team return of the episode."""
     goal: np.ndarray
     """``(2,)`` the scene's goal."""
+    seed: int | None = None
+    """The ``--seed`` that drew the headings, where one run holds several (mrnav-eval-loop)."""
 
     def to_dict(self, spec: TeamSpec) -> dict[str, Any]:
         """JSON-ready summary of the episode (no trajectory)."""
@@ -139,6 +136,7 @@ class EpisodeResult:
             "final_centroid_dist": final, "violation_sum": rec.violation_sum,
             "connectivity": rec.connectivity, "efficiency": rec.efficiency(spec),
             "centroid_speed": speed, "directness": directness,
+            **({} if self.seed is None else {"seed": self.seed}),
         }
 
 
@@ -335,17 +333,31 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
     named = [(m, mod) for m in methods for mod in m.models
              if any(e.scene_set == NAMED_SET for e in mod.episodes)]
     if named:
-        scenes = [e.scene for e in named[0][1].episodes if e.scene_set == NAMED_SET]
-        lines += ["## named scenes (status, steps)", "",
+        scenes = list(dict.fromkeys(e.scene for e in named[0][1].episodes
+                                    if e.scene_set == NAMED_SET))
+        lines += ["## named scenes (status, steps; with several heading draws: successes / "
+                  "episodes, mean steps of the successes)", "",
                   "| method | model | " + " | ".join(scenes) + " |",
                   "|---|---|" + "---|" * len(scenes)]
         for m, mod in named:
-            by_scene = {e.scene: e for e in mod.episodes if e.scene_set == NAMED_SET}
-            cells = [f"{by_scene[n].record.status.name} ({by_scene[n].record.steps})"
-                     for n in scenes]
+            by_scene: dict[str, list[EpisodeResult]] = {}
+            for e in mod.episodes:
+                if e.scene_set == NAMED_SET:
+                    by_scene.setdefault(e.scene, []).append(e)
+            cells = [_scene_cell(by_scene.get(n, [])) for n in scenes]
             lines.append(f"| {m.name} | {mod.name} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _scene_cell(episodes: Sequence[EpisodeResult]) -> str:
+    """``STATUS (steps)`` of one episode; ``k/n SUCCESS (mean steps)`` of several."""
+    if not episodes:
+        return "-"
+    if len(episodes) == 1:
+        return f"{episodes[0].record.status.name} ({episodes[0].record.steps})"
+    won = [e.record.steps for e in episodes if e.record.status.name == "SUCCESS"]
+    return f"{len(won)}/{len(episodes)} SUCCESS" + (f" ({np.mean(won):.1f})" if won else "")
 
 
 def write_results(out: Path, methods: Sequence[MethodResult], spec: TeamSpec,

@@ -26,6 +26,17 @@ trajectories) and ``/sim/status`` (DiagnosticArray: state, collisions, achieved 
 factor). On a collision the team freezes where it was before the colliding step and the
 status names the robots.
 
+Timing (``mrnav_ros.sim.lockstep``): free running at ``real_time_factor`` (a backlog after a
+stall is dropped, not raced through), or with ``lockstep: true`` time stops at every control
+tick (``control_period``) until each robot has sent a command after the tick's clock
+(``lockstep_timeout`` wall seconds at most), so results do not depend on the machine's speed.
+``start_on_tick`` (implied by lockstep) starts the episode at the first tick of the policy
+nodes' timers (t = ``control_period``) and sends no ground truth while waiting, so that the
+team moves from its first sample on, as in the batched evaluator. The fused kernels are
+compiled (or loaded from numba's cache) before the robots are waited for.
+Sensor faults (``mrnav_ros.sim.sensor_faults``): ``sensor_latency`` renders scans, mocap and
+odometry from that many seconds ago, ``scan_dropout`` turns that fraction of returns into +inf.
+
 The world runs the scenario as one episode without a time limit (``horizon=None``) and
 without automatic resets (``auto_reset=False``), on the compiled ``backend="fused"`` (about
 20 us per step instead of about 300 us). The time limit and the episode's result are the team
@@ -59,11 +70,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mrnav_ros.core.geometry import (
-    ObstacleSet,
-    swept_circle_hits_obstacles,
-    swept_robots_collide,
-)
+from mrnav_ros.core.collision import swept_circle_hits_obstacles, swept_robots_collide
+from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.observation import body_to_world, clip_action
 from mrnav_ros.core.scan import emulate_rplidar_scan
 from mrnav_ros.core.scenarios import ScenarioError, load_scenario
@@ -78,6 +86,8 @@ from mrnav_ros.nodes.qos import (
     scan_publisher_qos,
 )
 from mrnav_ros.resources import ResourceNotFound
+from mrnav_ros.sim.lockstep import CommandDelays, TickGate, is_tick, pace
+from mrnav_ros.sim.sensor_faults import StateHistory, drop_beams
 
 __all__ = ["Schedule", "SimNode", "main", "time_msg"]
 
@@ -155,6 +165,12 @@ class SimNode(Node):
             "wait_for_robots": True,
             "wait_for_monitor": False,
             "start_delay": 1.0,
+            "lockstep": False,
+            "lockstep_timeout": 5.0,
+            "control_period": 0.5,
+            "start_on_tick": False,
+            "sensor_latency": 0.0,
+            "scan_dropout": 0.0,
             "publish_clock": True,
             "world_frame": "world",
             "cmd_vel_topic_format": "/{name}/cmd_vel",
@@ -176,14 +192,23 @@ class SimNode(Node):
                   for kind, example in (("cmd_vel", "/{name}/cmd_vel"),
                                         ("scan", "/{name}/scan"), ("odom", "/{name}/odom"),
                                         ("pose", "/vrpn_mocap/{name}/pose"))}
-        for name in ("real_time_factor", "physics_dt", "cmd_timeout"):
+        for name in ("real_time_factor", "physics_dt", "cmd_timeout", "control_period",
+                     "lockstep_timeout"):
             if not (math.isfinite(p[name]) and p[name] > 0):
                 raise StartupError(f"parameter {name} must be positive, got {p[name]!r}")
         if int(p["scan_count"]) < 2:
             raise StartupError(f"scan_count must be >= 2, got {p['scan_count']}")
+        if not (0.0 <= p["scan_dropout"] <= 1.0):
+            raise StartupError(f"scan_dropout must be in [0, 1], got {p['scan_dropout']!r}")
+        if not (math.isfinite(p["sensor_latency"]) and p["sensor_latency"] >= 0):
+            raise StartupError(f"sensor_latency must be >= 0, got {p['sensor_latency']!r}")
         self.dt = float(p["physics_dt"])
         self.rng = np.random.default_rng(int(p["seed"]))
         self.world = self._make_world(p)
+        # Compile (or load from numba's cache) the first step now: on a cold cache it takes
+        # about 10 s, which used to pass after "simulation running" while time ran on.
+        self.world.reset(seed=int(p["seed"]))
+        self.world.step(np.zeros((1, self.spec.n_robots, 2), np.float32))
         self.world.reset(seed=int(p["seed"]))
         self.obstacles = ObstacleSet.from_polygons(list(self.scenario.obstacles), self.spec)
         self.positions = self.world.positions[0].astype(np.float64)
@@ -202,6 +227,17 @@ class SimNode(Node):
         self._ready_since: float | None = None
         self._wall_start = time.monotonic()
         self._wall_idle_publish = 0.0
+        self._pace_origin = (self._wall_start, 0.0)
+        self.lockstep = bool(p["lockstep"])
+        self.start_on_tick = self.lockstep or bool(p["start_on_tick"])
+        self.period = float(p["control_period"])
+        self.gate = TickGate(self.spec.n_robots, float(p["lockstep_timeout"]))
+        self.delays = CommandDelays(self.period, self.dt)
+        self.command_count = np.zeros(self.spec.n_robots, dtype=np.int64)
+        self.history = (StateHistory(float(p["sensor_latency"]))
+                        if p["sensor_latency"] > 0 else None)
+        if self.history is not None:
+            self.history.add(0.0, self.positions, self.velocities)
         self.trails: list[list[tuple[float, float]]] = [[] for _ in self.team]
         self.schedule = Schedule(self.dt, {
             "scan": p["scan_rate"], "mocap": p["mocap_rate"], "odom": p["odom_rate"],
@@ -255,6 +291,9 @@ class SimNode(Node):
         twist = msg.twist if isinstance(msg, TwistStamped) else msg
         self.commands[i] = (twist.linear.x, twist.linear.y)
         self.command_time[i] = self.sim_time
+        self.command_count[i] += 1
+        if self.running:
+            self.delays.add(self.sim_time)
 
     def active_commands(self) -> np.ndarray:
         """Body-frame commands ``(N, 2)``: the latest, or zero when older than cmd_timeout."""
@@ -283,25 +322,51 @@ class SimNode(Node):
                     self.get_logger().info("robots connected; starting in "
                                            f"{self.params['start_delay']:g} s")
                 if now - self._ready_since >= self.params["start_delay"]:
-                    self.running = True
-                    self._wall_start = now
-                    self._wall_idle_publish = 0.0
-                    self._publish({"clock", "truth"})  # p_0 at t = 0 for the monitor
-                    self.get_logger().info("simulation running")
+                    self._start(now)
             else:
                 self._ready_since = None
             if not self.running:
-                # Waiting: time stands still, but everyone gets the current world (~10 Hz).
+                # Waiting: time stands still, but everyone gets the current world (~10 Hz);
+                # with start_on_tick no ground truth yet (the episode starts at the tick).
                 if now - self._wall_idle_publish >= 0.1:
                     self._wall_idle_publish = now
-                    self._publish(set(self.schedule.every) | {"clock", "truth"})
+                    self._publish(set(self.schedule.every) | {"clock"}
+                                  | (set() if self.start_on_tick else {"truth"}))
                 return
+        now = time.monotonic()
+        if self.gate.waiting:
+            if not self.gate.ready(self.command_count, now):
+                return
+            self._pace_origin = (now, self.sim_time)  # a held gate is no backlog
         # Keep up with real_time_factor when a timer callback came late (at most 4 steps).
-        behind = (time.monotonic() - self._wall_start) * self.params["real_time_factor"]
-        for _ in range(MAX_CATCH_UP):
+        wall0, sim0 = self._pace_origin
+        n, drop = pace(now - wall0, self.sim_time - sim0, float(self.params["real_time_factor"]),
+                       self.dt, MAX_CATCH_UP)
+        for _ in range(n):
             self.step()
-            if self.sim_time >= behind - 1e-9:
+            if self.gate.waiting:
                 break
+        if drop:
+            self._pace_origin = (time.monotonic(), self.sim_time)
+
+    def _start(self, now: float) -> None:
+        """Start the episode (p_0 goes out for the monitor), at the first tick if asked."""
+        self.running = True
+        self._wall_start = now
+        self._wall_idle_publish = 0.0
+        what = {"clock", "truth"}
+        if self.start_on_tick:
+            # The policy nodes' timers, created at t = 0, first fire at t = control_period.
+            self.sim_time = self.period
+            if self.history is not None:
+                self.history.add(self.sim_time, self.positions, self.velocities)
+            what |= set(self.schedule.every)
+            if self.lockstep:
+                self.gate.open(self.command_count, now)
+        self._pace_origin = (now, self.sim_time)
+        self._publish(what)
+        self.get_logger().info(f"simulation running from t={self.sim_time:g} s"
+                               + (" in lockstep with the policy ticks" if self.lockstep else ""))
 
     def step(self) -> None:
         """One physics step: move the team, advance time, publish what is due."""
@@ -319,6 +384,10 @@ class SimNode(Node):
                     self._goal_reached()
         self.sim_time = round(self.sim_time + self.dt, 9)
         self.steps += 1
+        if self.history is not None:
+            self.history.add(self.sim_time, self.positions, self.velocities)
+        if self.lockstep and is_tick(self.sim_time, self.period):
+            self.gate.open(self.command_count, time.monotonic())  # before the clock goes out
         self._publish(self.schedule.due(self.steps) | {"clock", "truth"})
 
     def _collision(self, p0: np.ndarray, commands: np.ndarray) -> None:
@@ -372,14 +441,21 @@ class SimNode(Node):
         control loop. With the clock first, a policy ticking at t could read the scan and
         poses of t - 1/scan_rate (0.1 s, up to 0.07 m behind at v_max).
         """
-        stamp = time_msg(self.sim_time)
-        for i in range(len(self.team)):
-            if "scan" in what:
-                self.scan_pubs[i].publish(self.scan(i, stamp))
-            if "mocap" in what:
-                self.pose_pubs[i].publish(self.mocap_pose(i, stamp))
-            if "odom" in what:
-                self.odom_pubs[i].publish(self.odometry(i, stamp))
+        stamp = sensor_stamp = time_msg(self.sim_time)
+        live = self.positions, self.velocities
+        if self.history is not None:  # sensors see the state of sensor_latency ago
+            t_sensed, self.positions, self.velocities = self.history.at_latency()
+            sensor_stamp = time_msg(t_sensed)
+        try:
+            for i in range(len(self.team)):
+                if "scan" in what:
+                    self.scan_pubs[i].publish(self.scan(i, sensor_stamp))
+                if "mocap" in what:
+                    self.pose_pubs[i].publish(self.mocap_pose(i, sensor_stamp))
+                if "odom" in what:
+                    self.odom_pubs[i].publish(self.odometry(i, sensor_stamp))
+        finally:
+            self.positions, self.velocities = live
         if "goal" in what:
             goal = PointStamped()
             goal.header.stamp = stamp
@@ -430,6 +506,8 @@ class SimNode(Node):
             finite = np.isfinite(ranges)
             noisy = ranges[finite] + self.rng.normal(0.0, p["scan_noise_std"], finite.sum())
             ranges[finite] = np.clip(noisy, fields["range_min"], fields["range_max"])
+        if p["scan_dropout"] > 0:
+            ranges = drop_beams(ranges, float(p["scan_dropout"]), self.rng)
         msg = LaserScan()
         msg.header.stamp = stamp
         msg.header.frame_id = p["laser_frame"]
@@ -543,6 +621,12 @@ class SimNode(Node):
             "goal_reached": str(self.goal_reached).lower(),
             "collided": ",".join(self.collided),
             "collision_time": f"{self.collision_time:.3f}",
+            "lockstep": str(self.lockstep).lower(),
+            "gate_timeouts": str(self.gate.timeouts),
+            "gate_wait_ms_median": (f"{1e3 * float(np.median(self.gate.waits)):.2f}"
+                                    if self.gate.waits else "nan"),
+            "commands": ",".join(str(int(c)) for c in self.command_count),
+            "command_delay_steps": self.delays.text(),
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray()

@@ -114,7 +114,7 @@ def _actions(rng: np.random.Generator, steps: int, b: int, n: int, v: float) -> 
 
 def _teacher_bench(spec: object, batches: Sequence[int], seconds: float) -> None:
     """Print the teacher's field time per scene and label time per team-step."""
-    from mrnav_ros.core.scenarios import evaluation_suite
+    from mrnav_ros.core.suites import evaluation_suite
     from mrnav_ros.sim.teacher import TeacherFields
 
     suite = evaluation_suite("random100", spec)
@@ -149,8 +149,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     imp, first = _compile_time()
     import numba
 
-    from mrnav_ros.core.scenarios import evaluation_suite, load_scenario, named_scenarios
+    from mrnav_ros.core.scenarios import load_scenario, named_scenarios
     from mrnav_ros.core.spec import TeamSpec
+    from mrnav_ros.core.suites import evaluation_suite
     from mrnav_ros.sim.world import BatchedWorld, SceneSource
 
     spec = TeamSpec.load(args.team)

@@ -16,7 +16,7 @@ simulator, which knows the map; the policy still sees only its lidar and teammat
 
 The field of one scene and goal (:func:`goal_field`):
 
-1. free cells: :class:`core.scenarios.ClearanceGrid` with margin 0 (cell centres at least R from
+1. free cells: :class:`core.clearance.ClearanceGrid` with margin 0 (cell centres at least R from
    every obstacle and the border), plus the goal's own cell;
 2. Dijkstra from the goal cell over the 16-neighbourhood with the corner rules of
    :func:`core.guide.cost_to_go` (same lengths, same answer, ``test/test_geodesic.py`` checks it);
@@ -43,8 +43,9 @@ from heapq import heapify, heappop, heappush
 import numba as nb
 import numpy as np
 
+from mrnav_ros.core.clearance import ClearanceGrid
 from mrnav_ros.core.guide import STEPS
-from mrnav_ros.core.scenarios import ClearanceGrid, Scenario
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 
 __all__ = ["PROGRESS_KINDS", "STEP_TABLE", "GeodesicFields", "field_from_free", "fill_unfree",

@@ -62,7 +62,9 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from mrnav_ros.core.scenarios import Scenario, goal_formations, point_polygon_distance
+from mrnav_ros.core.collision import point_polygon_distance
+from mrnav_ros.core.formations import goal_formations
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.sim.geodesic import RESOLUTION, STEP_TABLE, fill_unfree, weighted_dijkstra
 

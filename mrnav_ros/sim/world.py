@@ -83,6 +83,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core import clearance, collision, formations, geometry, random_scenes, suites
 from mrnav_ros.core import scenarios as core_scenarios
 from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.metrics import (
@@ -94,6 +95,7 @@ from mrnav_ros.core.metrics import (
     episode_status,
 )
 from mrnav_ros.core.observation import body_to_world, clip_action, observe_team
+from mrnav_ros.core.random_scenes import RandomSceneParams, random_scenario
 from mrnav_ros.core.reward import (
     SPEED_EPS,
     RewardTerms,
@@ -101,7 +103,7 @@ from mrnav_ros.core.reward import (
     team_reward,
     with_progress,
 )
-from mrnav_ros.core.scenarios import RandomSceneParams, Scenario, random_scenario
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.sim import kernels
 from mrnav_ros.sim.geodesic import PROGRESS_KINDS, GeodesicFields
@@ -141,6 +143,8 @@ _TIMEOUT = int(EpisodeStatus.TIMEOUT)
 _SOURCE_KINDS = ("pool", "random", "list")
 _TERM_NAMES = RewardTerms._fields
 _NO_HORIZON = int(np.iinfo(np.int32).max)  # t (int32) never reaches it: no timeout
+# The modules whose code decides what random_scenario generates (the pool cache key hashes them).
+_GENERATOR_MODULES = (random_scenes, core_scenarios, clearance, formations, geometry, collision)
 
 
 def pool_cache_dir() -> Path:
@@ -224,8 +228,8 @@ class SceneSource:
 
     @classmethod
     def suite(cls, name: str, spec: TeamSpec, order: str = "cycle") -> "SceneSource":
-        """The scenes of ``core.scenarios.evaluation_suite(name)`` as a list source."""
-        return cls.from_scenarios(core_scenarios.evaluation_suite(name, spec), order=order)
+        """The scenes of ``core.suites.evaluation_suite(name)`` as a list source."""
+        return cls.from_scenarios(suites.evaluation_suite(name, spec), order=order)
 
     @classmethod
     def named(cls, names: Sequence[str], spec: TeamSpec, order: str = "cycle") -> "SceneSource":
@@ -370,8 +374,9 @@ def _with_symmetries(bank: _SceneBank, size: float) -> _SceneBank:
 
 
 def _pool_key(spec: TeamSpec, params: RandomSceneParams, first: int, size: int) -> str:
-    """Cache key: spec, params, seeds and the generator's source code."""
-    code = hashlib.sha256(inspect.getsource(core_scenarios).encode()).hexdigest()
+    """Cache key: spec, params, seeds and the source code of the generator and its geometry."""
+    code = hashlib.sha256("".join(inspect.getsource(m) for m in _GENERATOR_MODULES).encode())
+    code = code.hexdigest()
     blob = json.dumps({"v": _CACHE_VERSION, "spec": spec.to_dict(),
                        "params": dataclasses.asdict(params), "first": first, "size": size,
                        "code": code}, sort_keys=True, default=str)
