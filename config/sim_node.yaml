@@ -33,6 +33,17 @@ mrnav_sim:
     wait_for_robots: true         # keep time at 0 until every robot's cmd_vel/scan is connected
     wait_for_monitor: false       # ... and the team monitor's ground-truth subscription
     start_delay: 1.0              # [s wall] after everything is connected
+    # Timing (mrnav_ros.sim.lockstep): lockstep stops time at every control tick until each
+    # robot's command for it has arrived (at most lockstep_timeout wall seconds), so the loop
+    # does not depend on the machine's speed; real_time_factor then only caps the speed.
+    lockstep: false
+    lockstep_timeout: 5.0         # [s wall]
+    control_period: 0.5           # [s] the policy nodes' tick (1 / control_rate)
+    start_on_tick: false          # start at t = control_period, the policy timers' first tick
+                                  #   (implied by lockstep)
+    # Sensor faults (mrnav_ros.sim.sensor_faults), for robustness runs:
+    sensor_latency: 0.0           # [s] scans, mocap and odom show the state of this long ago
+    scan_dropout: 0.0             # fraction of scan returns replaced by +inf (no return)
     publish_clock: true
     world_frame: world
     cmd_vel_topic_format: /{name}/cmd_vel
