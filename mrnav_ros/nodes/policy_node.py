@@ -27,7 +27,9 @@ in the goal zone, and on shutdown (SIGINT or SIGTERM). A missing, corrupt or mis
 stops the node at start-up with a clear message (exit code 2).
 
 ``status`` (diagnostic_msgs/DiagnosticArray) reports the state every tick with the inference
-and processing latencies. Runtime imports: rclpy, message packages, numpy, onnxruntime (via
+and processing latencies, and the age of the scan and of the oldest mocap pose that the tick's
+observation used (``scan_age_ms``, ``pose_age_ms``: tick time minus the messages' stamps, in
+the node's clock). Runtime imports: rclpy, message packages, numpy, onnxruntime (via
 the runtime module) and the numpy-only core; never torch or numba.
 """
 
@@ -233,6 +235,8 @@ class PolicyNode(Node):
             timeouts["odom"] = timeout
         self.watchdog = InputWatchdog(timeouts)
         self._poses: dict[str, tuple[float, float, float]] = {}
+        self._pose_stamps: dict[str, float] = {}
+        self.observation_age = (math.nan, math.nan)  # (scan, oldest pose) at the last tick [s]
         self._goal: np.ndarray | None = None
         self._scan: LaserScan | None = None
         self.last_beams: np.ndarray | None = None
@@ -356,6 +360,7 @@ class PolicyNode(Node):
         pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
         if pose is not None:
             self._poses[name] = pose
+            self._pose_stamps[name] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
     def _on_goal(self, msg: PointStamped | PoseStamped) -> None:
         goal = goal_point(msg, self.world_frame)
@@ -417,6 +422,9 @@ class PolicyNode(Node):
             start = time.perf_counter()
             action, problem = self._compute_action()
             self.processing.add(time.perf_counter() - start)
+            scan_stamp = self._scan.header.stamp.sec + self._scan.header.stamp.nanosec * 1e-9
+            self.observation_age = (now - scan_stamp, now - min(
+                self._pose_stamps.get(name, math.nan) for name in self.team))
             if problem is not None:
                 decision = Decision(PolicyState.STALE, (problem,))
         self._set_decision(decision, now)
@@ -489,6 +497,8 @@ class PolicyNode(Node):
             "inference_ms_p99": f"{self.inference.p99 * ms:.3f}",
             "processing_ms_median": f"{self.processing.median * ms:.3f}",
             "processing_ms_p99": f"{self.processing.p99 * ms:.3f}",
+            "scan_age_ms": f"{self.observation_age[0] * ms:.1f}",
+            "pose_age_ms": f"{self.observation_age[1] * ms:.1f}",
             "model": self.model_name,
             "safety_filter": self.safety_name,
         }

@@ -150,6 +150,8 @@ class EpisodeTracker:
                 "connectivity": metrics["connectivity"],
                 "efficiency": metrics["efficiency"],
                 "final_positions": self.trajectory[-1].tolist(),
+                "violation_sum": acc.violation_sum,
+                "trajectory": [p.tolist() for p in self.trajectory],
                 "collision": self.collision_info,
             })
         return out
