@@ -1,6 +1,7 @@
 # Parameters of the guide-point node (mrnav_ros.nodes.guide_node): a planner with the map turns
 # the team goal into guide points for the policy nodes (start those with
-# -p goal_topic:=/team/guide). Not part of the paper's learned method; see README "Guide points".
+# -p goal_topic:=/team/guide). Not part of the paper's learned method; see docs/evaluation.md,
+# "Guide points".
 mrnav_guide:
   ros__parameters:
     map: narrow_passageway        # scenario name or YAML path: its obstacles are the map

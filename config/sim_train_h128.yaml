@@ -1,4 +1,4 @@
-# Experiment (sixth session): config/sim_train.yaml with a 128-step (64 s) training horizon,
+# Experiment (docs/experiments.md): config/sim_train.yaml with a 128-step (64 s) training horizon,
 # so fewer samples are spent in stuck episodes. Evaluation keeps 256 steps.
 # Identical to config/sim.yaml except backend: fused (one compiled call per step, tested equal
 # to the core functions; about 25% faster at W = 16).
