@@ -48,6 +48,9 @@ setup(
             "mrnav-train = mrnav_ros.train.cli:main",
             "mrnav-export = mrnav_ros.train.export:main",
             "mrnav-distill = mrnav_ros.train.distill:main",
+            # Seed-by-method sweeps on Ray Tune and their figures (ray; requirements/train.txt):
+            "mrnav-sweep = mrnav_ros.sweep.run:main",
+            "mrnav-sweep-report = mrnav_ros.sweep.report:main",
             # Evaluation (APF baseline, ONNX models or checkpoints):
             "mrnav-eval = mrnav_ros.evaluation.evaluate:main",
             "mrnav-bound = mrnav_ros.evaluation.bound:main",

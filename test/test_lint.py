@@ -82,6 +82,8 @@ LAYERS = {
     "mrnav_ros.sim": ("rclpy", "torch"),
     "mrnav_ros.train": ("rclpy",),
     "mrnav_ros.nodes": ("torch", "numba"),
+    # The sweep runs mrnav-train and mrnav-eval as subprocesses; ray is its own dependency.
+    "mrnav_ros.sweep": ("rclpy", "torch", "numba", "matplotlib"),
 }
 
 
@@ -112,7 +114,7 @@ def test_import_probe_can_fail(package: str, leaks: bool) -> None:
     assert leaked == ({"email": "http.client"} if leaks else {})
 
 
-PIN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*==[0-9][A-Za-z0-9.+!-]*$")
+PIN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*(\[[A-Za-z0-9,._-]+\])?==[0-9][A-Za-z0-9.+!-]*$")
 
 
 @pytest.mark.parametrize("name", ["robot", "sim", "train", "dev"])
@@ -128,6 +130,7 @@ def test_requirements_pin_exactly(name: str) -> None:
             continue
         assert PIN.match(line), f"requirements/{name}.txt: not an exact pin: {line!r}"
         pkg, version = line.split("==")
+        pkg = pkg.split("[", 1)[0]  # ray[tune] pins ray
         assert pins.setdefault(pkg.lower(), version) == version, f"conflicting pins for {pkg}"
     if name in ("train", "dev"):
         assert pins.get("torch", "2.13.0") == "2.13.0"
