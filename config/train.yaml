@@ -38,6 +38,10 @@ train:
   safety_teammates: true    # filter: also cap the approach towards teammates
   init_from: ""             # checkpoint whose weights start the run (fine-tuning); "" = fresh
                             # (its reward weights may differ from --team's; not its obs/action)
+  teacher_coef: 0.0         # teacher anchor: weight of MSE/v_max^2 to the map-aware teacher on
+  teacher_decay: 0.5        #   every rollout state, falling to 0 over this budget share (ours)
+  value_warmup: 0           # iterations that fit only the value first (fine-tuning; ours)
+  eval_every: 0             # iterations between validation200 runs that keep best.pt (0: never)
   torch_threads: 2
   checkpoint_every: 50      # iterations
   export_at_end: true       # <run_dir>/policy.onnx + policy.json

@@ -18,6 +18,7 @@ from mrnav_ros.evaluation.controllers import (
     OnnxController,
     TeamController,
     TeamState,
+    TorchPolicyController,
 )
 
 __all__ = [
@@ -26,4 +27,5 @@ __all__ = [
     "OnnxController",
     "TeamController",
     "TeamState",
+    "TorchPolicyController",
 ]

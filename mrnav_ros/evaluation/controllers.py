@@ -5,12 +5,14 @@ Every controller meets :class:`TeamController`: ``reset(scenarios)`` at the star
 commands for all robots. Observations are ``(N, obs_dim)`` for one team or ``(B, N, obs_dim)``
 for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
 
-- :class:`OnnxController` and :class:`CheckpointController` run the learned robot-level policy
+- :class:`OnnxController`, :class:`CheckpointController` and :class:`TorchPolicyController`
+  (an in-memory network) run the learned robot-level policy
   decentralized: each robot's action depends on its own observation row only, and the
   *deterministic* action (the Gaussian mean) is used. They ignore ``state``.
-  Both take ``safety``: ``"model"`` (default) runs the lidar safety filter the model was
-  trained behind, if any (:mod:`mrnav_ros.core.safety`), ``None`` none, a ``SafetyFilter``
-  that one; the filter in use is :attr:`safety`.
+  The two file-based ones take ``safety``: ``"model"`` (default) runs the lidar safety
+  filter the model was trained behind, if any (:mod:`mrnav_ros.core.safety`), ``None`` none,
+  a ``SafetyFilter`` that one; the in-memory one takes a ``SafetyFilter`` or ``None``. The
+  filter in use is :attr:`safety`.
 - :class:`GuidedController` wraps a learned controller with guide points from a planner that
   knows the map (:mod:`mrnav_ros.core.guide`; the paper's remedy for dead ends, not its
   learned method): every step it replaces each robot's goal observation by the team's guide
@@ -24,7 +26,8 @@ for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
   reference planner's plan, unless ``use_plan`` is off); at every step it reads the positions
   and headings from ``state``. Like the APF and the planner it is not a robot-side method.
 
-torch is imported only inside :class:`CheckpointController`.
+torch is imported only inside :class:`TorchPolicyController` (and so
+:class:`CheckpointController`).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from mrnav_ros.core.spec import TeamSpec
 __all__ = [
     "ApfController",
     "CheckpointController",
+    "TorchPolicyController",
     "GuidedController",
     "OnnxController",
     "TeacherController",
@@ -150,18 +154,39 @@ class OnnxController(_RowPolicyController):
         return self.policy.act(rows)
 
 
-class CheckpointController(_RowPolicyController):
-    """The learned policy from a trainer checkpoint (torch is imported here only).
+class TorchPolicyController(_RowPolicyController):
+    """An in-memory torch ``RobotPolicy`` (the trainers' validation; torch is imported here).
 
-    The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's.
+    The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's,
+    then passed through ``safety`` when it is given.
     """
+
+    def __init__(self, policy: Any, spec: TeamSpec, name: str = "policy",
+                 safety: SafetyFilter | None = None) -> None:
+        """Wrap ``policy`` (a ``mrnav_ros.train.networks.RobotPolicy``) for ``spec``."""
+        super().__init__(spec)
+        import torch
+
+        self._torch = torch
+        self.policy = policy
+        self.safety = safety
+        self.name = name
+
+    def _rows(self, rows: np.ndarray) -> np.ndarray:
+        with self._torch.no_grad():
+            mean = self.policy(self._torch.as_tensor(rows, dtype=self._torch.float32))
+        action = clip_action(mean.cpu().numpy(), self.spec.v_max)
+        if self.safety is not None:
+            action = self.safety.apply(action, rows, self.spec)
+        return action
+
+
+class CheckpointController(TorchPolicyController):
+    """The learned policy from a trainer checkpoint (torch is imported here only)."""
 
     def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
                  safety: str | SafetyFilter | None = "model") -> None:
         """Load the policy network from ``path`` via ``mrnav_ros.train``."""
-        super().__init__(spec)
-        import torch
-
         from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, spec_differences
         from mrnav_ros.train.checkpoints import (
             CHECKPOINT_NAME,
@@ -171,7 +196,6 @@ class CheckpointController(_RowPolicyController):
         )
         from mrnav_ros.train.networks import RobotPolicy
 
-        self._torch = torch
         self.path = Path(path)
         if self.path.is_dir():
             self.path = self.path / CHECKPOINT_NAME
@@ -182,20 +206,12 @@ class CheckpointController(_RowPolicyController):
             raise ConfigError(f"{self.path}: checkpoint was trained for another team: "
                               + "; ".join(diff))
         cfg = checkpoint_config(state)
-        self.policy = RobotPolicy(trained, frame=cfg["policy_frame"])
-        self.policy.load_state_dict(state["policy"])
-        self.safety = resolve_safety(safety, config_safety_filter(cfg))
-        self.policy.eval()
-        self.name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
-                             else self.path.stem)
-
-    def _rows(self, rows: np.ndarray) -> np.ndarray:
-        with self._torch.no_grad():
-            mean = self.policy(self._torch.as_tensor(rows, dtype=self._torch.float32))
-        action = clip_action(mean.cpu().numpy(), self.spec.v_max)
-        if self.safety is not None:
-            action = self.safety.apply(action, rows, self.spec)
-        return action
+        policy = RobotPolicy(trained, frame=cfg["policy_frame"])
+        policy.load_state_dict(state["policy"])
+        policy.eval()
+        name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
+                        else self.path.stem)
+        super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)))
 
 
 class GuidedController:

@@ -20,11 +20,14 @@ import torch
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import ConfigError
 
-__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "SAFE_GLOBALS", "checkpoint_config",
-           "config_safety_filter", "load_checkpoint"]
+__all__ = ["BEST_NAME", "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "SAFE_GLOBALS",
+           "checkpoint_config", "config_safety_filter", "load_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 """The checkpoint's file name in a run directory."""
+
+BEST_NAME = "best.pt"
+"""The checkpoint that validation selected, beside ``checkpoint.pt`` (same format)."""
 
 CHECKPOINT_FORMAT = "mrnav_ros.train.checkpoint"
 """The ``format`` key every checkpoint of this project carries."""

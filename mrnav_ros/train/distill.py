@@ -42,17 +42,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from mrnav_ros.core.observation import clip_action, obs_slices
+from mrnav_ros.core.observation import obs_slices
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.evaluation.controllers import TorchPolicyController
 from mrnav_ros.sim.teacher import TeacherConfig, TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
+from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
 from mrnav_ros.train.networks import RobotPolicy, TeamValue
+from mrnav_ros.train.validation import selection_key, validate
 
-__all__ = ["DistillConfig", "DistillTrainer", "StudentController", "export_student", "main",
-           "vel_reliance"]
+__all__ = ["DistillConfig", "DistillTrainer", "export_student", "main", "vel_reliance"]
 
-CHECKPOINT_NAME = "checkpoint.pt"
-BEST_NAME = "best.pt"
 DATA_NAME = "data.npz"
 FORMAT = "mrnav_ros.train.checkpoint"
 
@@ -148,28 +148,6 @@ def vel_reliance(policy: RobotPolicy, obs: torch.Tensor, labels: torch.Tensor,
     return full, zeroed
 
 
-class StudentController:
-    """The in-memory student as an evaluation controller (mean action, no safety filter)."""
-
-    deterministic = True
-
-    def __init__(self, policy: RobotPolicy, spec: TeamSpec, name: str = "student") -> None:
-        self.policy = policy
-        self.spec = spec
-        self.name = name
-        self.safety = None
-
-    def reset(self, scenarios: Any) -> None:
-        """The student is memoryless."""
-
-    def act(self, observations: np.ndarray, state: Any = None) -> np.ndarray:
-        """Mean actions, norm-clipped to v_max, for ``(..., N, obs_dim)`` observations."""
-        obs = np.asarray(observations, dtype=np.float32)
-        with torch.no_grad():
-            mean = self.policy(torch.as_tensor(obs.reshape(-1, obs.shape[-1])))
-        return clip_action(mean.numpy(), self.spec.v_max).reshape(*obs.shape[:-1], 2)
-
-
 class DistillTrainer:
     """One DAgger run: ``train()`` runs it to its budget, checkpointing as it goes."""
 
@@ -224,7 +202,7 @@ class DistillTrainer:
         obs_out = np.empty((cfg.num_steps, cfg.num_envs, spec.n_robots, spec.obs_dim),
                            np.float32)
         lab_out = np.empty((cfg.num_steps, cfg.num_envs, spec.n_robots, 2), np.float32)
-        student = StudentController(self.policy, spec)
+        student = TorchPolicyController(self.policy, spec, name="student")
         wins = ends = 0
         for t in range(cfg.num_steps):
             labels = self.teacher.actions(self.world.positions, self.world.headings)
@@ -278,16 +256,7 @@ class DistillTrainer:
 
     def validate(self) -> dict[str, float]:
         """The student on validation200 (deterministic mean, no safety filter)."""
-        from mrnav_ros.core.metrics import summarize
-        from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
-
-        scenes = prepare_scenes(self.spec, ["validation200"], [], seed=0)
-        results = run_episodes(StudentController(self.policy, self.spec), scenes, self.spec,
-                               horizon=self.cfg.horizon)
-        summary = summarize([r.record for r in results], self.spec)
-        return {"val_success": float(summary["success_rate"]),
-                "val_efficiency": float(summary["efficiency"]),
-                "val_connectivity": float(summary["connectivity"])}
+        return validate(self.policy, self.spec, horizon=self.cfg.horizon)
 
     def train(self) -> dict[str, float]:
         """Run iterations until the budget; checkpoint and log as it goes."""
@@ -304,7 +273,7 @@ class DistillTrainer:
             self.iteration += 1
             if cfg.eval_every and self.iteration % cfg.eval_every == 0:
                 row.update(self.validate())
-                key = (row["val_success"], row["val_efficiency"])
+                key = selection_key(row)
                 if key > self.best:
                     self.best = key
                     self._save(self.run_dir / BEST_NAME, data=False)

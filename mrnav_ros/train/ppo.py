@@ -69,7 +69,9 @@ from mrnav_ros.core.spec import (
     load_yaml_mapping,
     spec_differences,
 )
+from mrnav_ros.train.anchor import TeacherAnchor, anchor_loss
 from mrnav_ros.train.checkpoints import (
+    BEST_NAME,
     CHECKPOINT_NAME,
     checkpoint_config,
     config_safety_filter,
@@ -83,6 +85,7 @@ from mrnav_ros.train.networks import (
     gaussian_log_prob,
     numpy_obs,
 )
+from mrnav_ros.train.validation import selection_key, validate
 
 MODES = ("joint", "mappo", "ippo")
 """The PPO variants selected by ``PPOConfig.mode``."""
@@ -237,6 +240,30 @@ class PPOConfig:
     others (reward weights, dt, arena, d) may differ; the differences are printed at the
     start (the run's own team spec is in its checkpoints and sidecar).
     """
+    teacher_coef: float = 0.0
+    """Weight of the teacher anchor at the start: MSE / v_max^2 to the teacher (ours; 0 = off).
+
+    Every rollout state is labelled by the map-aware teacher (:mod:`mrnav_ros.train.anchor`)
+    and the update adds ``w * mean(((mu(o) - a_teacher) / v_max)^2)`` to the PPO loss, with
+    ``w`` falling linearly from ``teacher_coef`` to 0 over ``teacher_decay`` of the budget:
+    a decaying imitation term that keeps fine-tuning from undoing the distillation.
+    """
+    teacher_decay: float = 0.5
+    """Fraction of the budget over which the teacher anchor's weight falls to 0 (ours)."""
+    value_warmup: int = 0
+    """Iterations at the start that update only the value (the policy is frozen; ours).
+
+    A fine-tune from distilled weights starts with an untrained critic; its first advantages
+    are noise, and PPO steps on them undo the distillation. The warm-up fits the critic to the
+    distilled policy's returns first.
+    """
+    eval_every: int = 0
+    """Iterations between validation200 evaluations that keep ``best.pt`` (ours; 0 = never).
+
+    The deterministic policy is evaluated with the run's safety filter and, when that is on,
+    also without it; ``best.pt`` keeps the best mean success, then mean efficiency
+    (:func:`mrnav_ros.train.validation.selection_key`).
+    """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
 
@@ -281,6 +308,10 @@ class PPOConfig:
             "policy_frame": self.policy_frame in FRAMES,
             "safety_margin": math.isfinite(self.safety_margin),
             "safety_project": self.safety_project >= 0,
+            "teacher_coef": math.isfinite(self.teacher_coef) and self.teacher_coef >= 0,
+            "teacher_decay": 0 < self.teacher_decay <= 1,
+            "value_warmup": self.value_warmup >= 0,
+            "eval_every": self.eval_every >= 0,
             "torch_threads": self.torch_threads >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,
         }
@@ -497,6 +528,8 @@ class RolloutBuffer:
         self.terminal_obs = torch.zeros(t, w, n, d)
         """Pre-reset observations, stored only where truncated (for the TIMEOUT bootstrap)."""
         self.last_obs = torch.zeros(w, n, d)
+        self.teacher = torch.zeros(t, w, n, 2)
+        """The teacher's action on every state (filled only with the teacher anchor on)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -561,7 +594,9 @@ LOG_KEYS = (
     "losses/pg_loss", "losses/v_loss", "losses/entropy", "losses/approx_kl",
     "losses/clipfrac", "losses/explained_variance", "charts/action_std",
     "time/sps", "time/env_sps", "time/env_s", "time/learn_s",
-    "charts/safety_filtered",
+    "charts/safety_filtered", "charts/teacher_weight", "losses/teacher_mse",
+    *(f"{p}_{k}" for p in ("val", "val_nofilter")
+      for k in ("success", "collision", "efficiency", "connectivity")),
 )
 """Columns of progress.csv, which are also the TensorBoard tags (x-axis: global_step)."""
 
@@ -690,6 +725,10 @@ class PPOTrainer:
         self.episode_length = np.zeros(cfg.num_envs, dtype=np.int64)
         self.recent_success: deque[float] = deque(maxlen=100)
         self.buffer = RolloutBuffer(cfg, spec)
+        self.anchor = TeacherAnchor(self.world, spec) if cfg.teacher_coef > 0 else None
+        """The teacher's labels of the rollout states (None: ``teacher_coef`` is 0)."""
+        self.best: tuple[float, float] = (-1.0, -1.0)
+        """The best validation key so far (``best.pt``)."""
 
     def _load_initial_weights(self, source: str) -> None:
         """Copy policy and value weights from the checkpoint ``source`` (``init_from``)."""
@@ -752,15 +791,17 @@ class PPOTrainer:
             "episode_return": self.episode_return.copy(),
             "episode_length": self.episode_length.copy(),
             "recent_success": list(self.recent_success),
+            "best": list(self.best),
         }
 
-    def save_checkpoint(self) -> Path:
-        """Write the checkpoint atomically (temporary file + os.replace)."""
+    def save_checkpoint(self, path: Path | None = None) -> Path:
+        """Write the checkpoint (default ``checkpoint.pt``) atomically (temp file + os.replace)."""
+        path = self.checkpoint_path if path is None else path
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.checkpoint_path.with_suffix(".pt.tmp")
+        tmp = path.with_suffix(".pt.tmp")
         torch.save(self.state_dict(), tmp)
-        os.replace(tmp, self.checkpoint_path)
-        return self.checkpoint_path
+        os.replace(tmp, path)
+        return path
 
     @classmethod
     def resume(
@@ -781,7 +822,7 @@ class PPOTrainer:
             raise FileNotFoundError(f"{ckpt_path}: no checkpoint to resume from")
         state = load_checkpoint(ckpt_path)
         allowed = {"total_steps", "time_budget", "checkpoint_every", "export_at_end",
-                   "tensorboard", "progress_bar", "torch_threads"}
+                   "tensorboard", "progress_bar", "torch_threads", "eval_every"}
         saved = checkpoint_config(state)
         refused = sorted(k for k, v in overrides.items()
                          if k not in allowed and v != saved.get(k))
@@ -813,6 +854,9 @@ class PPOTrainer:
             seed = resume_world_seed(cfg.seed, self.iteration)
             self.next_obs = numpy_obs(self.world.reset(seed=seed)).clone()
         self.recent_success.extend(state["recent_success"])
+        self.best = tuple(state.get("best", (-1.0, -1.0)))
+        if self.anchor is not None:
+            self.anchor.refresh(np.arange(cfg.num_envs))
         return self
 
     # --- one iteration -----------------------------------------------------------------------
@@ -828,6 +872,13 @@ class PPOTrainer:
             return 1.0
         progress = budget_progress(self.cfg, self.iteration, self.elapsed)
         return min(1.0, progress / self.cfg.smoothness_warmup)
+
+    def teacher_weight(self) -> float:
+        """The teacher anchor's weight now: ``teacher_coef``, falling to 0 by ``teacher_decay``."""
+        if self.anchor is None:
+            return 0.0
+        progress = budget_progress(self.cfg, self.iteration, self.elapsed)
+        return self.cfg.teacher_coef * max(0.0, 1.0 - progress / self.cfg.teacher_decay)
 
     def goal_fraction(self) -> float:
         """The world's goal fraction now (see ``goal_curriculum``); 1 when it is off."""
@@ -855,6 +906,8 @@ class PPOTrainer:
         filtered = 0.0
         for t in range(cfg.num_steps):
             obs = self.next_obs
+            if self.anchor is not None:
+                buf.teacher[t] = torch.from_numpy(self.anchor.labels())
             with torch.no_grad():
                 mean = self.policy(obs)
                 action = mean + std * torch.randn(mean.shape, generator=self.gen)
@@ -887,6 +940,8 @@ class PPOTrainer:
                     term_sums[key] += float(np.sum(out.terms[key]))
             self.episode_return += reward
             self.episode_length += 1
+            if self.anchor is not None and done.any():
+                self.anchor.refresh(np.flatnonzero(done))
             if done.any():
                 status = np.asarray(out.status)
                 for w in np.flatnonzero(done):
@@ -935,9 +990,14 @@ class PPOTrainer:
         return values, advantages, returns
 
     def update(self, values: torch.Tensor, advantages: torch.Tensor, returns: torch.Tensor,
-               lr: float) -> dict[str, float]:
-        """E epochs of minibatch PPO on the flattened rollout (B = T*W team-steps)."""
+               lr: float, teacher_weight: float = 0.0) -> dict[str, float]:
+        """E epochs of minibatch PPO on the flattened rollout (B = T*W team-steps).
+
+        ``teacher_weight`` > 0 adds the teacher anchor (:func:`train.anchor.anchor_loss`);
+        during the ``value_warmup`` iterations only the value loss is minimised.
+        """
         cfg, buf = self.cfg, self.buffer
+        value_only = self.iteration < cfg.value_warmup
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         n, d = self.spec.n_robots, self.spec.obs_dim
@@ -946,7 +1006,9 @@ class PPOTrainer:
         b_logprobs = buf.logprobs.reshape(-1, n)
         value_shape = (-1, n) if cfg.mode == "ippo" else (-1,)
         b_adv, b_ret = advantages.reshape(value_shape), returns.reshape(value_shape)
-        sums = dict.fromkeys(("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac"), 0.0)
+        b_teacher = buf.teacher.reshape(-1, n, 2)
+        sums = dict.fromkeys(("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
+                              "teacher_mse"), 0.0)
         count = 0
         policy_params = list(self.policy.parameters())
         value_params = list(self.value.parameters())
@@ -959,19 +1021,49 @@ class PPOTrainer:
                                  self.value(b_obs[mb]), b_ret[mb],
                                  gaussian_entropy(self.policy.log_std), cfg.clip_coef,
                                  cfg.vf_coef, cfg.ent_coef, cfg.norm_adv)
+                loss = terms.loss
+                teacher_mse = anchor_loss(mean, b_teacher[mb], self.spec.v_max) \
+                    if self.anchor is not None else torch.zeros(())
+                if value_only:
+                    loss = cfg.vf_coef * terms.v_loss
+                elif teacher_weight > 0:
+                    loss = loss + teacher_weight * teacher_mse
                 self.optimizer.zero_grad(set_to_none=True)
-                terms.loss.backward()
+                loss.backward()
                 torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
                 torch.nn.utils.clip_grad_norm_(value_params, cfg.max_grad_norm)
                 self.optimizer.step()
                 for key in sums:
-                    sums[key] += float(getattr(terms, key).detach())
+                    term = teacher_mse if key == "teacher_mse" else getattr(terms, key)
+                    sums[key] += float(term.detach())
                 count += 1
         stats = {f"losses/{k}": v / count for k, v in sums.items()}
+        if self.anchor is None:
+            stats["losses/teacher_mse"] = float("nan")
         stats["losses/explained_variance"] = explained_variance(
             values.flatten().numpy(), returns.flatten().numpy())
         stats["charts/action_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
         return stats
+
+    def validate(self) -> dict[str, float]:
+        """The policy on validation200 (``val_*``; without the filter ``val_nofilter_*``).
+
+        Keeps ``best.pt`` (a full checkpoint) when the selection key improves. Validation
+        time is not counted in ``elapsed`` (the training budget).
+        """
+        row = validate(self.policy, self.spec, self.safety, prefix="val")
+        prefixes: tuple[str, ...] = ("val",)
+        if self.safety is not None:
+            row.update(validate(self.policy, self.spec, None, prefix="val_nofilter"))
+            prefixes = ("val", "val_nofilter")
+        key = selection_key(row, prefixes)
+        if key > self.best:
+            self.best = key
+            self.save_checkpoint(self.run_dir / BEST_NAME)
+        print(f"validation200 at iteration {self.iteration}: " + " ".join(
+            f"{k}={v:.3f}" for k, v in row.items()) + f" (best {self.best[0]:.3f})",
+            file=sys.stderr, flush=True)
+        return row
 
     def done(self) -> bool:
         """Whether the step or time budget is spent."""
@@ -998,13 +1090,14 @@ class PPOTrainer:
                         max_iterations:
                     break
                 lr = self.learning_rate()
+                teacher_weight = self.teacher_weight()
                 smoothness = self.smoothness_factor()
                 goal_fraction = self.goal_fraction()
                 t0 = time.perf_counter()
                 stats = self.collect_rollout()
                 t1 = time.perf_counter()
                 values, advantages, returns = self.compute_advantages()
-                stats.update(self.update(values, advantages, returns, lr))
+                stats.update(self.update(values, advantages, returns, lr, teacher_weight))
                 t2 = time.perf_counter()
                 self.iteration += 1
                 env_s, learn_s = t1 - t0, t2 - t1
@@ -1015,11 +1108,14 @@ class PPOTrainer:
                     "iteration": self.iteration, "global_step": self.global_step,
                     "time/elapsed": self.elapsed, "charts/learning_rate": lr,
                     "charts/smoothness_factor": smoothness,
+                    "charts/teacher_weight": teacher_weight,
                     "charts/goal_fraction": goal_fraction,
                     "time/sps": cfg.batch_size / (t2 - t0),
                     "time/env_sps": cfg.batch_size / max(env_s, 1e-9),
                     "time/env_s": env_s, "time/learn_s": learn_s,
                 })
+                if cfg.eval_every and self.iteration % cfg.eval_every == 0:
+                    stats.update(self.validate())
                 logger.write(stats)
                 if bar is not None:
                     recent = np.mean(self.recent_success) if self.recent_success else float("nan")
@@ -1037,6 +1133,8 @@ class PPOTrainer:
         if cfg.export_at_end and self.done():
             from mrnav_ros.train.export import export_checkpoint
 
-            onnx_path = export_checkpoint(self.checkpoint_path, self.run_dir / "policy.onnx")
+            best = self.run_dir / BEST_NAME
+            source = best if cfg.eval_every and best.is_file() else self.checkpoint_path
+            onnx_path = export_checkpoint(source, self.run_dir / "policy.onnx")
         return TrainSummary(self.run_dir, self.iteration, self.iteration - start_iteration,
                             self.global_step, self.elapsed, env_total, learn_total, onnx_path)
