@@ -53,6 +53,7 @@ setup(
             "mrnav-sweep-report = mrnav_ros.sweep.report:main",
             # Evaluation (APF baseline, ONNX models or checkpoints):
             "mrnav-eval = mrnav_ros.evaluation.evaluate:main",
+            "mrnav-eval-loop = mrnav_ros.evaluation.loop:main",
             "mrnav-bound = mrnav_ros.evaluation.bound:main",
             # ROS 2 nodes, started as `<name> --ros-args --params-file ...`
             # (no `ros2 run` with the PyPI wheels):

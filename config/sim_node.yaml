@@ -38,6 +38,7 @@ mrnav_sim:
     # does not depend on the machine's speed; real_time_factor then only caps the speed.
     lockstep: false
     lockstep_timeout: 5.0         # [s wall]
+    tick_clock_delay: 0.005       # [s wall] lockstep: a tick's clock follows its sensor data
     control_period: 0.5           # [s] the policy nodes' tick (1 / control_rate)
     start_on_tick: false          # start at t = control_period, the policy timers' first tick
                                   #   (implied by lockstep)

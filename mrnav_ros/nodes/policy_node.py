@@ -26,11 +26,13 @@ it is fresh again. Zero as well while waiting for the first inputs, once the tea
 in the goal zone, and on shutdown (SIGINT or SIGTERM). A missing, corrupt or mismatched model
 stops the node at start-up with a clear message (exit code 2).
 
-``status`` (diagnostic_msgs/DiagnosticArray) reports the state every tick with the inference
-and processing latencies, and the age of the scan and of the oldest mocap pose that the tick's
-observation used (``scan_age_ms``, ``pose_age_ms``: tick time minus the messages' stamps, in
-the node's clock). Runtime imports: rclpy, message packages, numpy, onnxruntime (via
-the runtime module) and the numpy-only core; never torch or numba.
+``status`` (diagnostic_msgs/DiagnosticArray) reports the state every tick with the inference and
+processing latencies, and the age of the scan and of the oldest mocap pose that the tick's
+observation used (``scan_age_ms``, ``pose_age_ms``: tick time minus the messages' stamps, in the
+node's clock). With ``tick_sync`` a tick waits for a scan that is overdue or mocap pose that is
+overdue (:mod:`mrnav_ros.nodes.tick_sync`; the sim-in-the-loop evaluation sets it). Runtime
+imports: rclpy, message packages, numpy, onnxruntime (via the runtime module) and the numpy-only
+core; never torch or numba.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
 from mrnav_ros.nodes.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS, subscribe_goal
+from mrnav_ros.nodes.tick_sync import ScanFreshness
 from mrnav_ros.nodes.watchdog import (
     Decision,
     GoalLatch,
@@ -214,6 +217,13 @@ class PolicyNode(Node):
         self.base_frame = p["base_frame"]
         self.world_frame = p["world_frame"]
         self.tick_on_scan = bool(p["tick_on_scan"])
+        self.tick_sync = bool(p["tick_sync"])
+        self.freshness = {"scan": ScanFreshness(),
+                          **{f"pose {name}": ScanFreshness() for name in team}}
+        self._tick_pending = False
+        self._pending_since = 0.0
+        self._pending_clock = -math.inf
+        self.tick_sync_timeout = float(p["tick_sync_timeout"])
 
         try:
             safety = parse_safety_choice(p["safety_filter"])
@@ -271,6 +281,11 @@ class PolicyNode(Node):
             self.control_timer = self.create_timer(self.control_period, self.tick)
         self.watchdog_timer = self.create_timer(
             1.0 / self._positive(p, "watchdog_rate"), self.check_inputs)
+        if self.tick_sync:  # a deferred tick waits tick_sync_timeout wall seconds at most
+            from rclpy.clock import Clock, ClockType
+
+            self.create_timer(0.005, self._release_tick,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f"{self.robot_name}: model {self.model_name}, team {team}, control "
             f"{1.0 / self.control_period:g} Hz, input timeout {timeout:g} s, v_max "
@@ -302,6 +317,8 @@ class PolicyNode(Node):
             "base_frame": "base_link",
             "world_frame": "world",
             "tick_on_scan": False,
+            "tick_sync": False,
+            "tick_sync_timeout": 0.5,
             "warn_period": 2.0,
             "safety_filter": "model",
         }
@@ -346,6 +363,10 @@ class PolicyNode(Node):
                                range_max=msg.range_max)
         self._scan = msg
         self.watchdog.mark("scan", now, not problem, problem)
+        self.freshness["scan"].scan(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        if self._tick_pending and not self._overdue(now):
+            self.tick(force=True)
+            return
         if self.tick_on_scan and now - self._last_tick >= self.control_period * 0.999:
             self.tick()
 
@@ -361,6 +382,13 @@ class PolicyNode(Node):
         if pose is not None:
             self._poses[name] = pose
             self._pose_stamps[name] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self.freshness["pose " + name].scan(self._pose_stamps[name])
+            if self._tick_pending and not self._overdue(self._now()):
+                self.tick(force=True)
+
+    def _overdue(self, now: float) -> bool:
+        """tick_sync: whether the scan or a mocap pose is overdue (see nodes.tick_sync)."""
+        return any(f.overdue(now) for f in self.freshness.values())
 
     def _on_goal(self, msg: PointStamped | PoseStamped) -> None:
         goal = goal_point(msg, self.world_frame)
@@ -408,12 +436,19 @@ class PolicyNode(Node):
             return None, InputProblem("policy", "invalid", None, "non-finite action")
         return clip_action(np.asarray(action, dtype=np.float64).reshape(2), self.v_max), None
 
-    def tick(self) -> None:
+    def tick(self, force: bool = False) -> None:
         """One control step: decide, compute the action if driving, publish command + status.
 
         ``processing`` times steps 1-3 (resampling, observation, inference) of driving ticks.
+        With ``tick_sync``, a tick (not ``force``) while the scan is overdue waits for it.
         """
         now = self._now()
+        if self.tick_sync and not force and self._overdue(now):
+            self._tick_pending = True
+            self._pending_since = time.monotonic()
+            self._pending_clock = now
+            return
+        self._tick_pending = False
         self._last_tick = now
         self.ticks += 1
         decision = self._decide(now)
@@ -425,14 +460,26 @@ class PolicyNode(Node):
             scan_stamp = self._scan.header.stamp.sec + self._scan.header.stamp.nanosec * 1e-9
             self.observation_age = (now - scan_stamp, now - min(
                 self._pose_stamps.get(name, math.nan) for name in self.team))
+            self.freshness["scan"].tick_age(self.observation_age[0])
+            for name in self.team:
+                self.freshness["pose " + name].tick_age(
+                    now - self._pose_stamps.get(name, math.nan))
             if problem is not None:
                 decision = Decision(PolicyState.STALE, (problem,))
         self._set_decision(decision, now)
         self.publish_command(safe_command(action, self.v_max, decision.drive))
         self.publish_status()
 
+    def _release_tick(self) -> None:
+        if self._tick_pending and \
+                time.monotonic() - self._pending_since >= self.tick_sync_timeout:
+            self.tick(force=True)
+
     def check_inputs(self) -> None:
         """Between ticks: stop at once when an input goes stale (zero within the timeout)."""
+        if self._tick_pending and self._now() > self._pending_clock:
+            self.tick(force=True)  # a deferred tick waits until the clock moves on at most
+            return
         if self.decision.state is not PolicyState.DRIVING:
             return
         decision = self._decide(self._now())

@@ -29,7 +29,9 @@ status names the robots.
 Timing (``mrnav_ros.sim.lockstep``): free running at ``real_time_factor`` (a backlog after a
 stall is dropped, not raced through), or with ``lockstep: true`` time stops at every control
 tick (``control_period``) until each robot has sent a command after the tick's clock
-(``lockstep_timeout`` wall seconds at most), so results do not depend on the machine's speed.
+(``lockstep_timeout`` wall seconds at most) and holds that command over the interval (a
+second one before the next tick is counted, not applied), so results do not depend on the
+machine's speed. A tick's clock follows its sensor data by ``tick_clock_delay`` wall seconds.
 ``start_on_tick`` (implied by lockstep) starts the episode at the first tick of the policy
 nodes' timers (t = ``control_period``) and sends no ground truth while waiting, so that the
 team moves from its first sample on, as in the batched evaluator. The fused kernels are
@@ -167,6 +169,7 @@ class SimNode(Node):
             "start_delay": 1.0,
             "lockstep": False,
             "lockstep_timeout": 5.0,
+            "tick_clock_delay": 0.005,
             "control_period": 0.5,
             "start_on_tick": False,
             "sensor_latency": 0.0,
@@ -232,8 +235,11 @@ class SimNode(Node):
         self.start_on_tick = self.lockstep or bool(p["start_on_tick"])
         self.period = float(p["control_period"])
         self.gate = TickGate(self.spec.n_robots, float(p["lockstep_timeout"]))
+        self._clock_due: float | None = None  # lockstep: wall time the tick's clock goes out
         self.delays = CommandDelays(self.period, self.dt)
         self.command_count = np.zeros(self.spec.n_robots, dtype=np.int64)
+        self._answered = np.zeros(self.spec.n_robots, dtype=bool)  # since the gate opened
+        self.commands_between_ticks = 0
         self.history = (StateHistory(float(p["sensor_latency"]))
                         if p["sensor_latency"] > 0 else None)
         if self.history is not None:
@@ -289,11 +295,18 @@ class SimNode(Node):
     # ------------------------------------------------------------------ inputs
     def _on_cmd(self, i: int, msg: Twist | TwistStamped) -> None:
         twist = msg.twist if isinstance(msg, TwistStamped) else msg
-        self.commands[i] = (twist.linear.x, twist.linear.y)
-        self.command_time[i] = self.sim_time
         self.command_count[i] += 1
         if self.running:
             self.delays.add(self.sim_time)
+        if self.lockstep and self.running and self._answered[i]:
+            # Lockstep holds each tick's command over its interval, as the batched world
+            # does; a second command before the next tick (a watchdog's zero when the node
+            # fell behind the racing clock) is counted, not applied.
+            self.commands_between_ticks += 1
+            return
+        self._answered[i] = True
+        self.commands[i] = (twist.linear.x, twist.linear.y)
+        self.command_time[i] = self.sim_time
 
     def active_commands(self) -> np.ndarray:
         """Body-frame commands ``(N, 2)``: the latest, or zero when older than cmd_timeout."""
@@ -334,6 +347,17 @@ class SimNode(Node):
                                   | (set() if self.start_on_tick else {"truth"}))
                 return
         now = time.monotonic()
+        if self._clock_due is not None:
+            # Lockstep: the tick's sensor data went out first; its clock follows a moment
+            # later, so that the data is usually there when the policy ticks (a policy node
+            # with tick_sync waits for data that is still late).
+            if now < self._clock_due:
+                return
+            self._clock_due = None
+            self.gate.open(self.command_count, now)
+            self._answered[:] = False
+            self._publish({"clock"})
+            return
         if self.gate.waiting:
             if not self.gate.ready(self.command_count, now):
                 return
@@ -344,7 +368,7 @@ class SimNode(Node):
                        self.dt, MAX_CATCH_UP)
         for _ in range(n):
             self.step()
-            if self.gate.waiting:
+            if self._clock_due is not None:
                 break
         if drop:
             self._pace_origin = (time.monotonic(), self.sim_time)
@@ -362,7 +386,8 @@ class SimNode(Node):
                 self.history.add(self.sim_time, self.positions, self.velocities)
             what |= set(self.schedule.every)
             if self.lockstep:
-                self.gate.open(self.command_count, now)
+                what.discard("clock")
+                self._clock_due = now + float(self.params["tick_clock_delay"])
         self._pace_origin = (now, self.sim_time)
         self._publish(what)
         self.get_logger().info(f"simulation running from t={self.sim_time:g} s"
@@ -386,9 +411,11 @@ class SimNode(Node):
         self.steps += 1
         if self.history is not None:
             self.history.add(self.sim_time, self.positions, self.velocities)
+        what = self.schedule.due(self.steps) | {"clock", "truth"}
         if self.lockstep and is_tick(self.sim_time, self.period):
-            self.gate.open(self.command_count, time.monotonic())  # before the clock goes out
-        self._publish(self.schedule.due(self.steps) | {"clock", "truth"})
+            what.discard("clock")  # _loop sends it after tick_clock_delay and opens the gate
+            self._clock_due = time.monotonic() + float(self.params["tick_clock_delay"])
+        self._publish(what)
 
     def _collision(self, p0: np.ndarray, commands: np.ndarray) -> None:
         """Report a collision of the step from ``p0`` and freeze the team there.
@@ -447,13 +474,16 @@ class SimNode(Node):
             t_sensed, self.positions, self.velocities = self.history.at_latency()
             sensor_stamp = time_msg(t_sensed)
         try:
+            # Poses and odometry of the whole team before the scans: a tick that waits for
+            # its scan (policy node tick_sync) then finds the poses of the same time.
             for i in range(len(self.team)):
-                if "scan" in what:
-                    self.scan_pubs[i].publish(self.scan(i, sensor_stamp))
                 if "mocap" in what:
                     self.pose_pubs[i].publish(self.mocap_pose(i, sensor_stamp))
                 if "odom" in what:
                     self.odom_pubs[i].publish(self.odometry(i, sensor_stamp))
+            for i in range(len(self.team)):
+                if "scan" in what:
+                    self.scan_pubs[i].publish(self.scan(i, sensor_stamp))
         finally:
             self.positions, self.velocities = live
         if "goal" in what:
@@ -627,6 +657,7 @@ class SimNode(Node):
                                     if self.gate.waits else "nan"),
             "commands": ",".join(str(int(c)) for c in self.command_count),
             "command_delay_steps": self.delays.text(),
+            "commands_between_ticks": str(self.commands_between_ticks),
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray()

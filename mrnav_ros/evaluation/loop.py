@@ -1,0 +1,560 @@
+r"""In-the-loop evaluation ``mrnav-eval-loop``: the real node processes, one episode at a time.
+
+Usage (console script ``mrnav-eval-loop``, or ``python -m mrnav_ros.evaluation.loop``)::
+
+    mrnav-eval-loop --policy models/mrnav_policy.onnx --scenes all --seed 0 --episodes 10 \\
+        --out eval_loop/ [--rtf 10] [--free-running] [--sim-param scan_noise_std=0.02 ...]
+
+Every episode runs the processes a robot team runs: the simulator node
+(``nodes.sim_node``), one policy node per robot (``nodes.policy_node``, the ONNX model, its
+safety filter) and the team monitor (``nodes.team_monitor``), on a ROS domain of its own
+(``evaluation.processes.domain_lease``, localhost only), on simulated time. Nothing is shared
+between episodes: each starts fresh processes and stops them all (process groups, SIGTERM
+then SIGKILL) before the next.
+
+Scenes and headings are the batched evaluator's (``mrnav-eval``): for every seed ``s`` in
+``--seed .. --seed + --episodes - 1`` the scenes are
+``evaluation.evaluate.prepare_scenes(spec, [], scenes, s)``, the one definition of the
+heading draw, written to a scenario file with those headings that the simulator and the
+monitor load. So episode ``(scene, s)`` of the loop starts exactly as the scene does in
+``mrnav-eval --scenes <same list> --seed s``.
+
+Timing: by default the simulator runs in **lockstep** (``sim.lockstep``: time stops at every
+control tick until each policy node's command for it has arrived), with ``--rtf`` only as a
+speed cap, so the results do not depend on the machine's load. ``--free-running`` runs at
+``--rtf`` as a robot's world would, where a loaded machine delays commands.
+
+Outputs in ``--out`` (the schema of ``mrnav-eval``, written by its writer):
+``results.json`` / ``results.md`` with the method ``loop`` (one episode per scene and seed,
+each with its ``seed``) and, unless ``--no-compare``, the method ``batched``: the same ONNX
+model on the same scenes and headings in the batched world (``evaluation.evaluate.
+run_episodes``). ``agreement.md`` compares the two scene by scene. The header's ``loop`` entry
+holds the settings, the observation-to-command latency (the age of the scan and poses at each
+tick from the policy nodes' status, and the delay of each command in physics steps from the
+simulator's status) and per-episode wall times. ``episodes/<scene>_s<seed>/`` keeps each
+episode's scenario file, node logs, the monitor's result JSON and trajectory PNG.
+The ``return`` of a loop episode is null: the loop computes no reward.
+
+Progress goes to stdout, one line per episode. Ctrl-C (or SIGTERM) stops the running
+episode's nodes, writes the results of the finished episodes and exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import signal
+import sys
+import time
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mrnav_ros.core.metrics import EpisodeRecord, EpisodeStatus
+from mrnav_ros.core.scenarios import Scenario, save_scenario
+from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.evaluation.evaluate import (
+    NAMED_SET,
+    EpisodeResult,
+    MethodResult,
+    ModelResult,
+    prepare_scenes,
+    results_markdown,
+    run_episodes,
+    write_results,
+)
+from mrnav_ros.evaluation.processes import NodeGroup, domain_lease, ros_environment
+from mrnav_ros.resources import config_path
+
+__all__ = ["LoopConfig", "LoopError", "agreement_markdown", "build_parser", "latency_summary",
+           "loop_episode_result", "main", "parse_params", "run_loop_episode", "scene_plan"]
+
+MONITOR_EXIT_CODES = {0: "SUCCESS", 10: "COLLISION", 11: "TIMEOUT"}
+"""The team monitor's exit codes of a finished episode (``nodes.team_monitor``)."""
+
+
+class LoopError(RuntimeError):
+    """An episode could not be run (a node died, no result within the wall time)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """How the loop episodes run."""
+
+    model: Path
+    """The ONNX policy (its .json sidecar next to it)."""
+    rtf: float = 10.0
+    """Real-time factor: the cap in lockstep, the target when free running."""
+    lockstep: bool = True
+    """Time stops at every control tick until every robot's command has arrived."""
+    horizon: int = 256
+    """Episode limit [steps] (the monitor's ``time_limit`` = horizon * dt)."""
+    sim_params: tuple[tuple[str, str], ...] = ()
+    """Extra ``-p key:=value`` for the simulator node (sensor faults, rates, ...)."""
+    policy_params: tuple[tuple[str, str], ...] = ()
+    """Extra ``-p key:=value`` for every policy node."""
+    safety_filter: str = "model"
+    """The policy nodes' ``safety_filter`` (and the batched comparison's)."""
+    episode_timeout: float = 300.0
+    """Wall seconds one episode may take before it is abandoned."""
+    team_config: str = ""
+    """Team spec YAML ("" = config/team.yaml)."""
+
+
+def parse_params(items: Sequence[str], flag: str) -> tuple[tuple[str, str], ...]:
+    """``KEY=VALUE`` items as pairs (``ValueError`` naming ``flag`` for anything else)."""
+    out = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key or not key.replace("_", "").isalnum():
+            raise ValueError(f"{flag}: expected KEY=VALUE, got {item!r}")
+        out.append((key, value))
+    return tuple(out)
+
+
+def scene_plan(spec: TeamSpec, scenes: Sequence[str], seeds: Sequence[int]
+               ) -> list[tuple[int, list[tuple[str, Scenario]]]]:
+    """Per seed, the scenes with the batched evaluator's headings for that seed."""
+    return [(s, prepare_scenes(spec, [], scenes, s)) for s in seeds]
+
+
+# --------------------------------------------------------------------------- one episode
+
+
+class _Probe:
+    """An rclpy node in this process that records the policy nodes' and simulator's status."""
+
+    def __init__(self, domain: int, team: Sequence[str]) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        from mrnav_ros.nodes import qos
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = Node("mrnav_eval_loop_probe", context=self.context)
+        self.ticks: dict[str, list[tuple[float, str, float, float]]] = {n: [] for n in team}
+        self.sim: dict[str, str] = {}
+        for name in team:
+            self.node.create_subscription(
+                DiagnosticArray, f"/{name}/status",
+                lambda msg, name=name: self._on_policy(name, msg), qos.STATUS_QOS)
+        self.node.create_subscription(DiagnosticArray, "/sim/status", self._on_sim,
+                                      qos.LATCHED_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_policy(self, name: str, msg: Any) -> None:
+        for st in msg.status:
+            v = {kv.key: kv.value for kv in st.values}
+            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self.ticks[name].append((t, v.get("state", ""), _float(v.get("scan_age_ms")),
+                                     _float(v.get("pose_age_ms"))))
+
+    def _on_sim(self, msg: Any) -> None:
+        for st in msg.status:
+            self.sim = {kv.key: kv.value for kv in st.values}
+            self.sim["message"] = st.message
+
+    def spin(self, seconds: float) -> None:
+        self.executor.spin_once(timeout_sec=seconds)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=0.5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _float(text: str | None) -> float:
+    try:
+        return float(text) if text is not None else math.nan
+    except ValueError:
+        return math.nan
+
+
+def _ros_args(params: Sequence[tuple[str, Any]]) -> list[str]:
+    args: list[str] = []
+    for key, value in params:
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        text = text or "''"  # YAML for the empty string ("key:=" does not parse)
+        args += ["-p", f"{key}:={text}"]
+    return args
+
+
+def run_loop_episode(scenario_file: Path, cfg: LoopConfig, spec: TeamSpec, seed: int,
+                     workdir: Path, team: Sequence[str] = ("robot1", "robot2", "robot3"),
+                     domain_start: int | None = None) -> dict[str, Any]:
+    """Run one episode through the node processes; return the monitor's result and timing.
+
+    Raises :class:`LoopError` when a node dies or no result comes within
+    ``cfg.episode_timeout`` wall seconds; every node is stopped in any case (also on
+    KeyboardInterrupt).
+    """
+    workdir.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    with domain_lease(start=domain_start) as domain:
+        env = ros_environment(domain, workdir / "ros_log", prefix=sys.prefix)
+        (workdir / "ros_log").mkdir(exist_ok=True)
+        nodes = NodeGroup(env, workdir / "logs")
+        probe = None
+        t0 = time.monotonic()
+        try:
+            sim = [("scenario", scenario_file), ("seed", seed), ("real_time_factor", cfg.rtf),
+                   ("lockstep", cfg.lockstep), ("start_on_tick", True),
+                   ("wait_for_monitor", True), ("start_delay", 0.5),
+                   ("team_config", cfg.team_config), *cfg.sim_params]
+            nodes.start("sim", [py, "-m", "mrnav_ros.nodes.sim_node", "--ros-args",
+                                "--params-file", str(config_path("sim_node.yaml")),
+                                *_ros_args(sim)])
+            for name in team:
+                params = [("robot_name", name), ("model_path", cfg.model.resolve()),
+                          ("use_sim_time", True), ("safety_filter", cfg.safety_filter),
+                          ("tick_sync", cfg.lockstep),
+                          ("team_config", cfg.team_config), *cfg.policy_params]
+                nodes.start(name, [py, "-m", "mrnav_ros.nodes.policy_node", "--ros-args",
+                                   "-r", f"__ns:=/{name}", "--params-file",
+                                   str(config_path("policy_node.yaml")), *_ros_args(params)])
+            monitor = [("scenario", scenario_file), ("result_dir", workdir),
+                       ("result_name", "result"), ("use_sim_time", True),
+                       ("time_limit", cfg.horizon * spec.dt), ("progress_period", 1e6),
+                       ("wall_timeout", cfg.episode_timeout),
+                       ("team_config", cfg.team_config)]
+            mon = nodes.start("monitor", [py, "-m", "mrnav_ros.nodes.team_monitor",
+                                          "--ros-args", "--params-file",
+                                          str(config_path("monitor.yaml")),
+                                          *_ros_args(monitor)])
+            probe = _Probe(domain, team)
+            while mon.poll() is None:
+                probe.spin(0.05)
+                dead = nodes.dead(exclude=("monitor",))
+                if dead:
+                    name, code = next(iter(dead.items()))
+                    raise LoopError(f"{name} exited early (code {code}):\n{nodes.log(name)}")
+                if time.monotonic() - t0 > cfg.episode_timeout:
+                    raise LoopError(f"no result after {cfg.episode_timeout:g} s of wall time")
+            for _ in range(6):  # the simulator's last status
+                probe.spin(0.05)
+            code = mon.returncode
+            result_file = workdir / "result.json"
+            if code not in MONITOR_EXIT_CODES or not result_file.is_file():
+                raise LoopError(f"the monitor exited with code {code}:\n{nodes.log('monitor')}")
+            result = json.loads(result_file.read_text())
+            wall = time.monotonic() - t0
+        finally:
+            if probe is not None:
+                ticks, sim_status = probe.ticks, probe.sim
+                probe.close()
+            nodes.stop()
+    return {"result": result, "wall_time": wall, "domain": domain, "ticks": ticks,
+            "sim_status": sim_status}
+
+
+def loop_episode_result(run: dict[str, Any], scenario: Scenario, seed: int,
+                        scene_set: str = NAMED_SET) -> EpisodeResult:
+    """The loop episode in the batched evaluator's terms (record from the monitor's result)."""
+    r = run["result"]
+    status = EpisodeStatus[r["status"]]
+    record = EpisodeRecord(status, int(r["steps"]), float(r["start_centroid_dist"]),
+                           float(r["violation_sum"]))
+    traj = np.asarray(r["trajectory"], dtype=np.float64)
+    return EpisodeResult(scenario.name, scene_set, record, traj, math.nan,
+                         np.asarray(scenario.goal, dtype=np.float64).copy(), seed=seed)
+
+
+# --------------------------------------------------------------------------- summaries
+
+
+def _percentiles(values: Sequence[float]) -> dict[str, Any]:
+    arr = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
+    if arr.size == 0:
+        return {"n": 0}
+    q = np.percentile(arr, [0, 50, 90, 99, 100])
+    return {"n": int(arr.size), "min": float(q[0]), "median": float(q[1]), "p90": float(q[2]),
+            "p99": float(q[3]), "max": float(q[4]), "mean": float(arr.mean())}
+
+
+def latency_summary(runs: Sequence[dict[str, Any]], dt_physics: float) -> dict[str, Any]:
+    """Observation-to-command latency over episodes, in simulated seconds.
+
+    ``scan_age`` / ``pose_age``: at each driving tick, tick time minus the stamp of the scan
+    and of the oldest pose used. ``command_delay``: per command, physics steps from the last
+    tick to its arrival at the simulator (times ``dt_physics``). ``total``: per driving tick,
+    the scan's age plus the median command delay of that episode's robots.
+    """
+    scan, pose, total = [], [], []
+    delays: Counter[int] = Counter()
+    for run in runs:
+        hist = _parse_hist(run["sim_status"].get("command_delay_steps", ""))
+        delays.update(hist)
+        median_delay = _hist_median(hist) * dt_physics
+        for ticks in run["ticks"].values():
+            for _, state, s_age, p_age in ticks:
+                if state != "driving":
+                    continue
+                scan.append(s_age / 1e3)
+                pose.append(p_age / 1e3)
+                total.append(s_age / 1e3 + median_delay)
+    return {"scan_age_s": _percentiles(scan), "pose_age_s": _percentiles(pose),
+            "command_delay_steps": {str(k): v for k, v in sorted(delays.items())},
+            "command_delay_s": _percentiles(
+                [k * dt_physics for k, v in delays.items() for _ in range(v)]),
+            "total_s": _percentiles(total),
+            "scan_age_histogram_s": _histogram(scan), "total_histogram_s": _histogram(total)}
+
+
+def _parse_hist(text: str) -> Counter[int]:
+    from mrnav_ros.sim.lockstep import CommandDelays
+
+    return Counter(CommandDelays.parse(text)) if text else Counter()
+
+
+def _hist_median(hist: Counter[int]) -> float:
+    if not hist:
+        return 0.0
+    values = sorted(hist.elements())
+    return float(values[len(values) // 2])
+
+
+def _histogram(values: Sequence[float]) -> dict[str, int]:
+    """Counts per 0.05 s bin (``"0.10"`` = [0.075, 0.125))."""
+    out: Counter[str] = Counter(f"{round(v / 0.05) * 0.05:.2f}" for v in values
+                                if math.isfinite(v))
+    return dict(sorted(out.items(), key=lambda kv: float(kv[0])))
+
+
+def agreement_markdown(loop: Sequence[EpisodeResult], batched: Sequence[EpisodeResult],
+                       spec: TeamSpec) -> tuple[str, list[dict[str, Any]]]:
+    """Per scene: loop against batched success, collisions, efficiency and steps."""
+    key = {(e.scene, e.seed): e for e in batched}
+    rows = []
+    for scene in dict.fromkeys(e.scene for e in loop):
+        pairs = [(e, key.get((e.scene, e.seed))) for e in loop if e.scene == scene]
+        pairs = [(a, b) for a, b in pairs if b is not None]
+        if not pairs:
+            continue
+
+        def rate(eps: list[EpisodeResult], status: str) -> float:
+            return sum(e.record.status.name == status for e in eps) / len(eps)
+
+        def eff(eps: list[EpisodeResult]) -> float:
+            vals = [e.record.efficiency(spec) for e in eps if e.record.status.name == "SUCCESS"]
+            return float(np.mean(vals)) if vals else math.nan
+
+        a = [p[0] for p in pairs]
+        b = [p[1] for p in pairs]
+        both = [(x, y) for x, y in pairs
+                if x.record.status.name == y.record.status.name == "SUCCESS"]
+        rows.append({
+            "scene": scene, "episodes": len(pairs),
+            "loop_success": rate(a, "SUCCESS"), "batched_success": rate(b, "SUCCESS"),
+            "loop_collision": rate(a, "COLLISION"), "batched_collision": rate(b, "COLLISION"),
+            "loop_efficiency": eff(a), "batched_efficiency": eff(b),
+            "same_status": sum(x.record.status == y.record.status for x, y in pairs),
+            "steps_diff_mean": (float(np.mean([x.record.steps - y.record.steps
+                                               for x, y in both])) if both else math.nan),
+            "steps_diff_max": (int(max(abs(x.record.steps - y.record.steps)
+                                       for x, y in both)) if both else None),
+        })
+    lines = ["| scene | episodes | success loop / batched | collisions loop / batched | "
+             "efficiency loop / batched | same outcome | steps loop - batched (both "
+             "succeed: mean, max abs) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['scene']} | {r['episodes']} | {r['loop_success']:.2f} / "
+            f"{r['batched_success']:.2f} | {r['loop_collision']:.2f} / "
+            f"{r['batched_collision']:.2f} | {_num(r['loop_efficiency'])} / "
+            f"{_num(r['batched_efficiency'])} | {r['same_status']}/{r['episodes']} | "
+            f"{_num(r['steps_diff_mean'], 2)}, {r['steps_diff_max']} |")
+    if rows:
+        n = sum(r["episodes"] for r in rows)
+        ls = sum(r["loop_success"] * r["episodes"] for r in rows) / n
+        bs = sum(r["batched_success"] * r["episodes"] for r in rows) / n
+        same = sum(r["same_status"] for r in rows)
+        lines.append(f"| all | {n} | {ls:.2f} / {bs:.2f} | | {_num(eff(list(loop)))} / "
+                     f"{_num(eff(list(batched)))} | {same}/{n} | |")
+    return "\n".join(lines) + "\n", rows
+
+
+def _num(value: float, digits: int = 3) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``mrnav-eval-loop`` argument parser."""
+    parser = argparse.ArgumentParser(
+        prog="mrnav-eval-loop", description="Evaluate an ONNX policy through the real node "
+        "processes (simulator node, one policy node per robot, team monitor) on a private ROS "
+        "domain, with the batched evaluator's scenes, headings and results schema.")
+    parser.add_argument("--policy", required=True, type=Path, metavar="ONNX",
+                        help="the exported policy (its .json sidecar next to it)")
+    parser.add_argument("--scenes", default="all",
+                        help="'all' or comma-separated named scenes / scenario files "
+                        "(default all)")
+    parser.add_argument("--seed", type=int, default=0, help="first heading seed (default 0)")
+    parser.add_argument("--episodes", type=int, default=1, metavar="K",
+                        help="seeds per scene: --seed .. --seed + K - 1 (default 1)")
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument("--rtf", type=float, default=10.0,
+                        help="real-time factor: a cap in lockstep, the target when free "
+                        "running (default 10)")
+    parser.add_argument("--free-running", action="store_true",
+                        help="no lockstep: simulated time runs at --rtf whether or not the "
+                        "nodes keep up (as a robot's world does)")
+    parser.add_argument("--horizon", type=int, default=256, help="episode limit [steps]")
+    parser.add_argument("--sim-param", nargs="+", action="extend", default=[],
+                        metavar="KEY=VALUE", help="simulator node parameters, e.g. "
+                        "scan_noise_std=0.02 sensor_latency=0.2 scan_dropout=0.1")
+    parser.add_argument("--policy-param", nargs="+", action="extend", default=[],
+                        metavar="KEY=VALUE", help="policy node parameters")
+    parser.add_argument("--safety-filter", default="model", metavar="MODE",
+                        help="the policy nodes' safety_filter: model (default), off or a "
+                        "margin in metres")
+    parser.add_argument("--episode-timeout", type=float, default=300.0, metavar="S",
+                        help="wall seconds per episode before it is abandoned (default 300)")
+    parser.add_argument("--team-config", default="", help="team spec YAML "
+                        "(default config/team.yaml)")
+    parser.add_argument("--no-compare", action="store_true",
+                        help="skip the batched evaluator on the same scenes and headings")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mrnav-eval-loop``; returns the process exit status (130 when interrupted)."""
+    args = build_parser().parse_args(argv)
+    try:
+        if args.episodes < 1 or args.horizon < 1:
+            raise ValueError("--episodes and --horizon must be >= 1")
+        if not (math.isfinite(args.rtf) and args.rtf > 0):
+            raise ValueError("--rtf must be positive")
+        if not args.policy.is_file():
+            raise ValueError(f"no policy at {args.policy}")
+        spec = TeamSpec.load(args.team_config or None)
+        items = [s.strip() for s in args.scenes.split(",") if s.strip()]
+        seeds = list(range(args.seed, args.seed + args.episodes))
+        plan = scene_plan(spec, items, seeds)
+        cfg = LoopConfig(model=args.policy, rtf=args.rtf, lockstep=not args.free_running,
+                         horizon=args.horizon,
+                         sim_params=parse_params(args.sim_param, "--sim-param"),
+                         policy_params=parse_params(args.policy_param, "--policy-param"),
+                         safety_filter=args.safety_filter,
+                         episode_timeout=args.episode_timeout, team_config=args.team_config)
+    except (ValueError, OSError) as exc:  # ConfigError and ScenarioError are ValueErrors
+        print(f"mrnav-eval-loop: {exc}", file=sys.stderr)
+        return 2
+    command = "mrnav-eval-loop " + " ".join(sys.argv[1:] if argv is None else list(argv))
+    # SIGTERM ends the run as Ctrl-C does: the running episode's nodes are stopped.
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    episodes: list[EpisodeResult] = []
+    runs: list[dict[str, Any]] = []
+    interrupted = failed = False
+    total = sum(len(scenes) for _, scenes in plan)
+    start = time.monotonic()
+    print(f"mrnav-eval-loop: {total} episodes ({len(plan[0][1])} scenes x {len(seeds)} seeds), "
+          f"{'lockstep' if cfg.lockstep else 'free running'}, real-time factor {cfg.rtf:g}, "
+          f"model {cfg.model}", flush=True)
+    k = 0
+    domain = None
+    try:
+        for seed, scenes in plan:
+            for scene_set, sc in scenes:
+                k += 1
+                work = args.out / "episodes" / f"{sc.name}_s{seed}"
+                work.mkdir(parents=True, exist_ok=True)
+                scenario_file = save_scenario(sc, work / "scenario.yaml")
+                run = run_loop_episode(scenario_file, cfg, spec, seed, work,
+                                       domain_start=None if domain is None else domain + 1)
+                domain = run["domain"]
+                ep = loop_episode_result(run, sc, seed, scene_set)
+                episodes.append(ep)
+                runs.append({**run, "scene": sc.name, "seed": seed})
+                print(f"[loop] {k}/{total} {sc.name} seed {seed}: {ep.record.status.name} "
+                      f"after {ep.record.steps} steps, efficiency "
+                      f"{_num(ep.record.efficiency(spec))}, connectivity "
+                      f"{_num(ep.record.connectivity)} ({run['wall_time']:.1f} s wall)",
+                      flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+        print(f"mrnav-eval-loop: interrupted; every node of the running episode was stopped; "
+              f"writing the {len(episodes)} finished episodes", flush=True)
+    except LoopError as exc:
+        print(f"mrnav-eval-loop: episode {k} failed: {exc}", file=sys.stderr, flush=True)
+        failed = True
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    code = 130 if interrupted else 1 if failed else 0
+    if not episodes:
+        return code
+    done_keys = {(e.scene, e.seed) for e in episodes}
+    methods = [MethodResult("loop", "onnx-loop", [ModelResult(cfg.model.stem, str(cfg.model),
+                                                              episodes)],
+                            {"safety_filter": cfg.safety_filter})]
+    agreement = None
+    if not args.no_compare:
+        from mrnav_ros.core.safety import parse_safety_choice
+        from mrnav_ros.evaluation.controllers import OnnxController
+
+        ctrl = OnnxController(cfg.model, spec, safety=parse_safety_choice(cfg.safety_filter))
+        batched: list[EpisodeResult] = []
+        for seed, scenes in plan:
+            for e in run_episodes(ctrl, scenes, spec, cfg.horizon, seed):
+                if (e.scene, seed) in done_keys:
+                    batched.append(dataclasses.replace(e, seed=seed))
+        methods.append(MethodResult("batched", "onnx", [ModelResult(cfg.model.stem,
+                                                                    str(cfg.model), batched)],
+                                    {"safety_filter": cfg.safety_filter}))
+        agreement, rows = agreement_markdown(episodes, batched, spec)
+    dt_physics = float(dict(cfg.sim_params).get("physics_dt", 0.05))
+    header = {
+        "command": command, "seed": args.seed, "horizon": cfg.horizon,
+        "scenes": {NAMED_SET: list(dict.fromkeys(e.scene for e in episodes))},
+        "loop": {
+            "seeds": sorted({e.seed for e in episodes}), "mode": "lockstep" if cfg.lockstep
+            else "free running", "real_time_factor": cfg.rtf,
+            "sim_params": dict(cfg.sim_params), "policy_params": dict(cfg.policy_params),
+            "complete": not (interrupted or failed), "wall_time": time.monotonic() - start,
+            "latency": latency_summary(runs, dt_physics),
+            "episodes": [{"scene": r["scene"], "seed": r["seed"],
+                          "wall_time": r["wall_time"],
+                          "sim_real_time_factor": r["sim_status"].get("real_time_factor"),
+                          "gate_timeouts": r["sim_status"].get("gate_timeouts"),
+                          "commands_between_ticks": r["sim_status"].get(
+                              "commands_between_ticks"),
+                          "command_delay_steps": r["sim_status"].get("command_delay_steps")}
+                         for r in runs],
+        },
+    }
+    if agreement is not None:
+        header["agreement"] = rows
+    write_results(args.out, methods, spec, header)
+    text = results_markdown(methods, spec, header)
+    if agreement is not None:
+        (args.out / "agreement.md").write_text(
+            f"# loop against batched\n\n- command: `{command}`\n\n{agreement}")
+        text += "\n## loop against batched (same scenes and headings)\n\n" + agreement
+    print(text)
+    lat = header["loop"]["latency"]["total_s"]
+    if lat.get("n"):
+        print(f"observation-to-command latency (simulated s): median {lat['median']:.3f}, "
+              f"p90 {lat['p90']:.3f}, max {lat['max']:.3f} over {lat['n']} ticks")
+    print(f"mrnav-eval-loop: wrote {args.out / 'results.json'} and {args.out / 'results.md'}")
+    return code
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
