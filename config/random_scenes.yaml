@@ -1,4 +1,4 @@
-# Random scene distribution (mrnav_ros.core.scenarios.RandomSceneParams), like the paper's
+# Random scene distribution (mrnav_ros.core.random_scenes.RandomSceneParams), like the paper's
 # Fig. "Random scenarios" (Sec. IV-A: "obstacles of different sizes and shapes are generated
 # randomly"; "the positions of the robot team and the goal are randomly initialized").
 # Every key is optional (the values below are the code defaults); unknown keys are rejected.

@@ -2,7 +2,7 @@
 
 The central check renders a dense A2 scan of a scene by exact ray casting
 (``emulate_rplidar_scan``), resamples it, and compares with the simulated sector lidar
-(``geometry.lidar_scan``) of the same scene.
+(``core.lidar.lidar_scan``) of the same scene.
 
 Tolerance. With dense beam spacing delta, the resampled beam is the minimum over rays at
 discrete bearings inside the sector, the simulated beam the minimum over the continuous sector:

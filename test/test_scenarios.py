@@ -589,7 +589,7 @@ def test_named_suite_and_unknown_suite() -> None:
 
 def test_validation_suite_is_disjoint_from_the_benchmark_and_the_training_pools() -> None:
     from mrnav_ros.core.suites import RANDOM100_SEEDS, VALIDATION200_SEEDS
-    from mrnav_ros.sim.world import POOL_SEED_BASE
+    from mrnav_ros.sim.scene_bank import POOL_SEED_BASE
 
     assert len(set(VALIDATION200_SEEDS)) == 200
     assert not set(VALIDATION200_SEEDS) & set(RANDOM100_SEEDS)

@@ -1,12 +1,14 @@
-"""The numba kernels against the float64 numpy reference (mrnav_ros.core.geometry).
+"""The numba kernels against the float64 numpy reference (mrnav_ros.core.lidar, .collision).
 
-Oracles: ``core.geometry.lidar_scan`` / ``sector_ranges`` for the sector lidar,
+Oracles: ``core.lidar.lidar_scan`` / ``sector_ranges`` for the sector lidar,
 ``swept_circle_hits_obstacles`` / ``segment_segment_distance`` for obstacle collisions and
 ``swept_robots_collide`` for robot pairs, on generated random scenes and on hand-built cases
 with known answers (thin walls, head-on crossings, exact touching).
 """
 
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,25 +18,27 @@ from hypothesis import strategies as st
 from mrnav_ros.core import collision, geometry, lidar
 from mrnav_ros.core.random_scenes import random_scenario
 from mrnav_ros.core.spec import TeamSpec
-from mrnav_ros.sim import kernels
+from mrnav_ros.sim import fused_step, geometry_kernels, packed_scenes
 
 SPEC = TeamSpec()
 ATOL = 1e-5
 
 
 def pack(obstacle_sets):
-    return kernels.pack_scenes([(o.segments, o.seg_poly) for o in obstacle_sets])
+    return packed_scenes.pack_scenes([(o.segments, o.seg_poly) for o in obstacle_sets])
 
 
 def scan(spec, table, positions, headings, scene_of, serial=None):
-    beams = kernels.beam_table(spec.n_beams, spec.beam_half_width)
+    beams = geometry_kernels.beam_table(spec.n_beams, spec.beam_half_width)
     pos = np.ascontiguousarray(positions, dtype=np.float32)
     head = np.ascontiguousarray(headings, dtype=np.float32)
     sof = np.ascontiguousarray(scene_of, dtype=np.int32)
     if serial is None:
-        return kernels.sector_lidar(pos, head, sof, table, beams, spec.beam_half_width,
-                                    spec.lidar_range, spec.radius)
-    kernel = kernels._sector_lidar_serial if serial else kernels._sector_lidar_parallel
+        return geometry_kernels.sector_lidar(pos, head, sof, table, beams,
+                                             spec.beam_half_width, spec.lidar_range,
+                                             spec.radius)
+    kernel = (geometry_kernels._sector_lidar_serial if serial
+              else geometry_kernels._sector_lidar_parallel)
     out = np.empty((*pos.shape[:2], spec.n_beams), np.float32)
     kernel(pos, head, sof, table.segments, table.groups, table.group_circle, table.group_poly,
            table.n_groups,
@@ -125,7 +129,7 @@ def test_single_segment_and_teammates_property(x, y, heading, ax, ay, bx, by):
     """
     spec = TeamSpec(arena_walls=False)
     seg = np.array([[ax, ay, bx, by]])
-    table = kernels.pack_scenes([(seg, np.array([-1]))])
+    table = packed_scenes.pack_scenes([(seg, np.array([-1]))])
     positions = np.array([[[x, y], [x + 1.3, y - 0.4], [x - 0.2, y + 1.6]]], np.float32)
     headings = np.array([[heading, 0.3, -2.0]], np.float32)
     pos = positions[0].astype(np.float64)
@@ -149,7 +153,7 @@ def test_lidar_hand_case_wall_ahead_and_teammate_behind():
     """Robot at (5, 5) facing +x, a wall x = 6.5 and a teammate 1.5 m behind: exact numbers."""
     spec = TeamSpec(n_robots=2, arena_walls=False)
     seg = np.array([[6.5, 0.0, 6.5, 10.0]])
-    table = kernels.pack_scenes([(seg, np.array([-1]))])
+    table = packed_scenes.pack_scenes([(seg, np.array([-1]))])
     positions = np.array([[[5.0, 5.0], [3.5, 5.0]]], np.float32)
     got = scan(spec, table, positions, np.zeros((1, 2), np.float32), [0])[0, 0]
     assert got[0] == pytest.approx(1.5, abs=1e-6)  # beam 0: perpendicular distance
@@ -168,7 +172,7 @@ def test_back_face_culling_exact_for_either_orientation_and_from_inside():
     segments = np.concatenate([np.concatenate([p, np.roll(p, -1, axis=0)], axis=1) for p in cw]
                               + [geometry.arena_wall_segments(SPEC.arena_size)])
     seg_poly = np.concatenate([np.full(len(p), j) for j, p in enumerate(cw)] + [np.full(4, -1)])
-    table = kernels.pack_scenes([(obst.segments, obst.seg_poly), (segments, seg_poly)])
+    table = packed_scenes.pack_scenes([(obst.segments, obst.seg_poly), (segments, seg_poly)])
     assert set(table.group_poly[0, :12]) == {1} and set(table.group_poly[1, :12]) == {-1}
     inside = np.stack([p.mean(axis=0) for p in obst.polygons])  # star centres: inside
     b = 120
@@ -199,7 +203,7 @@ def test_serial_and_parallel_kernels_agree(random_scenes):
 
 def test_robot_inside_teammate_reads_zero():
     spec = TeamSpec(n_robots=2, arena_walls=False)
-    table = kernels.pack_scenes([(np.zeros((0, 4)), np.zeros(0))])
+    table = packed_scenes.pack_scenes([(np.zeros((0, 4)), np.zeros(0))])
     positions = np.array([[[5.0, 5.0], [5.3, 5.0]]], np.float32)
     got = scan(spec, table, positions, np.zeros((1, 2)), [0])
     np.testing.assert_array_equal(got, 0.0)
@@ -209,10 +213,10 @@ def test_robot_inside_teammate_reads_zero():
 
 
 def clearance(table, p0, p1, scene_of, reach=SPEC.radius, arena=SPEC.arena_size):
-    return kernels.swept_clearance(np.ascontiguousarray(p0, np.float32),
-                                   np.ascontiguousarray(p1, np.float32),
-                                   np.ascontiguousarray(scene_of, np.int32), table, reach,
-                                   arena)
+    return geometry_kernels.swept_clearance(np.ascontiguousarray(p0, np.float32),
+                                            np.ascontiguousarray(p1, np.float32),
+                                            np.ascontiguousarray(scene_of, np.int32), table,
+                                            reach, arena)
 
 
 def test_swept_obstacle_collisions_match_reference(random_scenes):
@@ -302,7 +306,7 @@ def test_robot_pairs_match_reference():
     b = 2000
     p0 = rng.uniform(0, 4, (b, 3, 2)).astype(np.float32)
     p1 = (p0 + rng.normal(0, 1.0, (b, 3, 2))).astype(np.float32)
-    got = kernels.swept_pair_distance(p0, p1) < 2 * SPEC.radius
+    got = geometry_kernels.swept_pair_distance(p0, p1) < 2 * SPEC.radius
     want = collision.swept_robots_collide(p0.astype(np.float64), p1.astype(np.float64),
                                          SPEC.radius)
     np.testing.assert_array_equal(got, want)
@@ -313,21 +317,22 @@ def test_robots_crossing_head_on_collide_although_end_points_are_apart():
     p0 = np.array([[[2.0, 5.0], [4.0, 5.0]]], np.float32)
     p1 = np.array([[[4.0, 5.0], [2.0, 5.0]]], np.float32)  # swap places through each other
     assert not collision.robots_collide(p1.astype(np.float64), 0.5).any()
-    assert kernels.swept_pair_distance(p0, p1)[0] == 0.0
+    assert geometry_kernels.swept_pair_distance(p0, p1)[0] == 0.0
     # Side by side, 1.2 m apart, moving in parallel: closest distance stays 1.2.
     q0 = np.array([[[2.0, 5.0], [2.0, 6.2]]], np.float32)
     q1 = q0 + np.float32(0.35)
-    assert kernels.swept_pair_distance(q0, q1)[0] == pytest.approx(1.2, abs=1e-6)
+    assert geometry_kernels.swept_pair_distance(q0, q1)[0] == pytest.approx(1.2, abs=1e-6)
     # Perpendicular paths: relative position (2t - 1, 1.5 - 2t) is closest at t = 0.625, where
     # it is (0.25, 0.25); the end points are 1.1 m apart.
     r0 = np.array([[[0.0, 0.0], [1.0, -1.5]]], np.float32)
     r1 = np.array([[[2.0, 0.0], [1.0, 0.5]]], np.float32)
-    assert kernels.swept_pair_distance(r0, r1)[0] == pytest.approx(math.sqrt(0.125), abs=1e-7)
+    assert (geometry_kernels.swept_pair_distance(r0, r1)[0]
+            == pytest.approx(math.sqrt(0.125), abs=1e-7))
 
 
 def test_single_robot_has_no_pairs():
     p = np.zeros((3, 1, 2), np.float32)
-    assert np.isinf(kernels.swept_pair_distance(p, p)).all()
+    assert np.isinf(geometry_kernels.swept_pair_distance(p, p)).all()
 
 
 # ---------------------------------------------------------------------------- packing
@@ -355,10 +360,19 @@ def test_pack_scenes_groups_polygons_and_walls():
 
 def test_pack_scenes_rejects_bad_input():
     with pytest.raises(ValueError, match="seg_poly"):
-        kernels.pack_scenes([(np.zeros((3, 4)), np.zeros(2))])
+        packed_scenes.pack_scenes([(np.zeros((3, 4)), np.zeros(2))])
     with pytest.raises(ValueError, match="non-finite"):
-        kernels.pack_scenes([(np.full((1, 4), np.nan), np.zeros(1))])
+        packed_scenes.pack_scenes([(np.full((1, 4), np.nan), np.zeros(1))])
     with pytest.raises(ValueError, match="n_beams"):
-        kernels.beam_table(0, 0.1)
+        geometry_kernels.beam_table(0, 0.1)
     with pytest.raises(ValueError, match="half_width"):
-        kernels.beam_table(30, math.pi / 2)
+        geometry_kernels.beam_table(30, math.pi / 2)
+
+
+def test_fused_step_records_the_geometry_kernels_it_compiles_in():
+    # numba's cache sees only the defining file: the fused step's cached code holds compiled
+    # copies of the geometry kernels, so their file's digest is recorded in fused_step.py.
+    path = Path(geometry_kernels.__file__)
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert fused_step.GEOMETRY_KERNELS_SHA256 == digest, (
+        f"{path.name} changed: set fused_step.GEOMETRY_KERNELS_SHA256 = {digest!r}")

@@ -18,7 +18,8 @@ from mrnav_ros.core.reward import goal_distance, team_reward
 from mrnav_ros.core.scenarios import Scenario, validate_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.core.suites import RANDOM100_SEEDS
-from mrnav_ros.sim import world as world_mod
+from mrnav_ros.sim import scene_bank
+from mrnav_ros.sim.goal_curriculum import PULLED_GOAL_CLEARANCE
 from mrnav_ros.sim.noise import SimNoise
 from mrnav_ros.sim.world import DEFAULT_HORIZON, BatchedWorld, SceneSource
 
@@ -363,9 +364,9 @@ def test_goal_curriculum_pulls_goals_towards_the_start_into_free_space(scenes, o
     for b in np.flatnonzero(pulled):
         obst = obstacle_sets[w.scenario(b).name]
         assert not collision.circle_hits_obstacles(w.goal[b].astype(float),
-                                                  world_mod.PULLED_GOAL_CLEARANCE - 1e-6, obst)
-        assert (w.goal[b] >= world_mod.PULLED_GOAL_CLEARANCE - 1e-4).all()
-        assert (w.goal[b] <= SPEC.arena_size - world_mod.PULLED_GOAL_CLEARANCE + 1e-4).all()
+                                                  PULLED_GOAL_CLEARANCE - 1e-6, obst)
+        assert (w.goal[b] >= PULLED_GOAL_CLEARANCE - 1e-4).all()
+        assert (w.goal[b] <= SPEC.arena_size - PULLED_GOAL_CLEARANCE + 1e-4).all()
     # Statistics use the pulled goal: efficiency's lower bound is the shorter distance.
     np.testing.assert_allclose(w._start_dist, np.linalg.norm(w.goal - c0, axis=1), rtol=1e-5)
     for bad in (0.0, 1.5, -0.2):
@@ -540,7 +541,7 @@ def test_pool_is_cached_on_disk(monkeypatch, tmp_path):
     def no_generation(*args, **kwargs):
         raise AssertionError("the cached pool must not be generated again")
 
-    monkeypatch.setattr(world_mod, "random_scenario", no_generation)
+    monkeypatch.setattr(scene_bank, "random_scenario", no_generation)
     again = BatchedWorld(SPEC, 2, scenes=SceneSource.pool(size=2, symmetries=False))
     for name in ("segments", "n_segments", "groups", "group_circle", "group_poly", "n_groups"):
         np.testing.assert_array_equal(getattr(first.scene_table, name),

@@ -21,7 +21,7 @@ RANDOM100_SEEDS: tuple[int, ...] = tuple(10_000 + i for i in range(100))
 
 VALIDATION200_SEEDS: tuple[int, ...] = tuple(20_000 + i for i in range(200))
 """Seeds of the ``validation200`` suite: the same distribution as ``random100``, disjoint from it
-and from the training pools (``mrnav_ros.sim.world.POOL_SEED_BASE`` = 2,000,000 upwards), for
+and from the training pools (``mrnav_ros.sim.scene_bank.POOL_SEED_BASE`` = 2,000,000 upwards), for
 choosing among checkpoints without touching the benchmark."""
 
 SUITES: tuple[str, ...] = ("random100", "named", "validation200")

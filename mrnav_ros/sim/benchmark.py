@@ -77,7 +77,7 @@ def _compile_time() -> tuple[float, float]:
     t0 = time.perf_counter()
     from mrnav_ros.core.scenarios import Scenario
     from mrnav_ros.core.spec import TeamSpec
-    from mrnav_ros.sim import kernels
+    from mrnav_ros.sim.geometry_kernels import SERIAL_BELOW
     from mrnav_ros.sim.world import BatchedWorld
 
     t1 = time.perf_counter()
@@ -85,7 +85,7 @@ def _compile_time() -> tuple[float, float]:
     box = np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 2.0], [1.0, 2.0]])
     starts = np.array([[5.0, 5.0], [6.2, 5.0], [5.6, 6.0]])
     scene = Scenario(name="warmup", obstacles=(box,), starts=starts, goal=np.array([8.0, 8.0]))
-    for b in (1, kernels.SERIAL_BELOW):  # the serial and the parallel flavours
+    for b in (1, SERIAL_BELOW):  # the serial and the parallel flavours
         for backend in ("core", "fused"):
             w = BatchedWorld(spec, b, scenes=[scene], backend=backend)
             w.reset()
