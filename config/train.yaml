@@ -1,4 +1,4 @@
-# PPO training config (mrnav_ros.train.ppo.PPOConfig; each field's docstring gives its source).
+# PPO training config (mrnav_ros.train.config.PPOConfig; each field's docstring gives its source).
 # Paper values (Lin et al., Sec. IV-A): E=4, W=16, T=128, Adam, lr 2.5e-4 then 5e-5 for the
 # second half, I=24000 iterations (= 49,152,000 team-steps). Unknown keys are rejected.
 # Command-line options (mrnav-train --help) override these.

@@ -16,7 +16,8 @@ from mrnav_ros.sim.world import BatchedWorld, SceneSource  # noqa: E402
 from mrnav_ros.train import ppo  # noqa: E402
 from mrnav_ros.train.anchor import anchor_loss  # noqa: E402
 from mrnav_ros.train.checkpoints import BEST_NAME, load_checkpoint  # noqa: E402
-from mrnav_ros.train.ppo import PPOConfig, PPOTrainer  # noqa: E402
+from mrnav_ros.train.config import PPOConfig  # noqa: E402
+from mrnav_ros.train.ppo import PPOTrainer  # noqa: E402
 from mrnav_ros.train.validation import selection_key, validate  # noqa: E402
 
 SPEC = TeamSpec()

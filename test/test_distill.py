@@ -91,7 +91,8 @@ def test_cli_trains_exports_and_the_runtime_loads_it(tmp_path) -> None:
 
 
 def test_checkpoint_feeds_ppo_fine_tuning(tmp_path) -> None:
-    from mrnav_ros.train.ppo import PPOConfig, PPOTrainer
+    from mrnav_ros.train.config import PPOConfig
+    from mrnav_ros.train.ppo import PPOTrainer
 
     run = tmp_path / "run"
     DistillTrainer(DistillConfig(**{**TINY, "iterations": 1}), SPEC, run).train()

@@ -362,7 +362,7 @@ def test_checkpoint_controller_loads_policy_and_checks_spec(tmp_path: Path) -> N
     from mrnav_ros.core.observation import clip_action
     from mrnav_ros.core.spec import ConfigError
     from mrnav_ros.evaluation.controllers import CheckpointController
-    from mrnav_ros.train.ppo import PPOConfig
+    from mrnav_ros.train.config import PPOConfig
 
     policy = _random_policy(SPEC)
     run = tmp_path / "run1"
@@ -386,8 +386,9 @@ def test_checkpoint_from_before_policy_frame_loads_as_body_frame(tmp_path: Path)
     torch = pytest.importorskip("torch")
     from mrnav_ros.core.observation import clip_action
     from mrnav_ros.evaluation.controllers import CheckpointController
+    from mrnav_ros.train.checkpoints import checkpoint_config
+    from mrnav_ros.train.config import PPOConfig
     from mrnav_ros.train.networks import RobotPolicy
-    from mrnav_ros.train.ppo import PPOConfig, checkpoint_config
 
     torch.manual_seed(0)
     body = RobotPolicy(SPEC, frame="body")

@@ -21,7 +21,9 @@ from mrnav_ros.core.observation import body_to_world, clip_action, observe_team
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.runtime.policy import OnnxPolicy
 from mrnav_ros.train import cli
-from mrnav_ros.train.ppo import CHECKPOINT_NAME, PPOConfig, PPOTrainer, load_checkpoint
+from mrnav_ros.train.checkpoints import CHECKPOINT_NAME, load_checkpoint
+from mrnav_ros.train.config import PPOConfig
+from mrnav_ros.train.ppo import PPOTrainer
 
 SPEC = TeamSpec()
 

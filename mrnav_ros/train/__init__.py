@@ -1,7 +1,11 @@
 """Offline training (adds torch): the paper's networks, PPO in three modes, ONNX export.
 
 - :mod:`mrnav_ros.train.networks`: robot-level policy and (centralized or per-robot) value.
-- :mod:`mrnav_ros.train.ppo`: config, rollout buffer, GAE, losses and the training loop.
+- :mod:`mrnav_ros.train.config`: ``PPOConfig``, every training constant with its source.
+- :mod:`mrnav_ros.train.ppo`: GAE, the losses, the rollout buffer and the training loop.
+- :mod:`mrnav_ros.train.anchor`: the teacher anchor of PPO fine-tuning.
+- :mod:`mrnav_ros.train.validation`: validation200, which selects ``best.pt``.
+- :mod:`mrnav_ros.train.run_log`: ``progress.csv`` and TensorBoard.
 - :mod:`mrnav_ros.train.cli`: the ``mrnav-train`` console script.
 - :mod:`mrnav_ros.train.export`: the ``mrnav-export`` console script (ONNX + JSON sidecar).
 - :mod:`mrnav_ros.train.sidecar`: stamping a model and its sidecar so that each vouches for

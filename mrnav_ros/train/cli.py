@@ -25,14 +25,9 @@ from typing import Any
 import yaml
 
 from mrnav_ros.core.spec import ConfigError, TeamSpec
-from mrnav_ros.train.ppo import (
-    CHECKPOINT_NAME,
-    MODES,
-    PPOConfig,
-    PPOTrainer,
-    WorldFactory,
-    config_field_docs,
-)
+from mrnav_ros.train.checkpoints import CHECKPOINT_NAME
+from mrnav_ros.train.config import MODES, PPOConfig, config_field_docs
+from mrnav_ros.train.ppo import PPOTrainer, WorldFactory
 
 
 def build_parser() -> argparse.ArgumentParser:

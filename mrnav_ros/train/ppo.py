@@ -1,9 +1,12 @@
 """PPO for the robot team (paper Sec. III-C, Algorithm 1), in three modes, read top to bottom.
 
-Order of this file is the order things run: the config (:class:`PPOConfig`), the Gaussian
-helpers, GAE (:func:`compute_gae`), the clipped losses of the three modes (:func:`ppo_loss`),
-the rollout buffer, and the training loop (:class:`PPOTrainer`: collect -> GAE -> update ->
-log -> checkpoint).
+Order of this file is the order things run: GAE (:func:`compute_gae`), the clipped losses of
+the three modes (:func:`ppo_loss`), the rollout buffer, and the training loop
+(:class:`PPOTrainer`: collect -> GAE -> update -> validate -> log -> checkpoint). The config
+is :class:`mrnav_ros.train.config.PPOConfig`, the log :mod:`mrnav_ros.train.run_log`, the
+networks and their Gaussian helpers :mod:`mrnav_ros.train.networks`; fine-tuning from a
+distilled policy adds the teacher anchor (:mod:`mrnav_ros.train.anchor`) and the value
+warm-up, and selection runs :func:`mrnav_ros.train.validation.validate`.
 
 Modes (``--mode``), all with the same shared robot-level policy pi_hat (parameter sharing):
 
@@ -42,16 +45,12 @@ oversubscribed (load about 5) and OpenMP spin-waiting, learn took 8-11 s at 2 th
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import functools
-import math
 import os
-import subprocess
 import sys
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -60,12 +59,10 @@ import torch
 
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import clip_action
-from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import (
     SPEC_FIELDS_CHECKED,
     ConfigError,
     TeamSpec,
-    dataclass_from_mapping,
     load_yaml_mapping,
     spec_differences,
 )
@@ -74,312 +71,18 @@ from mrnav_ros.train.checkpoints import (
     BEST_NAME,
     CHECKPOINT_NAME,
     checkpoint_config,
-    config_safety_filter,
     load_checkpoint,
 )
+from mrnav_ros.train.config import MODES, PPOConfig
 from mrnav_ros.train.networks import (
-    FRAMES,
     RobotPolicy,
     TeamValue,
     gaussian_entropy,
     gaussian_log_prob,
     numpy_obs,
 )
+from mrnav_ros.train.run_log import REWARD_TERMS, RunLogger, git_revision
 from mrnav_ros.train.validation import selection_key, validate
-
-MODES = ("joint", "mappo", "ippo")
-"""The PPO variants selected by ``PPOConfig.mode``."""
-REWARD_TERMS = ("total", "efficiency", "goal", "collision", "connectivity", "smoothness")
-"""Fields of ``core.reward.RewardTerms`` that the world reports per step in ``terms``."""
-"""File name of the (single, atomically replaced) checkpoint in a run directory."""
-PAPER_TEAM_STEPS = 24000 * 16 * 128
-"""The paper's budget: I = 24000 iterations of W = 16 workers x T = 128 steps (Sec. IV-A)."""
-
-
-# --------------------------------------------------------------------------------------------
-# Config
-# --------------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class PPOConfig:
-    """Every training constant, with its source (paper Sec. IV-A where it gives one)."""
-
-    mode: str = "joint"
-    """PPO variant: joint (paper, one ratio per team-step), mappo or ippo (see module doc)."""
-    seed: int = 1
-    """Seed of torch (init, sampling, minibatches) and of the world; same seed -> same run."""
-    total_steps: int = PAPER_TEAM_STEPS
-    """Budget in team-steps (one step of one team); default = paper I*W*T = 49,152,000."""
-    time_budget: float = 0.0
-    """Budget in wall-clock seconds of training (summed over resumes); 0 = no time limit."""
-    num_envs: int = 16
-    """W, workers = batched worlds stepped together (paper Sec. IV-A)."""
-    num_steps: int = 128
-    """T, rollout steps per worker per iteration (paper Sec. IV-A; not the episode length)."""
-    sim_config: str = ""
-    """Simulator YAML (world: scenes, episode horizon, noise; see mrnav_ros.sim.world).
-
-    "" = the package's config/sim.yaml, or BatchedWorld's defaults (pool of random scenes,
-    horizon 256 steps = 128 s) where there is none. The world's seed is always ``seed``.
-    """
-    update_epochs: int = 4
-    """E, epochs over each rollout (paper Sec. IV-A)."""
-    num_minibatches: int = 4
-    """Minibatches per epoch (paper silent; CleanRL ppo_continuous_action default)."""
-    learning_rate: float = 2.5e-4
-    """Adam step size for the first part of training (paper Sec. IV-A, lr_theta = lr_phi)."""
-    learning_rate_late: float = 5e-5
-    """Adam step size for the rest of training (paper Sec. IV-A: the second half)."""
-    lr_switch: float = 0.5
-    """Fraction of the budget (steps or time, whichever is further) at which lr drops (paper)."""
-    adam_eps: float = 1e-5
-    """Adam epsilon (CleanRL; Engstrom et al. 2020, "Implementation matters in deep RL")."""
-    gamma: float = 0.99
-    """Discount factor (paper silent; common default, Schulman et al. 2017)."""
-    gae_lambda: float = 0.95
-    """GAE lambda (paper silent; Schulman et al. 2016 GAE, common default)."""
-    clip_coef: float = 0.2
-    """PPO clipping epsilon (Schulman et al. 2017)."""
-    ent_coef: float = 0.0
-    """Entropy bonus weight (paper silent; 0 as in CleanRL's continuous-action PPO)."""
-    vf_coef: float = 0.5
-    """Value loss weight (CleanRL default); the value has its own parameters, see max_grad_norm."""
-    max_grad_norm: float = 0.5
-    """Gradient-norm clip, applied to policy and value parameters separately (CleanRL value).
-
-    Algorithm 1 of the paper updates theta on L_pi and phi on L_V separately; with disjoint
-    parameters one Adam over both is the same thing, and clipping each network's gradient on
-    its own keeps a large value loss from shrinking the policy step.
-    """
-    reward_scale: float = 0.01
-    """Factor on the team reward before GAE, so value targets are of order 1 (ours).
-
-    Episode returns here span about [-200, 200] (r_collision = -100, w_g * r_goal = 100).
-    Adam moves each weight by about lr per step, so an unscaled value head needs thousands of
-    iterations just to reach that range (measured: explained variance stayed at 0 for 40
-    iterations). With advantage normalisation the policy update does not depend on this factor.
-    Logged returns and reward terms are unscaled.
-    """
-    smoothness_warmup: float = 0.5
-    """Fraction of the budget over which the smoothness weight ramps from 0 to w_p (ours).
-
-    Measured: with the paper's w_p = 5 from the start, the random initial policy pays about
-    w_p * pi/2 = 7.85 per step for direction changes, so ending the episode in a -100 crash
-    beats surviving, and within 30 iterations every episode ended in a collision after 1.6
-    steps. The trainer therefore learns on r_e + R_g + R_c + R_f + s * R_p with s rising
-    linearly from 0 to 1 over this fraction of the budget (steps or time, whichever is further),
-    then the paper's reward unchanged. 0 disables the warm-up. Logged returns and terms are the
-    paper's (unshaped) reward.
-    """
-    goal_curriculum: float = 0.3
-    """Fraction of the budget over which the goal curriculum runs (ours; 0 = off).
-
-    The world's ``goal_fraction`` (``mrnav_ros.sim.world``) rises linearly from
-    ``goal_curriculum_start`` to 1 over this fraction of the budget (steps or time, whichever
-    is further), then stays at 1: the paper's scenes unchanged. Early goals lie that share of
-    the way from the start to the scene's goal. Measured without it (joint, 1M team-steps):
-    the policy first learns to avoid collisions by barely moving (77 % timeouts, centroid
-    progress 0.08 m per 10 steps) and never sees a success, so the +100 goal reward never
-    enters the value.
-    """
-    goal_curriculum_start: float = 0.2
-    """The goal fraction at the start of the goal curriculum (ours)."""
-    collision_bootstrap: bool = True
-    """Bootstrap V(terminal_obs) after a COLLISION instead of treating it as terminal (ours).
-
-    The paper's reward pays ``r_e = -0.5`` plus ``w_p * R_p`` (up to -5 pi) every step and
-    ``r_collision = -100`` once. If a collision is a terminal state (value 0), a policy whose
-    expected future per-step reward is below about -1 (gamma = 0.99) is better off crashing:
-    measured with ``collision_bootstrap=false``, the joint run's episodes shrank to 7 steps
-    with 98 % collisions after 7M team-steps (success 1-4 %), the policy crashing on purpose
-    as the smoothness weight ramped up. With the bootstrap a crash is worth
-    ``-100 + gamma V(s_T)``: the penalty is paid and the future is not forfeited, as if the
-    team had to go on from where it hit. The world still ends the episode (new scene), so
-    every collision is one penalised event and the data stay the paper's episodes.
-    """
-    norm_adv: bool = True
-    """Normalize advantages per minibatch to zero mean, unit std (CleanRL; Schulman baselines)."""
-    init_std: float = 0.2
-    """Initial action sigma as a fraction of v_max (ours; paper: sigma is learned).
-
-    Measured (joint, goal curriculum, 0.9M team-steps): 0.2 reached training success 0.87-0.90
-    where 0.5 reached 0.74-0.78; with 0.5 the random early motion (0.35 m/s per axis) makes the
-    robots, which start 0.3-1 m apart, collide with each other within about 7 steps.
-    """
-    policy_frame: str = "goal"
-    """Input frame of both networks' encoders: goal (ours) or body (paper), see networks.FRAMES.
-
-    ``goal``: inside the network each robot's observation is first turned about the robot so
-    that the team's goal (seen from the centroid) lies along +x, and the action is turned
-    back. The world is the same in every direction, so the policy's job is the same at every
-    heading; in the body frame the network must learn that from data. Measured (joint PPO,
-    seed 2, the same recipe otherwise): validation200 success 0.73 after 12.1M team-steps
-    with ``goal``, against 0.28 for the best ``body`` checkpoint (6.55M team-steps). Block and
-    narrow_passageway passed in 20 of 20 heading draws with the shipped ``goal`` policy (seed
-    3), in 55 % with a ``body`` checkpoint (seed 1). Checkpoints written before this field
-    existed are ``body``.
-    """
-    safety_margin: float = -1.0
-    """Lidar safety filter in the loop: its margin [m]; < 0 = off (ours; not in the paper).
-
-    When on, every command the policy samples passes through
-    :class:`mrnav_ros.core.safety.SafetyFilter` before the world executes it, as it will on the
-    robot. PPO's ratios still use the sampled action: the filter is part of the environment
-    the policy learns in. A policy trained with it should be run with it (the export sidecar
-    records it and the runtime applies it by default).
-    """
-    safety_project: int = 4
-    """Safety filter: sliding projections on the tightest constraints (SafetyFilter.n_project)."""
-    safety_teammates: bool = True
-    """Safety filter: also cap the approach speed towards teammates (SafetyFilter.teammates)."""
-    init_from: str = ""
-    """Checkpoint (file or run directory) whose policy and value weights start this run (ours).
-
-    "" = a fresh initialisation. The optimizer, schedules and curricula start anew. For
-    fine-tuning: the checkpoint's policy frame and the team-spec fields that define the
-    observation and action (``core.spec.SPEC_FIELDS_CHECKED``) must match this run's; the
-    others (reward weights, dt, arena, d) may differ; the differences are printed at the
-    start (the run's own team spec is in its checkpoints and sidecar).
-    """
-    teacher_coef: float = 0.0
-    """Weight of the teacher anchor at the start: MSE / v_max^2 to the teacher (ours; 0 = off).
-
-    Every rollout state is labelled by the map-aware teacher (:mod:`mrnav_ros.train.anchor`)
-    and the update adds ``w * mean(((mu(o) - a_teacher) / v_max)^2)`` to the PPO loss, with
-    ``w`` falling linearly from ``teacher_coef`` to 0 over ``teacher_decay`` of the budget:
-    a decaying imitation term that keeps fine-tuning from undoing the distillation.
-    """
-    teacher_decay: float = 0.5
-    """Fraction of the budget over which the teacher anchor's weight falls to 0 (ours)."""
-    value_warmup: int = 0
-    """Iterations at the start that update only the value (the policy is frozen; ours).
-
-    A fine-tune from distilled weights starts with an untrained critic; its first advantages
-    are noise, and PPO steps on them undo the distillation. The warm-up fits the critic to the
-    distilled policy's returns first.
-    """
-    eval_every: int = 0
-    """Iterations between validation200 evaluations that keep ``best.pt`` (ours; 0 = never).
-
-    The deterministic policy is evaluated with the run's safety filter and, when that is on,
-    also without it; ``best.pt`` keeps the best mean success, then mean efficiency
-    (:func:`mrnav_ros.train.validation.selection_key`).
-    """
-    torch_threads: int = 2
-    """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).
-
-    With the cores idle 2 threads learn about 1.3x faster than 1. On a machine whose cores are
-    oversubscribed by other jobs use 1: there 2 threads were up to 2x slower than 1 even with
-    the passive OpenMP waiting that :mod:`mrnav_ros.train` sets (and 5-25x slower without it).
-    """
-    checkpoint_every: int = 50
-    """Checkpoint every this many iterations and at the end (resume loses at most this many)."""
-    export_at_end: bool = True
-    """Export the policy to <run_dir>/policy.onnx (+ policy.json) when training ends."""
-    tensorboard: bool = True
-    """Write TensorBoard scalars under <run_dir>/tb (progress.csv is always written)."""
-    progress_bar: bool = True
-    """Show a tqdm progress bar with steps/s and the recent success rate."""
-
-    def __post_init__(self) -> None:
-        """Reject invalid values with a message naming the field."""
-        checks = {
-            "mode": self.mode in MODES,
-            "total_steps": self.total_steps >= 1,
-            "time_budget": math.isfinite(self.time_budget) and self.time_budget >= 0,
-            "num_envs": self.num_envs >= 1,
-            "num_steps": self.num_steps >= 1,
-            "update_epochs": self.update_epochs >= 1,
-            "num_minibatches": 1 <= self.num_minibatches <= self.num_envs * self.num_steps,
-            "learning_rate": self.learning_rate > 0,
-            "learning_rate_late": self.learning_rate_late > 0,
-            "lr_switch": 0 <= self.lr_switch <= 1,
-            "adam_eps": self.adam_eps > 0,
-            "gamma": 0 <= self.gamma <= 1,
-            "gae_lambda": 0 <= self.gae_lambda <= 1,
-            "clip_coef": self.clip_coef > 0,
-            "ent_coef": self.ent_coef >= 0,
-            "vf_coef": self.vf_coef >= 0,
-            "reward_scale": math.isfinite(self.reward_scale) and self.reward_scale > 0,
-            "smoothness_warmup": 0 <= self.smoothness_warmup <= 1,
-            "goal_curriculum": 0 <= self.goal_curriculum <= 1,
-            "goal_curriculum_start": 0 < self.goal_curriculum_start <= 1,
-            "max_grad_norm": self.max_grad_norm > 0,
-            "init_std": self.init_std > 0,
-            "policy_frame": self.policy_frame in FRAMES,
-            "safety_margin": math.isfinite(self.safety_margin),
-            "safety_project": self.safety_project >= 0,
-            "teacher_coef": math.isfinite(self.teacher_coef) and self.teacher_coef >= 0,
-            "teacher_decay": 0 < self.teacher_decay <= 1,
-            "value_warmup": self.value_warmup >= 0,
-            "eval_every": self.eval_every >= 0,
-            "torch_threads": self.torch_threads >= 1,
-            "checkpoint_every": self.checkpoint_every >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                extra = f" (one of {list(MODES)})" if name == "mode" else ""
-                raise ConfigError(f"train config: invalid value {name}={getattr(self, name)!r}"
-                                  f"{extra}")
-
-    def safety_filter(self) -> SafetyFilter | None:
-        """The safety filter the rollout applies, or None when ``safety_margin < 0``."""
-        return config_safety_filter(self.to_dict())
-
-    # Derived sizes, computed once and named (CleanRL).
-    @property
-    def batch_size(self) -> int:
-        """Team-steps per iteration, W * T."""
-        return self.num_envs * self.num_steps
-
-    @property
-    def minibatch_size(self) -> int:
-        """Team-steps per minibatch (torch.tensor_split: sizes differ by at most one)."""
-        return self.batch_size // self.num_minibatches
-
-    @property
-    def num_iterations(self) -> int:
-        """Iterations needed for ``total_steps`` (rounded up)."""
-        return -(-self.total_steps // self.batch_size)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict of all fields."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> "PPOConfig":
-        """Build a config from a mapping; unknown keys and wrong types raise ConfigError."""
-        return dataclass_from_mapping(cls, data, source, "train config")
-
-    @classmethod
-    def load(cls, path: str | Path | None = None, **overrides: Any) -> "PPOConfig":
-        """Load ``config/train.yaml`` (or ``path``; key ``train:``), then apply overrides."""
-        if path is None:
-            from mrnav_ros.resources import config_path
-
-            path = config_path("train.yaml")
-        data = load_yaml_mapping(path)
-        unknown_top = sorted(set(data) - {"train"})
-        if "train" not in data or unknown_top:
-            raise ConfigError(f"{path}: expected a single top-level key 'train', "
-                              f"got {sorted(data)}")
-        merged = dict(data["train"] or {})
-        merged.update(overrides)
-        return cls.from_dict(merged, source=str(path))
-
-
-def config_field_docs() -> dict[str, str]:
-    """First line of the docstring under each PPOConfig field (for --help and the tests)."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(PPOConfig))
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    out: dict[str, str] = {}
-    for prev, node in zip(body, body[1:], strict=False):
-        if isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name) and \
-                isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
-            out[prev.target.id] = str(node.value.value).strip().split("\n")[0]
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -566,94 +269,12 @@ def resume_world_seed(seed: int, iteration: int) -> int:
     return (int(seed) * 1_000_003 + int(iteration) * 7919) % (2**31 - 1)
 
 
-def git_revision() -> str:
-    """``git rev-parse HEAD`` of this source tree, or ``"unknown"``."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=5, check=True)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def budget_progress(cfg: PPOConfig, iteration: int, elapsed: float) -> float:
     """Fraction of the budget spent: steps or time, whichever is further along."""
     progress = iteration / cfg.num_iterations
     if cfg.time_budget > 0:
         progress = max(progress, elapsed / cfg.time_budget)
     return progress
-
-
-LOG_KEYS = (
-    "iteration", "global_step", "time/elapsed", "charts/learning_rate",
-    "charts/smoothness_factor", "charts/goal_fraction",
-    "charts/episodes", "charts/episode_return", "charts/episode_length",
-    "charts/success_rate", "charts/collision_rate", "charts/timeout_rate",
-    "charts/connectivity", "charts/efficiency",
-    *(f"reward/{k}" for k in REWARD_TERMS),
-    "losses/pg_loss", "losses/v_loss", "losses/entropy", "losses/approx_kl",
-    "losses/clipfrac", "losses/explained_variance", "charts/action_std",
-    "time/sps", "time/env_sps", "time/env_s", "time/learn_s",
-    "charts/safety_filtered", "charts/teacher_weight", "losses/teacher_mse",
-    *(f"{p}_{k}" for p in ("val", "val_nofilter")
-      for k in ("success", "collision", "efficiency", "connectivity")),
-)
-"""Columns of progress.csv, which are also the TensorBoard tags (x-axis: global_step)."""
-
-
-class RunLogger:
-    """progress.csv (appended across resumes) and TensorBoard scalars for one run directory."""
-
-    def __init__(self, run_dir: Path, tensorboard: bool, iteration: int) -> None:
-        """Open the logs at ``iteration``, dropping rows and TB events logged after it.
-
-        On resume those are the iterations run after the last checkpoint (they are run again);
-        for a new run (iteration 0) they are a stale run's logs in the same directory.
-        """
-        self.csv_path = run_dir / "progress.csv"
-        self._purge_step: int | None = None
-        if self.csv_path.exists():
-            self._truncate_csv(iteration)
-        new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
-        self._file = self.csv_path.open("a", newline="")
-        self._csv = csv.DictWriter(self._file, fieldnames=LOG_KEYS)
-        if new:
-            self._csv.writeheader()
-        self._tb = None
-        if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=self._purge_step)
-
-    def _truncate_csv(self, iteration: int) -> None:
-        """Keep the header and the rows up to ``iteration`` (rows logged after the checkpoint)."""
-        with self.csv_path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-        kept = [r for r in rows if int(r["iteration"]) <= iteration]
-        self._purge_step = int(kept[-1]["global_step"]) + 1 if kept else 0
-        tmp = self.csv_path.with_suffix(".csv.tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=LOG_KEYS)
-            writer.writeheader()
-            writer.writerows(kept)
-        os.replace(tmp, self.csv_path)
-
-    def write(self, row: Mapping[str, float]) -> None:
-        """Append one iteration's row and its scalars."""
-        self._csv.writerow({k: row.get(k, float("nan")) for k in LOG_KEYS})
-        self._file.flush()
-        if self._tb is not None:
-            step = int(row["global_step"])
-            for key in LOG_KEYS[2:]:
-                value = row.get(key, float("nan"))
-                if math.isfinite(value):
-                    self._tb.add_scalar(key, value, step)
-
-    def close(self) -> None:
-        """Flush and close both logs."""
-        self._file.close()
-        if self._tb is not None:
-            self._tb.close()
 
 
 class TrainSummary(NamedTuple):
