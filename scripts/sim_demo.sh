@@ -3,12 +3,18 @@
 # the team monitor, on a private ROS domain, faster than real time on simulated time.
 #
 #   bash scripts/sim_demo.sh [--scenario NAME|PATH] [--model PATH] [--rtf X] [--out DIR]
-#                            [--wall-timeout S] [--domain ID] [--guide]
+#                            [--wall-timeout S] [--domain ID] [--guide] [--seed S]
+#                            [--free-running]
 
 # Defaults: narrow_passageway, models/mrnav_policy.onnx, real-time factor 3, out/sim_demo,
-# 300 s. --guide also starts the guide-point node (map = the scenario) and points the policy
+# 300 s, seed 0. The headings are the batched evaluator's for --seed (mrnav-eval --scenes NAME
+# --seed S draws the same). The simulator runs in lockstep with the policy ticks (time waits
+# for every robot's command, so a slow or loaded machine cannot change the outcome; the
+# real-time factor is a cap); --free-running lets time run at the real-time factor instead. --guide also starts the guide-point node (map = the scenario) and points the policy
 # nodes at its /team/guide instead of /team/goal (not the paper's learned method alone).
-# Prints progress; on success prints the paths of the result JSON and trajectory PNG.
+# Prints progress; on success prints the paths of the result JSON and trajectory PNG. The
+# last line puts the episode's outcome, efficiency and connectivity beside the batched
+# evaluator's on the same scene and headings and over heading seeds 0-19.
 # Exit codes: 0 success; 1 collision or timeout; 2 bad arguments / no model; 3 the simulator
 # never delivered ground truth; 4 a node died; 124 wall-clock timeout; 130/143 interrupted.
 # Ctrl-C (or SIGTERM) stops every node it started. Node logs: <out>/logs/.
@@ -27,6 +33,8 @@ out="out/sim_demo"
 wall_timeout="300"
 domain=""
 guide=0
+seed="0"
+lockstep="true"
 
 usage() { sed -n '2,/^[^#]/{/^#/p}' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 say() { printf '[demo] %s\n' "$*"; }
@@ -40,6 +48,8 @@ while [[ $# -gt 0 ]]; do
         --wall-timeout) wall_timeout="${2:?--wall-timeout needs a value}"; shift 2 ;;
         --domain) domain="${2:?--domain needs a value}"; shift 2 ;;
         --guide) guide=1; shift ;;
+        --seed) seed="${2:?--seed needs a value}"; shift 2 ;;
+        --free-running) lockstep="false"; shift ;;
         -h|--help) usage; exit 0 ;;
         *) say "unknown argument: $1"; usage >&2; exit 2 ;;
     esac
@@ -82,6 +92,14 @@ mkdir -p "$out/logs" || exit 2
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$out/logs/ros}"
 mkdir -p "$ROS_LOG_DIR"
 export PYTHONUNBUFFERED=1
+if [[ ! "$seed" =~ ^[0-9]+$ ]]; then say "--seed must be a non-negative integer: $seed"; exit 2; fi
+# The scene with the evaluator's headings for this seed (a file the simulator and monitor load).
+scene_file="$out/scenario.yaml"
+if ! "$PY" -m mrnav_ros.evaluation.demo_summary scenario --scenario "$scenario" --seed "$seed" \
+        --out "$scene_file"; then
+    say "cannot load the scenario $scenario"
+    exit 2
+fi
 
 pids=()
 names=()
@@ -116,10 +134,12 @@ start() {
     names+=("$name")
 }
 
-say "scenario $scenario, model $model, real-time factor $rtf, ROS_DOMAIN_ID=$domain"
+say "scenario $scenario (headings of seed $seed), model $model, real-time factor $rtf" \
+    "($([[ $lockstep == true ]] && echo 'lockstep' || echo 'free running')), ROS_DOMAIN_ID=$domain"
 say "logs in $out/logs/"
 start sim mrnav_ros.nodes.sim_node --ros-args --params-file config/sim_node.yaml \
-    -p "scenario:=$scenario" -p "real_time_factor:=$rtf" -p wait_for_monitor:=true
+    -p "scenario:=$scene_file" -p "real_time_factor:=$rtf" -p wait_for_monitor:=true \
+    -p "seed:=$seed" -p "lockstep:=$lockstep" -p start_on_tick:=true
 goal_topic="/team/goal"
 if [[ $guide -eq 1 ]]; then
     start guide mrnav_ros.nodes.guide_node --ros-args --params-file config/guide_node.yaml \
@@ -130,12 +150,13 @@ fi
 for i in 1 2 3; do
     start "robot$i" mrnav_ros.nodes.policy_node --ros-args -r "__ns:=/robot$i" \
         --params-file config/policy_node.yaml -p "robot_name:=robot$i" \
-        -p "model_path:=$model" -p use_sim_time:=true -p "goal_topic:=$goal_topic"
+        -p "model_path:=$model" -p use_sim_time:=true -p "goal_topic:=$goal_topic" \
+        -p "tick_sync:=$lockstep"
 done
 result_name="$(basename "${scenario%.yaml}")"
 # The monitor's progress lines (stdout) go to the terminal, its ROS log to its log file.
 "$PY" -m mrnav_ros.nodes.team_monitor --ros-args --params-file config/monitor.yaml \
-    -p "scenario:=$scenario" -p "result_dir:=$out" -p "result_name:=$result_name" \
+    -p "scenario:=$scene_file" -p "result_dir:=$out" -p "result_name:=$result_name" \
     -p use_sim_time:=true \
     -p "wall_timeout:=$wall_timeout" 2>"$out/logs/monitor.log" &
 monitor=$!
@@ -187,4 +208,9 @@ case "$rc" in
     3) say "the simulator delivered no ground truth; see $out/logs/sim.log" ;;
     *) say "FAILED (exit code $rc); see $out/logs/" ;;
 esac
+if [[ -f "$json" && ( "$rc" == 0 || "$rc" == 1 ) ]]; then
+    "$PY" -m mrnav_ros.evaluation.demo_summary summary --scenario "$scenario" --result "$json" \
+        --model "$model" --seed "$seed" 2>"$out/logs/summary.log" \
+        || say "no comparison with the batched evaluator (see $out/logs/summary.log)"
+fi
 exit "$rc"
