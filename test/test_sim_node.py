@@ -29,8 +29,9 @@ from mrnav_ros.core.scan import resample_scan
 from mrnav_ros.core.scenarios import load_scenario
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.nodes import qos
+from mrnav_ros.nodes.fake_robots import Schedule
 from mrnav_ros.nodes.policy_node import StartupError
-from mrnav_ros.nodes.sim_node import Schedule, SimNode, time_msg
+from mrnav_ros.nodes.sim_node import SimNode, time_msg
 
 SPEC = TeamSpec.load()
 

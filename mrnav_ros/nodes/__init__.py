@@ -6,7 +6,11 @@
   that publish RPLIDAR-like scans, odometry, mocap poses, markers and ``/clock``.
 - :mod:`mrnav_ros.nodes.team_monitor`: the paper's metrics live from ground truth; writes the
   episode's JSON result and trajectory figure.
-- :mod:`mrnav_ros.nodes.watchdog`: the policy node's decisions as pure functions (no rclpy).
+- :mod:`mrnav_ros.nodes.watchdog`: the policy node's decisions as pure functions (no rclpy);
+  :mod:`mrnav_ros.nodes.policy_tick`: a tick's command and status report (no rclpy).
+- :mod:`mrnav_ros.nodes.fake_robots`: the sim node's ROS-free parts (output schedule,
+  odometry, collision report); :mod:`mrnav_ros.nodes.sim_markers`: its ``/sim/markers``.
+- :mod:`mrnav_ros.nodes.parameters`: typed parameter declaration, the team's names and topics.
 - :mod:`mrnav_ros.nodes.qos`: every topic's QoS profile, defined once.
 - :mod:`mrnav_ros.nodes.lifecycle`: the nodes' shared ``main()``: start-up errors (exit code 2),
   SIGINT/SIGTERM-aware spin, clean shutdown.

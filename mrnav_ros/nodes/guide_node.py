@@ -42,7 +42,7 @@ from mrnav_ros.core.occupancy import UNKNOWN_CHOICES, OccupancyMap, free_from_ma
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.policy_node import (
+from mrnav_ros.nodes.parameters import (
     TEAM_PARAMETERS,
     declare_parameters,
     pose_topics,

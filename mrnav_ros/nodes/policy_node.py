@@ -51,10 +51,18 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
-from mrnav_ros.core.observation import body_to_world, clip_action, observe_robot
 from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
-from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
+from mrnav_ros.nodes.parameters import (
+    TEAM_PARAMETERS,
+    declare_parameters,
+    default_robot_name,
+    load_team_spec,
+    pose_topics,
+    positive,
+    team_names,
+)
+from mrnav_ros.nodes.policy_tick import policy_command, status_values
 from mrnav_ros.nodes.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS, subscribe_goal
 from mrnav_ros.nodes.tick_sync import ScanFreshness
 from mrnav_ros.nodes.watchdog import (
@@ -65,7 +73,6 @@ from mrnav_ros.nodes.watchdog import (
     LatencyWindow,
     PolicyState,
     Throttle,
-    beams_from_scan,
     decide,
     goal_point,
     safe_command,
@@ -74,98 +81,9 @@ from mrnav_ros.nodes.watchdog import (
 )
 from mrnav_ros.resources import ResourceNotFound, model_path
 
-__all__ = ["TEAM_PARAMETERS", "PolicyNode", "StartupError", "declare_parameters", "main",
-           "member_topics", "pose_topics", "team_names"]
+__all__ = ["PolicyNode", "StartupError", "main"]
 
 NODE_NAME = "mrnav_policy"
-
-
-def declare_parameters(node: Node, defaults: dict[str, Any],
-                       text_numbers: tuple[str, ...] = ()) -> dict[str, Any]:
-    """Declare ``defaults`` on ``node`` and return the values, coerced to the defaults' types.
-
-    Declared with dynamic typing so that ``-p rate:=4`` (an integer) sets a float parameter;
-    a value of the wrong kind (a string for a number, ...) raises :class:`StartupError`.
-    String parameters named in ``text_numbers`` also take a number (``-p safety_filter:=0.05``
-    arrives as a double) and get its text.
-    """
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    out: dict[str, Any] = {}
-    for name, default in defaults.items():
-        value = node.declare_parameter(
-            name, default, ParameterDescriptor(dynamic_typing=True)).value
-        kind = type(default)
-        ok = True
-        if kind is float:
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            value = float(value) if ok else value
-        elif kind is int:
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        elif kind is bool:
-            ok = isinstance(value, bool)
-        elif kind is str:
-            if name in text_numbers and isinstance(value, (int, float)) \
-                    and not isinstance(value, bool):
-                value = repr(value)
-            ok = isinstance(value, str)
-        elif kind is list:
-            ok = isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
-            value = list(value) if ok else value
-        if not ok:
-            raise StartupError(f"parameter {name} must be a {kind.__name__} like {default!r}, "
-                               f"got {value!r}")
-        out[name] = value
-    return out
-
-
-TEAM_PARAMETERS: dict[str, Any] = {
-    "team": ["robot1", "robot2", "robot3"],
-    "team_config": "",
-    "pose_topic_format": "/vrpn_mocap/{name}/pose",
-    "goal_topic": "/team/goal",
-}
-"""Parameters (and defaults) of every node that follows the team's mocap poses and goal."""
-
-
-def team_names(team: Any, spec: TeamSpec) -> list[str]:
-    """The ``team`` parameter as a list of ``spec.n_robots`` distinct names (else StartupError)."""
-    names = list(team)
-    if len(names) != spec.n_robots or len(set(names)) != len(names):
-        raise StartupError(f"parameter team must list {spec.n_robots} distinct robot "
-                           f"names (team spec n_robots), got {names}")
-    return names
-
-
-def member_topics(fmt: str, team: list[str], parameter: str,
-                  example: str) -> dict[str, str]:
-    """Each member's topic from a ``*_topic_format`` parameter (must contain ``{name}``).
-
-    A format without ``{name}`` would put every robot on one topic, one with other braces
-    cannot be filled: both refuse to start, naming ``parameter`` and an ``example``.
-    """
-    topics = {}
-    for name in team:
-        try:
-            topic = fmt.format(name=name)
-        except (KeyError, IndexError, ValueError):
-            topic = fmt
-        if topic == fmt:
-            raise StartupError(f"{parameter} {fmt!r} must contain {{name}} and nothing else "
-                               f"in braces, e.g. {example}")
-        topics[name] = topic
-    return topics
-
-
-def pose_topics(fmt: str, team: list[str]) -> dict[str, str]:
-    """Each member's mocap topic from ``pose_topic_format`` (see :func:`member_topics`)."""
-    return member_topics(fmt, team, "pose_topic_format", "/vrpn_mocap/{name}/pose")
-
-
-def _default_robot_name(namespace: str) -> str:
-    """The robot's name from its namespace (``/robot1`` -> ``robot1``); ``robot1`` at root."""
-    last = namespace.rstrip("/").rsplit("/", 1)[-1]
-    return last or "robot1"
 
 
 class PolicyNode(Node):
@@ -191,14 +109,14 @@ class PolicyNode(Node):
 
     def _setup(self, policy: Any) -> None:
         p = self._declare_parameters()
-        self.spec = self._load_spec(p["team_config"])
-        self.robot_name = p["robot_name"] or _default_robot_name(self.get_namespace())
+        self.spec = load_team_spec(p["team_config"])
+        self.robot_name = p["robot_name"] or default_robot_name(self.get_namespace())
         team = team_names(p["team"], self.spec)
         if self.robot_name not in team:
             raise StartupError(f"robot_name {self.robot_name!r} is not in team {team}")
         self.team = team
         self.teammates = [name for name in team if name != self.robot_name]
-        self.control_period = 1.0 / self._positive(p, "control_rate")
+        self.control_period = 1.0 / positive(p, "control_rate")
         self.v_max = p["v_max"] if p["v_max"] > 0 else self.spec.v_max
         if not (math.isfinite(self.v_max) and self.v_max <= self.spec.v_max + 1e-9):
             raise StartupError(f"v_max {self.v_max} must be <= the team spec's v_max "
@@ -237,7 +155,7 @@ class PolicyNode(Node):
             f"margin {sf.margin:g} m, {sf.n_project} projections, teammates {sf.teammates}"
 
         # Inputs: watchdog names, latest values.
-        timeout = self._positive(p, "input_timeout")
+        timeout = positive(p, "input_timeout")
         timeouts = {"scan": timeout, "pose " + self.robot_name: timeout}
         timeouts.update({"pose " + name: timeout for name in self.teammates})
         timeouts["goal"] = float(p["goal_timeout"])
@@ -280,7 +198,7 @@ class PolicyNode(Node):
         if not self.tick_on_scan:
             self.control_timer = self.create_timer(self.control_period, self.tick)
         self.watchdog_timer = self.create_timer(
-            1.0 / self._positive(p, "watchdog_rate"), self.check_inputs)
+            1.0 / positive(p, "watchdog_rate"), self.check_inputs)
         if self.tick_sync:  # a deferred tick waits tick_sync_timeout wall seconds at most
             from rclpy.clock import Clock, ClockType
 
@@ -323,20 +241,6 @@ class PolicyNode(Node):
             "safety_filter": "model",
         }
         return declare_parameters(self, defaults, text_numbers=("safety_filter",))
-
-    @staticmethod
-    def _positive(p: dict[str, Any], name: str) -> float:
-        value = float(p[name])
-        if not (math.isfinite(value) and value > 0):
-            raise StartupError(f"parameter {name} must be positive, got {p[name]!r}")
-        return value
-
-    @staticmethod
-    def _load_spec(team_config: str) -> TeamSpec:
-        try:
-            return TeamSpec.load(team_config or None)
-        except (ConfigError, ResourceNotFound) as exc:
-            raise StartupError(f"team spec: {exc}") from None
 
     def _load_policy(self, name: str, safety: Any = "model") -> Any:
         from mrnav_ros.runtime.policy import ModelError, OnnxPolicy
@@ -409,32 +313,19 @@ class PolicyNode(Node):
         return decide(problems, reached)
 
     def _compute_action(self) -> tuple[np.ndarray | None, InputProblem | None]:
-        """Resample, observe, infer. Returns ``(action, None)`` or ``(None, problem)``."""
+        """Resample, observe, infer (:func:`policy_command`): ``(action, problem)``."""
         scan = self._scan
-        beams, why = beams_from_scan(
-            np.asarray(scan.ranges, dtype=np.float32), scan.angle_min, scan.angle_increment,
-            scan.range_min, scan.range_max, self.spec, self.mount_yaw, self.min_coverage)
-        self.last_beams = beams
-        if beams is None:
-            return None, InputProblem("scan", "invalid", None, why)
-        x, y, heading = self._poses[self.robot_name]
-        if self.velocity_source == "odom":
-            vel_world = body_to_world(self._odom_vel, heading)
-        else:
-            vel_world = body_to_world(np.asarray(self._last_command), heading)
-        mates = np.array([self._poses[name][:2] for name in self.teammates]).reshape(-1, 2)
-        try:
-            obs = observe_robot(np.array([x, y]), heading, vel_world, mates, self._goal, beams,
-                                spec=self.spec, require_finite=True)
-        except ValueError as exc:
-            return None, InputProblem("observation", "invalid", None, str(exc))
-        start = time.perf_counter()
-        action = self.policy.act(obs)
-        self.inference.add(time.perf_counter() - start)
-        if np.any(getattr(self.policy, "last_nonfinite", False)) or \
-                not np.isfinite(action).all():
-            return None, InputProblem("policy", "invalid", None, "non-finite action")
-        return clip_action(np.asarray(action, dtype=np.float64).reshape(2), self.v_max), None
+        velocity = self._odom_vel if self.velocity_source == "odom" else \
+            np.asarray(self._last_command)
+        mates = np.array([self._poses[name][:2] for name in self.teammates])
+        out = policy_command(self.policy, self.spec, scan.ranges, scan.angle_min,
+                             scan.angle_increment, scan.range_min, scan.range_max,
+                             self.mount_yaw, self.min_coverage, self._poses[self.robot_name],
+                             mates, velocity, self._goal, self.v_max)
+        self.last_beams = out.beams
+        if out.inference is not None:
+            self.inference.add(out.inference)
+        return out.action, out.problem
 
     def tick(self, force: bool = False) -> None:
         """One control step: decide, compute the action if driving, publish command + status.
@@ -532,23 +423,9 @@ class PolicyNode(Node):
         status.name = f"{self.get_fully_qualified_name()}: policy"
         status.message = d.describe()
         status.hardware_id = self.robot_name
-        ms = 1e3
-        values = {
-            "state": d.state.value,
-            "problems": "; ".join(p.describe() for p in d.problems),
-            "command_x": f"{self._last_command[0]:.4f}",
-            "command_y": f"{self._last_command[1]:.4f}",
-            "ticks": str(self.ticks),
-            "inference_ms_last": f"{self.inference.last * ms:.3f}",
-            "inference_ms_median": f"{self.inference.median * ms:.3f}",
-            "inference_ms_p99": f"{self.inference.p99 * ms:.3f}",
-            "processing_ms_median": f"{self.processing.median * ms:.3f}",
-            "processing_ms_p99": f"{self.processing.p99 * ms:.3f}",
-            "scan_age_ms": f"{self.observation_age[0] * ms:.1f}",
-            "pose_age_ms": f"{self.observation_age[1] * ms:.1f}",
-            "model": self.model_name,
-            "safety_filter": self.safety_name,
-        }
+        values = status_values(d, self._last_command, self.ticks, self.inference,
+                               self.processing, self.observation_age, self.model_name,
+                               self.safety_name)
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()

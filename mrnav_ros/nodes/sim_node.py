@@ -58,7 +58,6 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (
-    Point,
     PointStamped,
     Pose,
     PoseArray,
@@ -70,16 +69,21 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
-from mrnav_ros.core.collision import swept_circle_hits_obstacles, swept_robots_collide
 from mrnav_ros.core.geometry import ObstacleSet
-from mrnav_ros.core.observation import body_to_world, clip_action
 from mrnav_ros.core.scan import emulate_rplidar_scan
 from mrnav_ros.core.scenarios import ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.nodes.fake_robots import (
+    Schedule,
+    check_sim_parameters,
+    collision_report,
+    noisy_ranges,
+    odometry,
+)
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.policy_node import declare_parameters, member_topics, team_names
+from mrnav_ros.nodes.parameters import declare_parameters, member_topics, team_names
 from mrnav_ros.nodes.qos import (
     COMMAND_QOS,
     GOAL_QOS,
@@ -87,11 +91,12 @@ from mrnav_ros.nodes.qos import (
     MOCAP_PUBLISHER_QOS,
     scan_publisher_qos,
 )
+from mrnav_ros.nodes.sim_markers import scene_markers
 from mrnav_ros.resources import ResourceNotFound
 from mrnav_ros.sim.lockstep import CommandDelays, TickGate, is_tick, pace
 from mrnav_ros.sim.sensor_faults import StateHistory, drop_beams
 
-__all__ = ["Schedule", "SimNode", "main", "time_msg"]
+__all__ = ["SimNode", "main", "time_msg"]
 
 NODE_NAME = "mrnav_sim"
 MAX_CATCH_UP = 4
@@ -104,22 +109,6 @@ def time_msg(t: float) -> Any:
 
     ns = int(round(t * 1e9))
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-class Schedule:
-    """ROS-free: which periodic outputs are due at a simulated time (no float drift)."""
-
-    def __init__(self, step: float, rates: dict[str, float]) -> None:
-        """``step``: physics step [s]; ``rates``: output name -> rate [Hz] (<= 0: never)."""
-        self.step = float(step)
-        self.every: dict[str, int] = {}
-        for name, rate in rates.items():
-            if rate > 0:
-                self.every[name] = max(1, int(round(1.0 / (rate * self.step))))
-
-    def due(self, step_index: int) -> set[str]:
-        """The outputs due at physics step ``step_index`` (0 = the start: everything)."""
-        return {name for name, k in self.every.items() if step_index % k == 0}
 
 
 def _quaternion_z(yaw: float) -> tuple[float, float]:
@@ -195,16 +184,7 @@ class SimNode(Node):
                   for kind, example in (("cmd_vel", "/{name}/cmd_vel"),
                                         ("scan", "/{name}/scan"), ("odom", "/{name}/odom"),
                                         ("pose", "/vrpn_mocap/{name}/pose"))}
-        for name in ("real_time_factor", "physics_dt", "cmd_timeout", "control_period",
-                     "lockstep_timeout"):
-            if not (math.isfinite(p[name]) and p[name] > 0):
-                raise StartupError(f"parameter {name} must be positive, got {p[name]!r}")
-        if int(p["scan_count"]) < 2:
-            raise StartupError(f"scan_count must be >= 2, got {p['scan_count']}")
-        if not (0.0 <= p["scan_dropout"] <= 1.0):
-            raise StartupError(f"scan_dropout must be in [0, 1], got {p['scan_dropout']!r}")
-        if not (math.isfinite(p["sensor_latency"]) and p["sensor_latency"] >= 0):
-            raise StartupError(f"sensor_latency must be >= 0, got {p['sensor_latency']!r}")
+        check_sim_parameters(p)
         self.dt = float(p["physics_dt"])
         self.rng = np.random.default_rng(int(p["seed"]))
         self.world = self._make_world(p)
@@ -420,28 +400,10 @@ class SimNode(Node):
     def _collision(self, p0: np.ndarray, commands: np.ndarray) -> None:
         """Report a collision of the step from ``p0`` and freeze the team there.
 
-        Who collided is recomputed for the report with the core's swept checks along the
-        commanded motion (the core's clip and frame change; action noise is not replayed).
+        Who collided is recomputed for the report (:func:`collision_report`).
         """
-        r = self.spec.radius
-        v = body_to_world(clip_action(commands, self.spec.v_max), self.headings)
-        p1 = p0 + self.dt * v
-        names: list[str] = []
-        details: list[str] = []
-        hit = swept_circle_hits_obstacles(p0, p1, r, self.obstacles)
-        for i, name in enumerate(self.team):
-            if hit[i]:
-                names.append(name)
-                details.append(f"{name} hit an obstacle or wall")
-        for i in range(len(self.team)):
-            for j in range(i + 1, len(self.team)):
-                pair = [i, j]
-                if bool(swept_robots_collide(p0[pair], p1[pair], r)):
-                    names += [self.team[i], self.team[j]]
-                    details.append(f"{self.team[i]} and {self.team[j]} touched")
-        if not names:
-            names = list(self.team)
-            details.append("contact during the step")
+        names, details = collision_report(p0, commands, self.headings, self.dt, self.spec,
+                                          self.obstacles, self.team)
         self.collided = sorted(set(self.collided) | set(names))
         self.collision_time = round(self.sim_time + self.dt, 9)
         self.collision_detail = "; ".join(details)
@@ -496,7 +458,9 @@ class SimNode(Node):
             for i, trail in enumerate(self.trails):
                 trail.append((float(self.positions[i, 0]), float(self.positions[i, 1])))
                 del trail[:-2000]
-            self.marker_pub.publish(self.markers(stamp))
+            self.marker_pub.publish(scene_markers(
+                stamp, self.params["world_frame"], self.scenario, self.spec, self.positions,
+                self.trails, self.team, self.collided))
         if "status" in what:
             self.status_pub.publish(self.status(stamp))
         if "truth" in what:
@@ -533,9 +497,8 @@ class SimNode(Node):
             range_max=float(p["scan_range_max"]))
         ranges = fields["ranges"]
         if p["scan_noise_std"] > 0:
-            finite = np.isfinite(ranges)
-            noisy = ranges[finite] + self.rng.normal(0.0, p["scan_noise_std"], finite.sum())
-            ranges[finite] = np.clip(noisy, fields["range_min"], fields["range_max"])
+            ranges = noisy_ranges(ranges, p["scan_noise_std"], fields["range_min"],
+                                  fields["range_max"], self.rng)
         if p["scan_dropout"] > 0:
             ranges = drop_beams(ranges, float(p["scan_dropout"]), self.rng)
         msg = LaserScan()
@@ -565,68 +528,16 @@ class SimNode(Node):
 
     def odometry(self, i: int, stamp: Any) -> Odometry:
         """Robot i's odometry: pose from its start pose, twist in base_link (body frame)."""
-        h0 = self.start_headings[i]
-        c, s = math.cos(h0), math.sin(h0)
-        d = self.positions[i] - self.starts[i]
+        xy, yaw, (vx, vy) = odometry(self.positions[i], self.headings[i], self.starts[i],
+                                     self.start_headings[i], self.velocities[i])
         msg = Odometry()
         msg.header.stamp = stamp
         msg.header.frame_id = "odom"
         msg.child_frame_id = "base_link"
-        msg.pose.pose = self._pose(np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]]),
-                                   self.headings[i] - h0)
-        h = self.headings[i]
-        c, s = math.cos(h), math.sin(h)
-        v = self.velocities[i]
-        msg.twist.twist.linear.x = float(c * v[0] + s * v[1])
-        msg.twist.twist.linear.y = float(-s * v[0] + c * v[1])
+        msg.pose.pose = self._pose(xy, yaw)
+        msg.twist.twist.linear.x = vx
+        msg.twist.twist.linear.y = vy
         return msg
-
-    def markers(self, stamp: Any) -> MarkerArray:
-        """Obstacles, arena walls, goal zone, robots and their trajectories."""
-        frame = self.params["world_frame"]
-        out = MarkerArray()
-
-        def marker(ns: str, mid: int, kind: int, rgba: tuple[float, ...]) -> Marker:
-            m = Marker()
-            m.header.stamp = stamp
-            m.header.frame_id = frame
-            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
-            m.pose.orientation.w = 1.0
-            m.color.r, m.color.g, m.color.b, m.color.a = rgba
-            return m
-
-        for k, poly in enumerate(self.scenario.obstacles):
-            m = marker("obstacles", k, Marker.LINE_STRIP, (0.6, 0.6, 0.6, 1.0))
-            m.scale.x = 0.05
-            m.points = [Point(x=float(x), y=float(y)) for x, y in [*poly, poly[0]]]
-            out.markers.append(m)
-        if self.spec.arena_walls:
-            a = float(self.spec.arena_size)
-            m = marker("walls", 0, Marker.LINE_STRIP, (0.3, 0.3, 0.3, 1.0))
-            m.scale.x = 0.05
-            m.points = [Point(x=x, y=y) for x, y in [(0, 0), (a, 0), (a, a), (0, a), (0, 0)]]
-            out.markers.append(m)
-        g = marker("goal", 0, Marker.CYLINDER, (0.55, 0.0, 0.0, 0.8))
-        g.pose.position.x, g.pose.position.y = (float(v) for v in self.scenario.goal)
-        g.scale.x = g.scale.y = 2 * self.spec.goal_eps
-        g.scale.z = 0.05
-        out.markers.append(g)
-        colors = [(0.94, 0.43, 0.67, 0.9), (0.55, 0.35, 0.17, 0.9), (0.23, 0.44, 0.85, 0.9)]
-        for i in range(len(self.team)):
-            rgba = colors[i % len(colors)]
-            if self.collided and self.team[i] in self.collided:
-                rgba = (1.0, 0.0, 0.0, 1.0)
-            r = marker("robots", i, Marker.CYLINDER, rgba)
-            r.pose.position.x, r.pose.position.y = (float(v) for v in self.positions[i])
-            r.scale.x = r.scale.y = 2 * self.spec.radius
-            r.scale.z = 0.2
-            out.markers.append(r)
-            t = marker("trajectories", i, Marker.LINE_STRIP, rgba)
-            t.scale.x = 0.03
-            t.points = [Point(x=x, y=y) for x, y in self.trails[i]]
-            if len(t.points) >= 2:
-                out.markers.append(t)
-        return out
 
     def status(self, stamp: Any) -> DiagnosticArray:
         """The simulator's state; ``collided`` lists robots that collided (empty: none)."""

@@ -37,7 +37,7 @@ from mrnav_ros.core.metrics import EpisodeAccumulator, EpisodeStatus, centroid
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.policy_node import declare_parameters
+from mrnav_ros.nodes.parameters import declare_parameters
 from mrnav_ros.nodes.qos import COMMAND_QOS, LATCHED_QOS
 from mrnav_ros.resources import ResourceNotFound
 
