@@ -17,7 +17,7 @@ it or, with a warm cache (``cache=True``), loads it. ``--cold`` measures a real 
 fresh, empty numba cache directory (must be set before numba is imported, so it runs this
 command again in a subprocess).
 
-Targets (issue 3, 2-core machine): >= 100,000 team-steps/s at B = 512 (3 robots, 30 beams,
+Targets (2-core machine): >= 100,000 team-steps/s at B = 512 (3 robots, 30 beams,
 random scenes) and <= 50 us per step at B = 1.
 """
 
