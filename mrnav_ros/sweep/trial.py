@@ -30,10 +30,12 @@ from mrnav_ros.sweep.grid import CHECKPOINT_FILES, EvalSpec, Trial, console_scri
 __all__ = [
     "EVAL_DIR",
     "LOG_NAME",
+    "eval_request",
     "evaluate_reference",
     "evaluate_run",
     "last_progress",
     "model_metrics",
+    "reference_request",
     "run_cached_eval",
     "run_trial",
     "selected_checkpoint",
@@ -187,13 +189,9 @@ def run_cached_eval(out: Path, args: Sequence[str], key: Mapping[str, Any], cwd:
     return doc, False
 
 
-def evaluate_run(run_dir: str | Path, suite: str, spec: EvalSpec, cwd: str | Path,
-                 name: str | None = None,
-                 env: Mapping[str, str] | None = None) -> tuple[dict[str, Any], Path, bool]:
-    """``mrnav-eval --checkpoint`` of the run's selected checkpoint on ``suite`` (cached).
-
-    Returns (metrics of ``suite``, the checkpoint evaluated, whether from the cache).
-    """
+def eval_request(run_dir: str | Path, suite: str, spec: EvalSpec,
+                 name: str | None = None) -> tuple[list[str], dict[str, Any]]:
+    """``mrnav-eval`` arguments and cache key for the run's selected checkpoint on ``suite``."""
     run_dir = Path(run_dir).resolve()
     ckpt = selected_checkpoint(run_dir)
     if ckpt is None:
@@ -203,17 +201,34 @@ def evaluate_run(run_dir: str | Path, suite: str, spec: EvalSpec, cwd: str | Pat
             "--horizon", str(spec.horizon), "--safety-filter", spec.safety_filter]
     key = {"checkpoint": ckpt.name, "size": stat.st_size, "mtime_ns": stat.st_mtime_ns,
            "args": args[2:]}
+    return args, key
+
+
+def evaluate_run(run_dir: str | Path, suite: str, spec: EvalSpec, cwd: str | Path,
+                 name: str | None = None,
+                 env: Mapping[str, str] | None = None) -> tuple[dict[str, Any], Path, bool]:
+    """``mrnav-eval --checkpoint`` of the run's selected checkpoint on ``suite`` (cached).
+
+    Returns (metrics of ``suite``, the checkpoint evaluated, whether from the cache).
+    """
+    run_dir = Path(run_dir).resolve()
+    args, key = eval_request(run_dir, suite, spec, name)
     doc, cached = run_cached_eval(run_dir / EVAL_DIR / suite, args, key, cwd, env)
-    return model_metrics(doc, suite), ckpt, cached
+    return model_metrics(doc, suite), Path(args[1]), cached
+
+
+def reference_request(kind: str, suite: str, spec: EvalSpec) -> tuple[list[str], dict[str, Any]]:
+    """``mrnav-eval`` arguments and cache key of reference ``kind`` (apf, planner)."""
+    args = [f"--{kind}", "--suite", suite, "--horizon", str(spec.horizon)]
+    return args, {"args": args}
 
 
 def evaluate_reference(kind: str, suite: str, spec: EvalSpec, cache_dir: str | Path,
                        cwd: str | Path,
                        env: Mapping[str, str] | None = None) -> tuple[dict[str, Any], bool]:
     """``mrnav-eval --apf`` or ``--planner`` on ``suite`` (cached under ``cache_dir``)."""
-    args = [f"--{kind}", "--suite", suite, "--horizon", str(spec.horizon)]
-    doc, cached = run_cached_eval(Path(cache_dir) / f"{kind}_{suite}", args, {"args": args},
-                                  cwd, env)
+    args, key = reference_request(kind, suite, spec)
+    doc, cached = run_cached_eval(Path(cache_dir) / f"{kind}_{suite}", args, key, cwd, env)
     return model_metrics(doc, suite), cached
 
 
