@@ -31,3 +31,5 @@ sim:
     action_noise_std: 0.0 # [m/s] Gaussian noise on the executed velocity, per axis
     mocap_noise_std: 0.0  # [m] Gaussian noise on observed positions (motion capture), per axis
     obs_latency: 0        # [steps] the policy sees the observation from k steps ago
+    command_delay: 0.0    # [s] largest delay before a command takes effect, U(0, this)
+                          #   per env and step (the deployed loop's; < dt)

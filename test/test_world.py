@@ -107,7 +107,7 @@ def test_step_matches_core_definitions(scenes, obstacle_sets, backend):
 @pytest.mark.parametrize(("n_envs", "auto_reset"), [(1, True), (6, True), (6, False)])
 def test_fused_backend_reproduces_core_rollouts_with_noise(scenes, n_envs, auto_reset):
     noise = SimNoise(lidar_noise_std=0.02, beam_dropout=0.1, action_noise_std=0.05,
-                     mocap_noise_std=0.03, obs_latency=1)
+                     mocap_noise_std=0.03, obs_latency=1, command_delay=0.2)
     worlds = [make(scenes, n_envs, backend=b, noise=noise, horizon=25, seed=9,
                    auto_reset=auto_reset) for b in ("core", "fused")]
     obs = [w.reset() for w in worlds]
@@ -475,6 +475,44 @@ def test_action_noise_moves_robots_off_command(scenes):
     step = (noisy.positions - clean.positions)[live] / SPEC.dt
     assert step.std() == pytest.approx(0.1, rel=0.1) and abs(step.mean()) < 0.02
     np.testing.assert_array_equal(noisy.velocities[live], 0.0)  # o_v keeps the command
+
+
+@pytest.mark.parametrize("backend", ["core", "fused"])
+def test_command_delay_keeps_the_previous_velocity_for_part_of_the_step(backend):
+    # One robot team in an open arena: step 1 commands v1, step 2 commands v2. With the delay
+    # the second step moves tau * v1 + (dt - tau) * v2 with tau in [0, command_delay], drawn
+    # anew per environment; o_v reports the command v2.
+    scene = open_scene([[2.0, 2.0], [3.0, 2.0], [2.5, 3.0]], [8.0, 8.0])
+    n = 400
+    world = make([scene], n, backend=backend, seed=4,
+                 noise=SimNoise(command_delay=0.2), horizon=None)
+    world.reset()
+    v1 = np.zeros((n, 3, 2), np.float32)
+    v1[..., 0] = 0.6
+    v2 = np.zeros((n, 3, 2), np.float32)
+    v2[..., 1] = 0.6
+    world.step(v1)  # from rest: tau * 0 + (dt - tau) * v1
+    first = world.positions.copy()
+    moved1 = first - scene.starts[None].astype(np.float32)
+    world.step(v2)
+    moved2 = world.positions - first
+    tau1 = SPEC.dt - moved1[..., 0] / 0.6
+    tau2 = moved2[..., 0] / 0.6
+    np.testing.assert_allclose(moved2[..., 1], (SPEC.dt - tau2) * 0.6, atol=1e-5)
+    np.testing.assert_allclose(moved1[..., 1], 0.0, atol=1e-6)
+    for tau in (tau1, tau2):
+        assert tau.min() >= -1e-5 and tau.max() <= 0.2 + 1e-5
+        np.testing.assert_allclose(tau, np.repeat(tau[:, :1], 3, axis=1), atol=1e-5)  # per team
+        assert tau[:, 0].mean() == pytest.approx(0.1, abs=0.01)
+        assert tau[:, 0].std() == pytest.approx(0.2 / 12 ** 0.5, rel=0.15)
+    np.testing.assert_allclose(world.velocities, v2, atol=1e-6)  # o_v keeps the command
+
+
+def test_command_delay_must_be_shorter_than_dt(scenes):
+    with pytest.raises(ConfigError, match="command_delay must be < dt"):
+        make(scenes, 2, noise=SimNoise(command_delay=SPEC.dt))
+    with pytest.raises(ConfigError, match="command_delay"):
+        SimNoise(command_delay=-0.1)
 
 
 def test_mocap_noise_perturbs_relative_positions_only(scenes):

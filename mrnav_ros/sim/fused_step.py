@@ -308,8 +308,12 @@ class FusedStepper:
              cos_h: np.ndarray, sin_h: np.ndarray, velocities: np.ndarray, goal: np.ndarray,
              t: np.ndarray, horizon: int, scene_of: np.ndarray, table: PackedScenes,
              beams: np.ndarray, lidar: bool, noise: SimNoise, rng: np.random.Generator,
-             acc_return: np.ndarray, acc_violation: np.ndarray) -> tuple[Any, ...]:
+             acc_return: np.ndarray, acc_violation: np.ndarray,
+             move_offset: np.ndarray | None = None) -> tuple[Any, ...]:
         """Steps 1-6 of every environment (actions already checked; the world's state arrays).
+
+        ``move_offset (B, N, 2)``: a velocity added to the command for the motion only (the
+        command delay's, drawn by the world before this call), or None.
 
         ``t``, ``acc_return`` and ``acc_violation`` are updated in place. Returns ``(new
         positions, new velocities, fresh obs, terms, status, collided, done, truncated, any
@@ -319,9 +323,10 @@ class FusedStepper:
         nz = noise
         b, n, nb = self.n_envs, spec.n_robots, spec.n_beams
         # Noise is drawn in the same order as the core path (same stream, same trajectories).
-        move = self.none3
+        move = self.none3 if move_offset is None else move_offset
         if nz.action_noise_std > 0:
-            move = rng.normal(0.0, nz.action_noise_std, (b, n, 2)).astype(np.float32)
+            drawn = rng.normal(0.0, nz.action_noise_std, (b, n, 2)).astype(np.float32)
+            move = drawn if move_offset is None else move_offset + drawn
         range_noise = self.none3
         if nz.lidar_noise_std > 0:
             range_noise = rng.normal(0.0, nz.lidar_noise_std, (b, n, nb)).astype(np.float32)

@@ -16,8 +16,16 @@ Each knob models one way the real robots differ from the ideal simulator (paper 
   positions.
 - ``obs_latency``: the observation returned after a step is the one from ``k`` steps earlier
   (a FIFO of observations, filled with the reset observation at every reset).
+- ``command_delay``: the deployed loop's delay between the state a command is computed from
+  and the command taking effect (sensor age, the tick's phase against the 10 Hz scans and
+  poses, transport). Each environment and step draws ``tau ~ U(0, command_delay)``; for the
+  first ``tau`` of the step the robots keep their previous velocity, so the step moves them by
+  ``tau * v_t + (dt - tau) * v_{t+1}`` (:func:`command_delay_offset`). ``o_v`` and the
+  smoothness term keep the command, as with ``action_noise_std``.
 
-All noise is drawn from the world's seeded generator, so a run stays deterministic per seed.
+All noise is drawn from the world's seeded generator, so a run stays deterministic per seed;
+each step draws the command delay first, then the action noise, lidar noise, drop-outs and
+mocap noise.
 The values load from ``config/sim.yaml`` (section ``noise``); unknown keys are rejected.
 """
 
@@ -28,9 +36,12 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from mrnav_ros.core.spec import ConfigError, dataclass_from_mapping, load_yaml_mapping
+import numpy as np
 
-__all__ = ["SimNoise", "load_sim_config"]
+from mrnav_ros.core.observation import body_to_world, clip_action
+from mrnav_ros.core.spec import ConfigError, TeamSpec, dataclass_from_mapping, load_yaml_mapping
+
+__all__ = ["SimNoise", "command_delay_offset", "load_sim_config"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,10 +58,12 @@ class SimNoise:
     """Standard deviation of Gaussian noise on observed positions, per axis [m]."""
     obs_latency: int = 0
     """Observation delay k [steps]: the policy sees the observation from k steps ago."""
+    command_delay: float = 0.0
+    """Largest delay before a command takes effect [s], drawn uniformly per env and step."""
 
     def __post_init__(self) -> None:
         """Reject negative, non-finite or out-of-range values, naming the field."""
-        for name in ("lidar_noise_std", "action_noise_std", "mocap_noise_std"):
+        for name in ("lidar_noise_std", "action_noise_std", "mocap_noise_std", "command_delay"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(f"sim noise: {name} must be a number, got {value!r}")
@@ -65,6 +78,12 @@ class SimNoise:
         lat = self.obs_latency
         if isinstance(lat, bool) or not isinstance(lat, int) or lat < 0:
             raise ConfigError(f"sim noise: obs_latency must be an integer >= 0, got {lat!r}")
+
+    def check(self, spec: TeamSpec) -> None:
+        """Reject knobs that do not fit ``spec`` (a command delay must be shorter than dt)."""
+        if self.command_delay >= spec.dt:
+            raise ConfigError(f"sim noise: command_delay must be < dt = {spec.dt} s, got "
+                              f"{self.command_delay!r}")
 
     @property
     def enabled(self) -> bool:
@@ -104,3 +123,17 @@ def load_sim_config(path: str | Path | None = None) -> tuple[dict[str, Any], str
     if unknown:
         raise ConfigError(f"{path}: unknown sim section(s) {unknown}; known: {list(_SECTIONS)}")
     return dict(sim), str(path)
+
+
+def command_delay_offset(actions: np.ndarray, headings: np.ndarray, velocities: np.ndarray,
+                         max_delay: float, spec: TeamSpec,
+                         rng: np.random.Generator) -> np.ndarray:
+    """The step's velocity offset ``(B, N, 2)`` float32 from a command delay (``command_delay``).
+
+    ``tau ~ U(0, max_delay)`` per environment; the robots move ``tau * v_t + (dt - tau) *
+    v_{t+1}``, i.e. with ``v_{t+1} + (tau / dt) * (v_t - v_{t+1})``, where ``v_{t+1}`` is the
+    clipped command in the world frame and ``v_t`` (``velocities``) the previous one.
+    """
+    share = rng.uniform(0.0, max_delay / spec.dt, (actions.shape[0], 1, 1)).astype(np.float32)
+    command = body_to_world(clip_action(actions, spec.v_max), headings)
+    return (share * (velocities - command)).astype(np.float32)

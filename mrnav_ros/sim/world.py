@@ -4,7 +4,8 @@ One step of every environment, in this order (all arrays carry a leading ``B``):
 
 1. ``a`` (body frame) -> ``core.observation.clip_action`` -> ``body_to_world`` = the command
    ``v_{t+1}`` (world frame; what ``o_v`` reports and the smoothness term compares).
-2. ``p_{t+1} = p_t + dt * (v_{t+1} + action noise)``.
+2. ``p_{t+1} = p_t + dt * (v_{t+1} + command delay offset + action noise)``
+   (:mod:`mrnav_ros.sim.noise`).
 3. Swept collisions along the motion (``swept_clearance`` against obstacles and walls,
    ``swept_pair_distance`` between robots; :mod:`mrnav_ros.sim.geometry_kernels`): a robot
    cannot tunnel through a thin wall.
@@ -91,7 +92,7 @@ from mrnav_ros.sim.geometry_kernels import (
     swept_pair_distance,
 )
 from mrnav_ros.sim.goal_curriculum import pulled_goals
-from mrnav_ros.sim.noise import SimNoise, load_sim_config
+from mrnav_ros.sim.noise import SimNoise, command_delay_offset, load_sim_config
 from mrnav_ros.sim.packed_scenes import PackedScenes
 from mrnav_ros.sim.scene_bank import SceneSampler, SceneSource
 from mrnav_ros.sim.step_out import StepOut
@@ -166,6 +167,7 @@ class BatchedWorld:
         self._horizon_steps = _NO_HORIZON if horizon is None else int(horizon)
         self.auto_reset = bool(auto_reset)
         self.noise = SimNoise() if noise is None else noise
+        self.noise.check(spec)
         self.lidar = bool(lidar)
         self.backend = backend
         self.source = scenes
@@ -381,14 +383,19 @@ class BatchedWorld:
         frozen = self._frozen.copy() if self._any_frozen else None
         held = self._hold(frozen) if frozen is not None else None
         before = self.positions.mean(axis=1) if self._geodesic is not None else None
+        offset = None
+        if self.noise.command_delay > 0:
+            offset = command_delay_offset(a, self.headings, self.velocities,
+                                          self.noise.command_delay, self.spec, self._rng)
         if self._fused is not None:
             (self.positions, self.velocities, fresh, terms, status, collided, done, truncated,
              any_done) = self._fused.step(
                 a, self.positions, self.headings, self._cos_h, self._sin_h, self.velocities,
                 self.goal, self.t, self._horizon_steps, self.scene_of, self._bank.table,
-                self._beams, self.lidar, self.noise, self._rng, self._return, self._violation)
+                self._beams, self.lidar, self.noise, self._rng, self._return, self._violation,
+                offset)
         else:
-            fresh, terms, status, collided = self._core_step(a)
+            fresh, terms, status, collided = self._core_step(a, offset)
             done = status != _RUNNING
             truncated = status == _TIMEOUT
             any_done = bool(done.any())
@@ -404,15 +411,20 @@ class BatchedWorld:
         return self._finish(fresh, terms, status, collided, done, truncated, any_done, frozen,
                             prev_obs)
 
-    def _core_step(self, a: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray,
-                                                 np.ndarray]:
-        """Steps 1-6 with the core's functions: ``(fresh obs, terms, status, collided)``."""
+    def _core_step(self, a: np.ndarray, offset: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        """Steps 1-6 with the core's functions: ``(fresh obs, terms, status, collided)``.
+
+        ``offset``: the command delay's velocity offset for the motion (or None).
+        """
         spec = self.spec
         v_next = body_to_world(clip_action(a, spec.v_max), self.headings)
-        move = v_next
+        extra = offset
         if self.noise.action_noise_std > 0:
-            move = v_next + self._rng.normal(0.0, self.noise.action_noise_std,
-                                             v_next.shape).astype(np.float32)
+            drawn = self._rng.normal(0.0, self.noise.action_noise_std,
+                                     v_next.shape).astype(np.float32)
+            extra = drawn if extra is None else extra + drawn
+        move = v_next if extra is None else v_next + extra
         p0 = self.positions
         p1 = p0 + np.float32(spec.dt) * move
         collided = self._collisions(p0, p1)
