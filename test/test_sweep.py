@@ -97,6 +97,14 @@ def test_grid_rejects_bad_keys_and_values(data: dict, message: str) -> None:
     assert message in str(err.value) and "g.yaml" in str(err.value)
 
 
+@pytest.mark.parametrize("name", ["sweep_smoke.yaml", "sweep_paper.yaml"])
+def test_shipped_grids_load(name: str) -> None:
+    grid = Grid.load(REPO / "config" / name)
+    assert grid.methods == ("joint", "mappo", "ippo")
+    assert grid.eval.select == "validation200" and grid.eval.references == ("apf", "planner")
+    assert grid.resources.torch_threads == 1
+
+
 def test_train_options_are_checked_against_mrnav_train_help(tmp_path: Path) -> None:
     flags = train_option_flags()
     assert {"sim_config", "num_envs", "tensorboard", "checkpoint_every"} <= flags
@@ -131,6 +139,8 @@ def test_progress_summary_counts_and_best() -> None:
     assert (s["done"], s["running"], s["pending"], s["errored"], s["total"]) == (2, 1, 1, 1, 5)
     assert s["best"] == {"trial": "b", "success_rate": 0.5, "efficiency": 0.6}
     assert s["best_in_training"] == {"trial": "c", "val_success": 0.7}
+    later = summarize_trials(rows, total=7)  # two trials not created by Tune yet
+    assert (later["pending"], later["total"]) == (3, 7)
 
 
 def test_last_progress_reads_the_last_complete_row(tmp_path: Path) -> None:

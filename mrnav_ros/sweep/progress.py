@@ -36,8 +36,11 @@ def _finite(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def summarize_trials(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def summarize_trials(rows: list[dict[str, Any]], total: int | None = None) -> dict[str, Any]:
     """Counts by state and the best trials, from ``{"name", "status", "result"}`` rows.
+
+    ``total``: the grid's trial count; trials that Tune has not created yet (it creates them
+    as slots free up) count as pending.
 
     The best evaluated trial has the highest ``select_success_rate`` (then
     ``select_efficiency``) among trials that finished; the best in training has the highest
@@ -58,7 +61,9 @@ def summarize_trials(rows: list[dict[str, Any]]) -> dict[str, Any]:
         val = _finite(result.get("val_success"))
         if val is not None and (best_train is None or val > best_train[0]):
             best_train = (val, row["name"])
-    return {**counts, "total": len(rows),
+    total = max(len(rows), total or 0)
+    counts["pending"] += total - len(rows)
+    return {**counts, "total": total,
             "best": None if best is None else {"trial": best[2], "success_rate": best[0],
                                                "efficiency": _finite(best[1])},
             "best_in_training": None if best_train is None
@@ -68,8 +73,10 @@ def summarize_trials(rows: list[dict[str, Any]]) -> dict[str, Any]:
 class SweepProgress(Callback):
     """Prints progress lines and writes ``status.json`` (see the module docstring)."""
 
-    def __init__(self, sweep_dir: str, select: str, interval_s: float = 30.0) -> None:
+    def __init__(self, sweep_dir: str, select: str, interval_s: float = 30.0,
+                 total: int | None = None) -> None:
         self.sweep_dir = str(sweep_dir)
+        self.total = total
         self.select = select
         self.interval_s = float(interval_s)
         self._last_print = 0.0
@@ -107,7 +114,7 @@ class SweepProgress(Callback):
                 status: str | None = None) -> None:
         now = time.monotonic()
         rows = self._rows(trials, changed, status)
-        summary = summarize_trials(rows)
+        summary = summarize_trials(rows, getattr(self, "total", None))
         doc = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "select": self.select,
                **summary, "trials": rows}
         path = Path(self.sweep_dir) / STATUS_NAME

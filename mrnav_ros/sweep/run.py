@@ -84,7 +84,13 @@ def _init_ray(address: str | None, num_cpus: int | None, temp_dir: str | None) -
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address:
-        ray.init(address=address, log_to_driver=False)
+        try:
+            ray.init(address=address, log_to_driver=False)
+        except ConnectionError as exc:
+            raise ConnectionError(
+                f"{exc}\nmrnav-sweep: a cluster with token authentication (Ray's default) "
+                f"needs RAY_AUTH_MODE=token and its token (RAY_AUTH_TOKEN, RAY_AUTH_TOKEN_PATH "
+                f"or ~/.ray/auth_token) in this shell; see docs/sweeps.md") from None
     else:
         kwargs: dict[str, Any] = {"num_cpus": num_cpus or os.cpu_count() or 1,
                                   "include_dashboard": False, "log_to_driver": False}
@@ -131,7 +137,8 @@ def run_sweep(sweep_dir: Path, grid: Grid, workdir: Path, *, resume: bool,
                 run_config=tune.RunConfig(
                     name=grid.name, storage_path=str(storage), verbose=0,
                     failure_config=tune.FailureConfig(max_failures=max_failures),
-                    callbacks=[SweepProgress(str(sweep_dir), grid.eval.select, progress_s)]),
+                    callbacks=[SweepProgress(str(sweep_dir), grid.eval.select, progress_s,
+                                             total=len(configs))]),
             )
         results = tuner.fit()
     finally:
@@ -141,7 +148,7 @@ def run_sweep(sweep_dir: Path, grid: Grid, workdir: Path, *, resume: bool,
         name = r.config["run"]["trial"]["name"] if r.config else "?"
         rows.append({"name": name, "status": "ERROR" if r.error else "TERMINATED",
                      "result": r.metrics or {}})
-    summary = summarize_trials(rows)
+    summary = summarize_trials(rows, len(grid.trials()))
     print(f"mrnav-sweep: finished: {summary['done']}/{summary['total']} trials done, "
           f"{summary['errored']} errored" + (
               f"; best {grid.eval.select} success {summary['best']['success_rate']:.3f} "
@@ -228,11 +235,15 @@ def main(argv: list[str] | None = None) -> int:
             "started": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=2) + "\n")
     print(f"mrnav-sweep: {len(trials)} trials ({', '.join(grid.methods)} x seeds "
           f"{list(grid.seeds)} x {len(grid.budgets)} budget(s)) in {sweep_dir}", flush=True)
-    return run_sweep(Path(sweep_dir), grid, workdir, resume=args.resume is not None,
-                     address=args.address, num_cpus=args.num_cpus,
-                     max_concurrent=args.max_concurrent, max_failures=args.max_failures,
-                     poll_s=args.poll, progress_s=args.progress_interval,
-                     ray_temp_dir=args.ray_temp_dir)
+    try:
+        return run_sweep(Path(sweep_dir), grid, workdir, resume=args.resume is not None,
+                         address=args.address, num_cpus=args.num_cpus,
+                         max_concurrent=args.max_concurrent, max_failures=args.max_failures,
+                         poll_s=args.poll, progress_s=args.progress_interval,
+                         ray_temp_dir=args.ray_temp_dir)
+    except ConnectionError as exc:
+        print(f"mrnav-sweep: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover
