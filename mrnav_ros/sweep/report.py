@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from mrnav_ros.core.spec import ConfigError
-from mrnav_ros.sweep.grid import Grid, Trial
+from mrnav_ros.sweep.grid import Budget, Grid
 from mrnav_ros.sweep.trial import (
     evaluate_reference,
     evaluate_run,
@@ -161,9 +161,8 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def _budget_text(trial: Trial) -> str:
+def _budget_text(b: Budget) -> str:
     """``3600 s`` / ``2000000 team-steps`` / both."""
-    b = trial.budget
     parts = ([f"{b.time_budget:g} s"] if b.time_budget is not None else []) + \
         ([f"{b.total_steps} team-steps"] if b.total_steps is not None else [])
     return " or ".join(parts)
@@ -178,7 +177,7 @@ def report_markdown(doc: Mapping[str, Any], grid: Grid, meta: Mapping[str, Any])
              f"- sweep: `{sweep_cmd}` (in `{meta.get('workdir', '.')}`)",
              f"- report: `{doc['command']}`",
              f"- trials: {', '.join(grid.methods)} x seeds {list(grid.seeds)}; budget per trial: "
-             + "; ".join(_budget_text(Trial('', '', 0, b, {}, 1)) for b in grid.budgets),
+             + "; ".join(_budget_text(b) for b in grid.budgets),
              f"- mrnav-train options: `{json.dumps(grid.train, sort_keys=True)}`"
              + (f", per method `{json.dumps(grid.method_train, sort_keys=True)}`"
                 if grid.method_train else ""),

@@ -17,6 +17,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -235,6 +236,9 @@ def evaluate_reference(kind: str, suite: str, spec: EvalSpec, cache_dir: str | P
 def run_trial(config: dict[str, Any]) -> None:
     """Ray Tune function trainable: one trial of the sweep.
 
+    A run directory without ``checkpoint.pt`` starts afresh (a ``progress.csv`` or ``tb/`` left
+    by a run killed before its first checkpoint is removed); one with it is resumed.
+
     ``config["run"]`` (or ``config`` itself) holds ``trial`` (:meth:`Trial.to_dict`),
     ``run_dir``, ``workdir`` (the directory mrnav-train runs in, so relative paths in the grid
     mean what they meant where ``mrnav-sweep`` started), ``eval`` (:meth:`EvalSpec.to_dict`)
@@ -250,6 +254,9 @@ def run_trial(config: dict[str, Any]) -> None:
     workdir = config["workdir"]
     run_dir.mkdir(parents=True, exist_ok=True)
     resume = (run_dir / "checkpoint.pt").is_file()
+    if not resume:  # killed before its first checkpoint: nothing to resume, start clean
+        (run_dir / "progress.csv").unlink(missing_ok=True)
+        shutil.rmtree(run_dir / "tb", ignore_errors=True)
     cmd = [*console_script("mrnav-train"), *trial.train_argv(run_dir, resume=resume)]
     env = thread_env(trial.torch_threads)
     last: dict[str, float] = {}
