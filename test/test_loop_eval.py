@@ -22,8 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_testing import REPO, centroid_seeking_weight, wait_for, write_linear_policy, \
-    write_scenario
+from ros_testing import (
+    REPO,
+    centroid_seeking_weight,
+    wait_for,
+    write_linear_policy,
+    write_scenario,
+)
 
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.evaluation.evaluate import prepare_scenes
