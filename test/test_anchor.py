@@ -11,7 +11,7 @@ from mrnav_ros.core.metrics import summarize  # noqa: E402
 from mrnav_ros.core.spec import ConfigError, TeamSpec  # noqa: E402
 from mrnav_ros.evaluation.controllers import CheckpointController  # noqa: E402
 from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes  # noqa: E402
-from mrnav_ros.sim.teacher import TeacherFields  # noqa: E402
+from mrnav_ros.sim.teacher_fields import TeacherFields  # noqa: E402
 from mrnav_ros.sim.world import BatchedWorld, SceneSource  # noqa: E402
 from mrnav_ros.train import ppo  # noqa: E402
 from mrnav_ros.train.anchor import anchor_loss  # noqa: E402

@@ -11,13 +11,8 @@ from mrnav_ros.core.observation import body_to_world
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.core.suites import evaluation_suite
-from mrnav_ros.sim.teacher import (
-    TeacherConfig,
-    TeacherFields,
-    clearance_grid,
-    scene_fields,
-    teacher_actions,
-)
+from mrnav_ros.sim.teacher import TeacherConfig, teacher_actions
+from mrnav_ros.sim.teacher_fields import TeacherFields, clearance_grid, scene_fields
 
 SPEC = TeamSpec()
 

@@ -369,7 +369,7 @@ class TeacherController:
     def reset(self, scenarios: Any) -> None:
         """Build the fields of one scenario or a sequence of B scenarios."""
         from mrnav_ros.baselines.planner import plan_team
-        from mrnav_ros.sim.teacher import TeacherFields
+        from mrnav_ros.sim.teacher_fields import TeacherFields
 
         self._single = isinstance(scenarios, Scenario)
         items = [scenarios] if self._single else list(scenarios)

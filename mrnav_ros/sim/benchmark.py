@@ -115,7 +115,7 @@ def _actions(rng: np.random.Generator, steps: int, b: int, n: int, v: float) -> 
 def _teacher_bench(spec: object, batches: Sequence[int], seconds: float) -> None:
     """Print the teacher's field time per scene and label time per team-step."""
     from mrnav_ros.core.suites import evaluation_suite
-    from mrnav_ros.sim.teacher import TeacherFields
+    from mrnav_ros.sim.teacher_fields import TeacherFields
 
     suite = evaluation_suite("random100", spec)
     rng = np.random.default_rng(0)

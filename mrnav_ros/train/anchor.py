@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.spec import ConfigError, TeamSpec
-from mrnav_ros.sim.teacher import TeacherConfig, TeacherFields
+from mrnav_ros.sim.teacher import TeacherConfig
+from mrnav_ros.sim.teacher_fields import TeacherFields
 
 __all__ = ["TeacherAnchor", "anchor_loss"]
 

@@ -45,7 +45,8 @@ import torch
 from mrnav_ros.core.observation import obs_slices
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.evaluation.controllers import TorchPolicyController
-from mrnav_ros.sim.teacher import TeacherConfig, TeacherFields
+from mrnav_ros.sim.teacher import TeacherConfig
+from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
 from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
 from mrnav_ros.train.networks import RobotPolicy, TeamValue
