@@ -227,6 +227,29 @@ def test_report_from_cached_evaluations(tmp_path: Path) -> None:
     assert key != json.loads((run / "eval" / "validation200" / "key.json").read_text())
 
 
+def test_a_trained_trial_run_again_goes_straight_to_its_cached_evaluation(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # What a restored sweep does with a trial that finished after Tune last saved its state.
+    ray_tune = pytest.importorskip("ray.tune")
+    sweep, grid = make_fixture_sweep(tmp_path)
+    t = grid.trials()[0]
+    run = sweep / "runs" / t.name
+    (run / trial.TRAINED_NAME).write_text(json.dumps({"budget": t.budget.to_dict()}))
+    reports: list[dict] = []
+    monkeypatch.setattr(ray_tune, "report", reports.append)
+    from mrnav_ros.sweep.run import trial_configs
+
+    config = next(c for c in trial_configs(grid, sweep, REPO) if c["trial"]["name"] == t.name)
+    trial.run_trial({"run": config})
+    assert not (run / trial.LOG_NAME).exists()  # mrnav-train did not run
+    assert reports == [{"iteration": 10.0, "global_step": 160.0, "train_time_s": 1.0,
+                        "train_success": 0.5, "train_return": -50.0, "phase": "done",
+                        "resumed": 1, "checkpoint": "checkpoint.pt", "eval_cached": 1,
+                        "select_success_rate": 0.5, "select_collision_rate": 0.5,
+                        "select_timeout_rate": 0.0, "select_connectivity": -0.01,
+                        "select_efficiency": 0.6}]
+
+
 def test_report_cli_on_a_directory_without_a_sweep(tmp_path: Path) -> None:
     assert report.main([str(tmp_path), "--out", str(tmp_path / "fig")]) == 2
 

@@ -31,6 +31,7 @@ from mrnav_ros.sweep.grid import CHECKPOINT_FILES, EvalSpec, Trial, console_scri
 __all__ = [
     "EVAL_DIR",
     "LOG_NAME",
+    "TRAINED_NAME",
     "eval_request",
     "evaluate_reference",
     "evaluate_run",
@@ -45,6 +46,9 @@ __all__ = [
 
 LOG_NAME = "train.log"
 """The trial's ``mrnav-train`` output (appended across resumes) in its run directory."""
+TRAINED_NAME = "sweep_trained.json"
+"""Written in the run directory when ``mrnav-train`` has finished the trial's budget; a trial
+that Tune runs again after a restore then goes straight to its (cached) evaluation."""
 EVAL_DIR = "eval"
 """Folder of the cached evaluations in a run directory."""
 PROGRESS_KEYS = {"iteration": "iteration", "global_step": "global_step",
@@ -237,7 +241,8 @@ def run_trial(config: dict[str, Any]) -> None:
     """Ray Tune function trainable: one trial of the sweep.
 
     A run directory without ``checkpoint.pt`` starts afresh (a ``progress.csv`` or ``tb/`` left
-    by a run killed before its first checkpoint is removed); one with it is resumed.
+    by a run killed before its first checkpoint is removed); one with it is resumed; one whose
+    :data:`TRAINED_NAME` names the trial's budget is not trained again.
 
     ``config["run"]`` (or ``config`` itself) holds ``trial`` (:meth:`Trial.to_dict`),
     ``run_dir``, ``workdir`` (the directory mrnav-train runs in, so relative paths in the grid
@@ -253,12 +258,33 @@ def run_trial(config: dict[str, Any]) -> None:
     run_dir = Path(config["run_dir"])
     workdir = config["workdir"]
     run_dir.mkdir(parents=True, exist_ok=True)
-    resume = (run_dir / "checkpoint.pt").is_file()
-    if not resume:  # killed before its first checkpoint: nothing to resume, start clean
-        (run_dir / "progress.csv").unlink(missing_ok=True)
-        shutil.rmtree(run_dir / "tb", ignore_errors=True)
-    cmd = [*console_script("mrnav-train"), *trial.train_argv(run_dir, resume=resume)]
     env = thread_env(trial.torch_threads)
+    trained = run_dir / TRAINED_NAME
+    done = trained.is_file() and json.loads(trained.read_text()).get("budget") \
+        == trial.budget.to_dict() and (run_dir / "checkpoint.pt").is_file()
+    resume = (run_dir / "checkpoint.pt").is_file()
+    if not done:
+        if not resume:  # killed before its first checkpoint: nothing to resume, start clean
+            (run_dir / "progress.csv").unlink(missing_ok=True)
+            shutil.rmtree(run_dir / "tb", ignore_errors=True)
+        _train(trial, run_dir, workdir, env, resume, float(config.get("poll_s", 10.0)))
+        trained.write_text(json.dumps({"budget": trial.budget.to_dict(),
+                                       "time": time.strftime("%Y-%m-%d %H:%M:%S")}) + "\n")
+    metrics, ckpt, cached = evaluate_run(run_dir, spec.select, spec, workdir, trial.name, env)
+    final = {**last_progress(run_dir), "phase": "done", "resumed": int(resume),
+             "checkpoint": ckpt.name, "eval_cached": int(cached)}
+    for key in ("success_rate", "collision_rate", "timeout_rate", "connectivity", "efficiency"):
+        value = metrics.get(key)
+        final[f"select_{key}"] = math.nan if value is None else float(value)
+    tune.report(final)
+
+
+def _train(trial: Trial, run_dir: Path, workdir: str | Path, env: Mapping[str, str],
+           resume: bool, poll_s: float) -> None:
+    """``mrnav-train`` (fresh or ``--resume``), its progress reported to Tune; raise on failure."""
+    from ray import tune
+
+    cmd = [*console_script("mrnav-train"), *trial.train_argv(run_dir, resume=resume)]
     last: dict[str, float] = {}
 
     def report_progress() -> None:
@@ -269,18 +295,10 @@ def run_trial(config: dict[str, Any]) -> None:
             tune.report({**row, "phase": "train", "resumed": int(resume)})
 
     log = run_dir / LOG_NAME
-    rc = _run_logged(cmd, log, workdir, env, poll=report_progress,
-                     poll_s=float(config.get("poll_s", 10.0)))
+    rc = _run_logged(cmd, log, workdir, env, poll=report_progress, poll_s=poll_s)
     if rc != 0:
         raise RuntimeError(f"mrnav-train exited {rc} (trial {trial.name}, log {log}):\n"
                            f"{_tail(log)}")
-    metrics, ckpt, cached = evaluate_run(run_dir, spec.select, spec, workdir, trial.name, env)
-    final = {**last_progress(run_dir), "phase": "done", "resumed": int(resume),
-             "checkpoint": ckpt.name, "eval_cached": int(cached)}
-    for key in ("success_rate", "collision_rate", "timeout_rate", "connectivity", "efficiency"):
-        value = metrics.get(key)
-        final[f"select_{key}"] = math.nan if value is None else float(value)
-    tune.report(final)
 
 
 if __name__ == "__main__":  # pragma: no cover
