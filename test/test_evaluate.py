@@ -17,13 +17,8 @@ from mrnav_ros.core.scenarios import Scenario, load_scenario
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.evaluation import plots
 from mrnav_ros.evaluation.controllers import ApfController, TeamController, TeamState
-from mrnav_ros.evaluation.evaluate import (
-    METRICS,
-    aggregate,
-    main,
-    prepare_scenes,
-    run_episodes,
-)
+from mrnav_ros.evaluation.evaluate import main, prepare_scenes, run_episodes
+from mrnav_ros.evaluation.results import METRICS, aggregate
 
 SPEC = TeamSpec()
 

@@ -268,7 +268,7 @@ def test_ctrl_c_stops_the_loop_and_every_node(tmp_path: Path, plumbing_model: Pa
 
 def test_agreement_table_counts_matching_outcomes() -> None:
     from mrnav_ros.core.metrics import EpisodeRecord, EpisodeStatus
-    from mrnav_ros.evaluation.evaluate import EpisodeResult
+    from mrnav_ros.evaluation.results import EpisodeResult
 
     def ep(status: EpisodeStatus, steps: int, seed: int) -> EpisodeResult:
         rec = EpisodeRecord(status, steps, 5.0, 0.0)

@@ -51,7 +51,8 @@ from mrnav_ros.core.guide import STRETCH, cost_to_go
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.core.suites import SUITES
-from mrnav_ros.evaluation.evaluate import json_safe, prepare_scenes
+from mrnav_ros.evaluation.evaluate import prepare_scenes
+from mrnav_ros.evaluation.results import json_safe
 
 __all__ = ["SceneBound", "efficiency_bound", "main", "reachable_centroids", "robot_path_lengths",
            "summarize_bounds"]

@@ -58,17 +58,16 @@ import numpy as np
 from mrnav_ros.core.metrics import EpisodeRecord, EpisodeStatus
 from mrnav_ros.core.scenarios import Scenario, save_scenario
 from mrnav_ros.core.spec import TeamSpec
-from mrnav_ros.evaluation.evaluate import (
+from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
+from mrnav_ros.evaluation.processes import NodeGroup, domain_lease, ros_environment
+from mrnav_ros.evaluation.results import (
     NAMED_SET,
     EpisodeResult,
     MethodResult,
     ModelResult,
-    prepare_scenes,
     results_markdown,
-    run_episodes,
     write_results,
 )
-from mrnav_ros.evaluation.processes import NodeGroup, domain_lease, ros_environment
 from mrnav_ros.resources import config_path
 
 __all__ = ["LoopConfig", "LoopError", "agreement_markdown", "build_parser", "latency_summary",

@@ -74,7 +74,7 @@ def make_report(sweep_dir: str | Path, out: str | Path, suites: Sequence[str] | 
                 references: bool = True, log: Any = print) -> dict[str, Any]:
     """Evaluate (cached), draw the figures and write report.md/report.json; return the data."""
     from mrnav_ros.evaluation import plots
-    from mrnav_ros.evaluation.evaluate import aggregate
+    from mrnav_ros.evaluation.results import aggregate
     from mrnav_ros.sweep.run import load_sweep
 
     sweep_dir, out = Path(sweep_dir).resolve(), Path(out)
