@@ -48,6 +48,7 @@ setup(
             "mrnav-train = mrnav_ros.train.cli:main",
             "mrnav-export = mrnav_ros.train.export:main",
             "mrnav-distill = mrnav_ros.train.distill:main",
+            "mrnav-bench-learn = mrnav_ros.train.benchmark:main",
             # Seed-by-method sweeps on Ray Tune and their figures (ray; requirements/train.txt):
             "mrnav-sweep = mrnav_ros.sweep.run:main",
             "mrnav-sweep-report = mrnav_ros.sweep.report:main",

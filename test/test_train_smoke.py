@@ -393,3 +393,18 @@ def test_init_from_may_change_the_reward_but_not_the_observation(tmp_path, capsy
             PPOTrainer(tiny_cfg(init_from=str(tmp_path / "src")),
                        dataclasses.replace(SPEC, **{field: value}), tmp_path / field,
                        make_world=stand_in)
+
+
+def test_bench_learn_prints_the_update_breakdown(capsys):
+    from mrnav_ros.train.benchmark import GROUPS
+    from mrnav_ros.train.benchmark import main as bench
+
+    assert bench(["--num-envs", "2", "--num-steps", "8", "--repeat", "1",
+                  "--update-epochs", "1", "--num-minibatches", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "update: median" in out and "16 team-steps" in out
+    shares = [float(line.split()[-2]) for line in out.splitlines()
+              if line.startswith("  ") and line.strip().endswith("%")]
+    assert len(shares) == len(GROUPS) + 1
+    assert sum(shares) == pytest.approx(100.0, abs=0.5)
+    assert bench(["--repeat", "0"]) == 2
