@@ -174,3 +174,34 @@ def test_validate_is_what_mrnav_eval_reports(tmp_path) -> None:
     assert mine["val_collision"] == summary["collision_rate"]
     assert mine["val_efficiency"] == pytest.approx(summary["efficiency"], nan_ok=True)
     assert trainer.policy.training  # validate restores the training mode
+
+
+def test_init_from_an_exported_model_rebuilds_its_policy(tmp_path) -> None:
+    # Export a trained-looking policy, rebuild it from the .onnx alone: same actions, same
+    # sigma; the value starts fresh. A model of another frame is refused.
+    from mrnav_ros.runtime.policy import OnnxPolicy
+    from mrnav_ros.train.export import export_checkpoint, policy_from_onnx
+
+    source = PPOTrainer(cfg(seed=7), SPEC, tmp_path / "src", make_world=small_world)
+    with torch.no_grad():
+        for p in source.policy.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    source.save_checkpoint()
+    onnx_path = export_checkpoint(tmp_path / "src" / "checkpoint.pt", tmp_path / "m.onnx")
+    rebuilt, _ = policy_from_onnx(onnx_path, SPEC)
+    for key, value in source.policy.state_dict().items():
+        torch.testing.assert_close(rebuilt.state_dict()[key], value, atol=1e-6, rtol=1e-6)
+    tuned = PPOTrainer(cfg(init_from=str(onnx_path), value_warmup=1), SPEC, tmp_path / "ft",
+                       make_world=small_world)
+    obs = np.random.default_rng(1).uniform(0, 1, (32, SPEC.obs_dim)).astype(np.float32)
+    with torch.no_grad():
+        mine = tuned.policy(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(np.clip(np.linalg.norm(mine, axis=-1), 0, SPEC.v_max),
+                               np.linalg.norm(OnnxPolicy.load(onnx_path, SPEC).act(obs),
+                                              axis=-1), atol=1e-5)
+    with pytest.raises(ConfigError, match="policy_frame"):
+        PPOTrainer(cfg(init_from=str(onnx_path), policy_frame="body"), SPEC, tmp_path / "b",
+                   make_world=small_world)
+    (tmp_path / "m.json").write_text("{}")
+    with pytest.raises(ConfigError, match="init_from"):
+        PPOTrainer(cfg(init_from=str(onnx_path)), SPEC, tmp_path / "c", make_world=small_world)

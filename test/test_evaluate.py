@@ -501,3 +501,24 @@ def test_importing_the_harness_pulls_no_heavy_dependencies() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=Path(__file__).resolve().parent.parent)
     assert out.stdout.strip() == "[]"
+
+
+def test_sim_noise_option_runs_a_robustness_evaluation(tmp_path, capsys) -> None:
+    # The command delay changes the episodes and is recorded; a bad knob is refused.
+    base, noisy = tmp_path / "base", tmp_path / "noisy"
+    common = ["--apf", "--scenes", "block", "--horizon", "30", "--no-figures"]
+    assert main([*common, "--out", str(base)]) == 0
+    assert main([*common, "--sim-noise", "command_delay=0.3", "mocap_noise_std=0.02",
+                 "--out", str(noisy)]) == 0
+    a = json.loads((base / "results.json").read_text())
+    b = json.loads((noisy / "results.json").read_text())
+    assert "sim_noise" not in a
+    assert b["sim_noise"]["command_delay"] == 0.3
+    assert "sim noise (a robustness run" in (noisy / "results.md").read_text()
+    ep_a = a["methods"][0]["models"][0]["episodes"][0]
+    ep_b = b["methods"][0]["models"][0]["episodes"][0]
+    assert ep_a["final_centroid_dist"] != ep_b["final_centroid_dist"]
+    capsys.readouterr()
+    assert main([*common, "--sim-noise", "command_delay=0.5", "--out", str(noisy)]) == 2
+    assert "command_delay must be < dt" in capsys.readouterr().err
+    assert main([*common, "--sim-noise", "delay=0.1", "--out", str(noisy)]) == 2

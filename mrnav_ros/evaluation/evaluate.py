@@ -87,6 +87,7 @@ from mrnav_ros.evaluation.results import (
     results_markdown,
     write_results,
 )
+from mrnav_ros.sim.noise import SimNoise
 
 __all__ = [
     "ACTION_NOTE",
@@ -135,8 +136,12 @@ def prepare_scenes(spec: TeamSpec, suites: Sequence[str], scenes: Sequence[str],
 
 
 def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenario]],
-                 spec: TeamSpec, horizon: int = 256, seed: int = 0) -> list[EpisodeResult]:
+                 spec: TeamSpec, horizon: int = 256, seed: int = 0,
+                 noise: SimNoise | None = None) -> list[EpisodeResult]:
     """Run every scene once under ``controller`` in one batched world; return the episodes.
+
+    ``noise``: the world's sim-to-real knobs (:class:`mrnav_ros.sim.noise.SimNoise`; off by
+    default, the evaluation protocol), drawn from the world's generator seeded by ``seed``.
 
     The scenes must carry fixed headings (see :func:`prepare_scenes`). Each trajectory is the
     start followed by the world's positions after every step: ``StepOut.terminal_positions``
@@ -149,7 +154,7 @@ def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenari
         raise ValueError("run_episodes: scenes need fixed headings (use prepare_scenes)")
     b = len(scenarios)
     world = BatchedWorld(spec, b, scenes=SceneSource.from_scenarios(scenarios, order="cycle"),
-                         horizon=horizon, seed=seed)
+                         horizon=horizon, seed=seed, noise=noise)
     obs = world.reset(seed=seed)
     for i, sc in enumerate(scenarios):
         if not np.array_equal(world.positions[i], sc.starts.astype(np.float32)):
@@ -199,6 +204,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--planner-options", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override PlannerConfig fields (e.g. candidates=36 "
                         "sides=1.05,1.2,1.4,1.6,1.8,2.2)")
+    parser.add_argument("--sim-noise", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="sim-to-real knobs of the evaluation world (SimNoise fields, e.g. "
+                        "command_delay=0.3 mocap_noise_std=0.02); off by default: robustness "
+                        "runs only, the protocol's figures are noise-free")
     parser.add_argument("--teacher", action="store_true",
                         help="evaluate the map-aware distillation teacher "
                         "(mrnav_ros.sim.teacher): the expert the student learns from, not a "
@@ -359,12 +368,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         suites, scene_items = ["random100"], ["all"]
     scenes = prepare_scenes(spec, suites, scene_items, args.seed)
     try:
+        noise = parse_overrides(SimNoise(), args.sim_noise, "--sim-noise")
+        noise.check(spec)
         groups = _build_methods(args, spec)
     except (ValueError, RuntimeError, OSError) as exc:  # bad gains, model or checkpoint
         print(f"mrnav-eval: {exc}", file=sys.stderr)
         return 2
     command = "mrnav-eval " + " ".join(sys.argv[1:] if argv is None else list(argv))
     header = {"command": command, "seed": args.seed, "horizon": args.horizon,
+              **({"sim_noise": dataclasses.asdict(noise)} if noise.enabled else {}),
               "scenes": {s: [sc.name for t, sc in scenes if t == s]
                          for s in dict.fromkeys(t for t, _ in scenes)}}
     print(f"mrnav-eval: {len(scenes)} scenes, horizon {args.horizon}, seed {args.seed}; "
@@ -374,7 +386,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         models = []
         for c in ctrls:
             start = time.perf_counter()
-            episodes = run_episodes(c, scenes, spec, args.horizon, args.seed)
+            episodes = run_episodes(c, scenes, spec, args.horizon, args.seed,
+                                    noise if noise.enabled else None)
             print(f"  {name}/{c.name}: {len(episodes)} episodes in "
                   f"{time.perf_counter() - start:.1f} s")
             models.append(ModelResult(c.name, str(getattr(c, "path", "")) or None, episodes))

@@ -152,6 +152,10 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
              f"seed: {header['seed']} (headings of random-heading scenes)",
              "- success rate over all episodes; connectivity and efficiency over successful "
              "episodes only; with several models: mean ± std [min, max] over models"]
+    if header.get("sim_noise"):
+        noisy = {k: v for k, v in header["sim_noise"].items() if v}
+        lines.append("- sim noise (a robustness run, not the protocol): "
+                     + json.dumps(noisy, sort_keys=True))
     for m in methods:
         if m.kind in ("onnx", "checkpoint"):
             sf = m.info.get("safety_filter")

@@ -163,7 +163,9 @@ class PPOConfig:
     init_from: str = ""
     """Checkpoint (file or run directory) whose policy and value weights start this run (ours).
 
-    "" = a fresh initialisation. The optimizer, schedules and curricula start anew. For
+    "" = a fresh initialisation. An exported model (``.onnx`` with its sidecar) gives the
+    policy only, the value starts fresh (see ``value_warmup``). The optimizer, schedules and
+    curricula start anew. For
     fine-tuning: the checkpoint's policy frame and the team-spec fields that define the
     observation and action (``core.spec.SPEC_FIELDS_CHECKED``) must match this run's; the
     others (reward weights, dt, arena, d) may differ; the differences are printed at the

@@ -16,6 +16,11 @@ Usage::
 
     mrnav-export runs/joint_s1                 # -> runs/joint_s1/policy.onnx + policy.json
     mrnav-export runs/joint_s1/checkpoint.pt --out models/policy.onnx
+
+:func:`policy_from_onnx` is the inverse: it rebuilds the trainable ``RobotPolicy`` of an
+exported model (the weights the exporter folded into the graph, and sigma from the sidecar),
+checked to reproduce the model's actions, so ``mrnav-train --init-from models/x.onnx``
+fine-tunes a shipped model whose checkpoint is not at hand.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from mrnav_ros.core.observation import action_description, observation_description
+from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.runtime.policy import (
@@ -127,6 +132,67 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     safety = config_safety_filter(cfg)
     return export_policy(policy, spec, out, training, safety)
+
+
+def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy, dict[str, Any]]:
+    """The ``RobotPolicy`` of an exported model and its sidecar, or ValueError.
+
+    The exporter stores the linear layers' weights under their parameter names, the
+    convolutions' as the ``(C_out, K, C_in)`` matrices of
+    :func:`~mrnav_ros.train.networks.circular_conv1d` and the teammate layer's transposed; they
+    are matched by shape. sigma is the sidecar's ``training.action_std``. The rebuilt policy
+    must give the model's actions (``OnnxPolicy``, clipped to v_max) on 256 random
+    observations to 1e-5 m/s.
+    """
+    import numpy as np
+    import onnx
+    from onnx import numpy_helper
+
+    from mrnav_ros.runtime.policy import OnnxPolicy
+
+    path = Path(onnx_path)
+    runtime = OnnxPolicy.load(path, spec, safety=None)
+    sidecar = runtime.sidecar
+    training = sidecar.get("training") or {}
+    frame = (training.get("config") or {}).get("policy_frame", "body")
+    std = training.get("action_std")
+    policy = RobotPolicy(spec, frame=frame)
+    state = policy.state_dict()
+    weights = {i.name: torch.from_numpy(numpy_helper.to_array(i).copy())
+               for i in onnx.load(str(path)).graph.initializer}
+    by_shape: dict[tuple[int, ...], list[torch.Tensor]] = {}
+    for name, value in weights.items():
+        key = name.removeprefix("policy.")
+        if key in state and state[key].shape == value.shape:
+            state[key] = value
+        else:
+            by_shape.setdefault(tuple(value.shape), []).append(value)
+    folded = {"encoder.conv1.weight": lambda w: w.permute(0, 2, 1),
+              "encoder.conv2.weight": lambda w: w.permute(0, 2, 1),
+              "encoder.mate_fc.weight": lambda w: w.t()}
+    for key, unfold in folded.items():
+        want = state[key].shape
+        shape = tuple(unfold(torch.empty(want)).shape) if key == "encoder.mate_fc.weight" else \
+            (want[0], want[2], want[1])
+        found = by_shape.get(shape, [])
+        if len(found) != 1:
+            raise ValueError(f"{path}: cannot find {key} in the graph (shape {shape})")
+        state[key] = unfold(found[0]).contiguous()
+    if std is None or len(std) != 2:
+        raise ValueError(f"{path}: the sidecar has no training.action_std")
+    state["log_std"] = torch.log(torch.as_tensor(std, dtype=torch.float32))
+    policy.load_state_dict(state)
+    policy.eval()
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0.0, 1.0, (256, spec.obs_dim)).astype(np.float32)
+    obs[:, -spec.n_beams:] *= spec.lidar_range
+    with torch.no_grad():
+        mine = clip_action(policy(torch.from_numpy(obs)).numpy(), spec.v_max)
+    theirs = runtime.act(obs)
+    if not np.allclose(mine, theirs, atol=1e-5):
+        raise ValueError(f"{path}: the rebuilt policy does not reproduce the model "
+                         f"(max difference {np.abs(mine - theirs).max():.3g} m/s)")
+    return policy, sidecar
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -352,8 +352,26 @@ class PPOTrainer:
         """The best validation key so far (``best.pt``)."""
 
     def _load_initial_weights(self, source: str) -> None:
-        """Copy policy and value weights from the checkpoint ``source`` (``init_from``)."""
+        """Copy policy and value weights from the checkpoint ``source`` (``init_from``).
+
+        An exported model (``.onnx`` with its sidecar) gives the policy only
+        (:func:`mrnav_ros.train.export.policy_from_onnx`); the value starts fresh, so pair it
+        with ``value_warmup``.
+        """
         path = Path(source)
+        if path.suffix == ".onnx":
+            from mrnav_ros.runtime.policy import ModelError
+            from mrnav_ros.train.export import policy_from_onnx
+
+            try:
+                policy, _ = policy_from_onnx(path, self.spec)
+            except (OSError, ValueError, ModelError) as exc:
+                raise ConfigError(f"init_from: {exc}") from None
+            if policy.encoder.frame != self.cfg.policy_frame:
+                raise ConfigError(f"init_from: {path} has policy_frame="
+                                  f"{policy.encoder.frame!r}, this run {self.cfg.policy_frame!r}")
+            self.policy.load_state_dict(policy.state_dict())
+            return
         path = path / CHECKPOINT_NAME if path.is_dir() else path
         if not path.is_file():
             raise ConfigError(f"init_from: {path}: no checkpoint there")
