@@ -5,7 +5,11 @@ Both trainers (:mod:`mrnav_ros.train.ppo` and :mod:`mrnav_ros.train.distill`) se
 :class:`~mrnav_ros.evaluation.controllers.TorchPolicyController` on the scenes and headings
 that ``mrnav-eval --suite validation200`` runs, so a validation figure in a training log is the
 figure ``mrnav-eval --checkpoint RUN_DIR/best.pt --suite validation200`` reproduces. The
-random100 suite is never used here (it is reported once, for the shipped model).
+exported ONNX model of the same weights can differ by an episode or three in 200: torch and
+onnxruntime round differently in the last bits, and a few scenes flip outcome on such
+differences (the shipped model: 0.885 / 0.735 here, 0.870 / 0.730 in ``mrnav-eval --policy``,
+filter on / off). The random100 suite is never used here (it is reported once, for the
+shipped model).
 """
 
 from __future__ import annotations
