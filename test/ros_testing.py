@@ -15,7 +15,6 @@ Not a conftest (pytest's conftest.py belongs to the infra); tests ``import ros_t
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import math
 import os
 import signal
@@ -36,35 +35,16 @@ MAX_SPINS = 600
 
 
 # ----------------------------------------------------------------------------- domains
-@contextlib.contextmanager
-def domain_lease(first: int = 1, last: int = 100) -> Iterator[int]:
-    """A ROS domain id in ``first..last`` not leased by any other test on this machine.
+def domain_lease(first: int = 1, last: int = 100) -> contextlib.AbstractContextManager[int]:
+    """A ROS domain id in ``first..last`` not leased by any other test or loop run here.
 
-    The session's own ``ROS_DOMAIN_ID`` is skipped too. The lease is an exclusive flock on a
-    file in the temp dir, dropped when the block ends (or the process dies).
+    :func:`mrnav_ros.evaluation.processes.domain_lease`: an exclusive flock on a file in the
+    shared lock folder, dropped when the block ends (or the process dies); the session's own
+    ``ROS_DOMAIN_ID`` is skipped.
     """
-    folder = Path(tempfile.gettempdir()) / "mrnav_ros_domains"
-    folder.mkdir(exist_ok=True)
-    skip = os.environ.get("ROS_DOMAIN_ID", "")
-    start = os.getpid() % (last - first + 1)
-    ids = list(range(first, last + 1))
-    ids = ids[start:] + ids[:start]
-    for domain in ids:
-        if str(domain) == skip:
-            continue
-        fd = os.open(folder / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            continue
-        try:
-            yield domain
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        return
-    raise RuntimeError("no free ROS domain id")
+    from mrnav_ros.evaluation.processes import domain_lease as lease
+
+    return lease(first=first, last=last)
 
 
 @contextlib.contextmanager
