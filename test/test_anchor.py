@@ -18,7 +18,8 @@ from mrnav_ros.train.anchor import anchor_loss  # noqa: E402
 from mrnav_ros.train.checkpoints import BEST_NAME, load_checkpoint  # noqa: E402
 from mrnav_ros.train.config import PPOConfig  # noqa: E402
 from mrnav_ros.train.ppo import PPOTrainer  # noqa: E402
-from mrnav_ros.train.validation import selection_key, validate  # noqa: E402
+from mrnav_ros.train.validation import (NO_SELECTION, selection_key,  # noqa: E402
+                                         stored_selection, validate)
 
 SPEC = TeamSpec()
 
@@ -144,19 +145,51 @@ def test_validation_keeps_best_pt_only_when_it_improves(tmp_path, monkeypatch) -
         trainer.train(max_iterations=1)
         kept.append(load_checkpoint(run / BEST_NAME)["iteration"])
     assert kept == [1, 1, 3]
-    assert trainer.best == (0.6, 0.5)
+    assert trainer.best == (1.0, 0.6, 0.5)
     rows = (run / "progress.csv").read_text().splitlines()
     header = rows[0].split(",")
     assert [r.split(",")[header.index("val_success")] for r in rows[1:]] == ["0.4", "0.2", "0.6"]
     resumed = PPOTrainer.resume(run, make_world=small_world)
-    assert resumed.best == (0.6, 0.5)
+    assert resumed.best == (1.0, 0.6, 0.5)
+
+
+def test_validation_prefers_the_connectivity_floor_over_success(tmp_path, monkeypatch) -> None:
+    # (success, connectivity) per validation: the second succeeds more but stretches the team
+    # below the floor, so best.pt stays at the first until the third meets both.
+    scores = iter([(0.5, -0.04), (0.9, -0.08), (0.6, -0.03)])
+
+    def fake_validate(policy, spec, safety=None, horizon=256, prefix="val", suite=""):
+        success, connectivity = next(scores)
+        return {f"{prefix}_success": success, f"{prefix}_collision": 0.0,
+                f"{prefix}_efficiency": 0.5, f"{prefix}_connectivity": connectivity}
+
+    monkeypatch.setattr(ppo, "validate", fake_validate)
+    run = tmp_path / "run"
+    trainer = PPOTrainer(cfg(eval_every=1, total_steps=16 * 3, checkpoint_every=1), SPEC, run,
+                         make_world=small_world)
+    kept = []
+    for _ in range(3):
+        trainer.train(max_iterations=1)
+        kept.append(load_checkpoint(run / BEST_NAME)["iteration"])
+    assert kept == [1, 1, 3]
+    assert trainer.best == (1.0, 0.6, 0.5)
 
 
 def test_selection_key_averages_filter_on_and_off() -> None:
     row = {"val_success": 0.8, "val_efficiency": 0.6, "val_nofilter_success": 0.6,
            "val_nofilter_efficiency": 0.4}
-    assert selection_key(row, ("val", "val_nofilter")) == pytest.approx((0.7, 0.5))
-    assert selection_key(row) == (0.8, 0.6)
+    row.update(val_connectivity=-0.03, val_nofilter_connectivity=-0.08)
+    # mean connectivity -0.055 misses the floor; the filtered validation alone meets it
+    assert selection_key(row, ("val", "val_nofilter")) == pytest.approx((0.0, 0.7, 0.5))
+    assert selection_key(row) == (1.0, 0.8, 0.6)
+
+
+def test_stored_selection_reads_old_and_new_checkpoint_keys() -> None:
+    assert stored_selection([0.8, 0.6]) == (0.0, 0.8, 0.6)  # before the connectivity floor
+    assert stored_selection([1.0, 0.8, 0.6]) == (1.0, 0.8, 0.6)
+    assert stored_selection(None) == NO_SELECTION
+    with pytest.raises(ValueError, match="2 or 3 entries"):
+        stored_selection([0.8])
 
 
 def test_validate_is_what_mrnav_eval_reports(tmp_path) -> None:

@@ -192,8 +192,8 @@ class PPOConfig:
     """Iterations between validation200 evaluations that keep ``best.pt`` (ours; 0 = never).
 
     The deterministic policy is evaluated with the run's safety filter and, when that is on,
-    also without it; ``best.pt`` keeps the best mean success, then mean efficiency
-    (:func:`mrnav_ros.train.validation.selection_key`).
+    also without it; ``best.pt`` keeps the best by connectivity floor met (-0.05), then mean
+    success, then mean efficiency (:func:`mrnav_ros.train.validation.selection_key`).
     """
     torch_threads: int = 2
     """torch.set_num_threads for rollout inference and learning (the machines have 2 cores).

@@ -50,7 +50,8 @@ from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
 from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
 from mrnav_ros.train.networks import RobotPolicy, TeamValue
-from mrnav_ros.train.validation import selection_key, validate
+from mrnav_ros.train.validation import (NO_SELECTION, selection_key, stored_selection,
+                                         validate)
 
 __all__ = ["DistillConfig", "DistillTrainer", "export_student", "main", "vel_reliance"]
 
@@ -167,7 +168,7 @@ class DistillTrainer:
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate)
         self.iteration = 0
         self.elapsed = 0.0
-        self.best: tuple[float, float] = (-1.0, -1.0)
+        self.best: tuple[float, float, float] = NO_SELECTION
         self.history: list[dict[str, float]] = []
         self.obs_rows = np.zeros((0, spec.obs_dim), np.float32)
         self.label_rows = np.zeros((0, 2), np.float32)
@@ -336,7 +337,7 @@ class DistillTrainer:
         trainer.optimizer.load_state_dict(state["optimizer"])
         trainer.iteration = int(state["iteration"])
         trainer.elapsed = float(state["elapsed"])
-        trainer.best = tuple(state["best"])
+        trainer.best = stored_selection(state["best"])
         trainer.history = list(state["history"])
         trainer.rng.bit_generator.state = json.loads(state["numpy_rng"])
         data = run_dir / DATA_NAME

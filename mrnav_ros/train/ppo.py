@@ -82,7 +82,8 @@ from mrnav_ros.train.networks import (
     numpy_obs,
 )
 from mrnav_ros.train.run_log import REWARD_TERMS, RunLogger, git_revision
-from mrnav_ros.train.validation import selection_key, validate
+from mrnav_ros.train.validation import (NO_SELECTION, selection_key, stored_selection,
+                                         validate)
 
 
 # --------------------------------------------------------------------------------------------
@@ -348,8 +349,8 @@ class PPOTrainer:
         self.buffer = RolloutBuffer(cfg, spec)
         self.anchor = TeacherAnchor(self.world, spec) if cfg.teacher_coef > 0 else None
         """The teacher's labels of the rollout states (None: ``teacher_coef`` is 0)."""
-        self.best: tuple[float, float] = (-1.0, -1.0)
-        """The best validation key so far (``best.pt``)."""
+        self.best: tuple[float, float, float] = NO_SELECTION
+        """The best validation key so far (``best.pt``; ``selection_key``)."""
 
     def _load_initial_weights(self, source: str) -> None:
         """Copy policy and value weights from the checkpoint ``source`` (``init_from``).
@@ -493,7 +494,7 @@ class PPOTrainer:
             seed = resume_world_seed(cfg.seed, self.iteration)
             self.next_obs = numpy_obs(self.world.reset(seed=seed)).clone()
         self.recent_success.extend(state["recent_success"])
-        self.best = tuple(state.get("best", (-1.0, -1.0)))
+        self.best = stored_selection(state.get("best"))
         if self.anchor is not None:
             self.anchor.refresh(np.arange(cfg.num_envs))
         return self
@@ -700,7 +701,7 @@ class PPOTrainer:
             self.best = key
             self.save_checkpoint(self.run_dir / BEST_NAME)
         print(f"validation200 at iteration {self.iteration}: " + " ".join(
-            f"{k}={v:.3f}" for k, v in row.items()) + f" (best {self.best[0]:.3f})",
+            f"{k}={v:.3f}" for k, v in row.items()) + f" (best success {self.best[1]:.3f})",
             file=sys.stderr, flush=True)
         return row
 

@@ -19,7 +19,8 @@ from typing import Any
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import TeamSpec
 
-__all__ = ["VALIDATION_SUITE", "selection_key", "validate"]
+__all__ = ["CONNECTIVITY_FLOOR", "NO_SELECTION", "VALIDATION_SUITE", "selection_key",
+           "stored_selection", "validate"]
 
 VALIDATION_SUITE = "validation200"
 """The suite that selects checkpoints."""
@@ -52,9 +53,40 @@ def validate(policy: Any, spec: TeamSpec, safety: SafetyFilter | None = None,
             f"{prefix}_connectivity": float(summary["connectivity"])}
 
 
-def selection_key(row: dict[str, float], prefixes: tuple[str, ...] = ("val",)) -> tuple[float,
-                                                                                      float]:
-    """(mean success, mean efficiency) over the validations ``prefixes``: larger is better."""
-    success = sum(row[f"{p}_success"] for p in prefixes) / len(prefixes)
-    efficiency = sum(row[f"{p}_efficiency"] for p in prefixes) / len(prefixes)
-    return success, efficiency
+CONNECTIVITY_FLOOR = -0.05
+"""The bar's connectivity floor (issue 17): a checkpoint below it ranks after every one that
+meets it, whatever their success."""
+
+NO_SELECTION: tuple[float, float, float] = (-1.0, -1.0, -1.0)
+"""The key before any validation (every real key is larger)."""
+
+
+def selection_key(row: dict[str, float], prefixes: tuple[str, ...] = ("val",)
+                  ) -> tuple[float, float, float]:
+    """(connectivity floor met, mean success, mean efficiency) over ``prefixes``: larger is better.
+
+    The first entry is 1.0 when the mean connectivity over the validations ``prefixes`` is at
+    least :data:`CONNECTIVITY_FLOOR`, else 0.0; so a checkpoint that keeps the team together
+    wins over one that succeeds more often by letting it stretch. Ties go to success, then
+    efficiency.
+    """
+    n = len(prefixes)
+    success = sum(row[f"{p}_success"] for p in prefixes) / n
+    efficiency = sum(row[f"{p}_efficiency"] for p in prefixes) / n
+    connectivity = sum(row[f"{p}_connectivity"] for p in prefixes) / n
+    return float(connectivity >= CONNECTIVITY_FLOOR), success, efficiency
+
+
+def stored_selection(best: Any) -> tuple[float, float, float]:
+    """A checkpoint's stored ``best`` key as a :func:`selection_key` triple.
+
+    Checkpoints written before the connectivity floor store (success, efficiency); their
+    floor entry is unknown and counts as unmet, so the resumed run's first checkpoint that
+    meets the floor replaces their ``best.pt``.
+    """
+    key = tuple(float(v) for v in (best if best is not None else NO_SELECTION))
+    if len(key) == 2:
+        return (0.0, *key)
+    if len(key) != 3:
+        raise ValueError(f"stored selection key must have 2 or 3 entries, got {best!r}")
+    return key  # type: ignore[return-value]
