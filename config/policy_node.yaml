@@ -45,3 +45,6 @@
     safety_filter: model          # lidar speed cap after the policy (not in the paper):
                                   #   model = as the model was trained (its sidecar), off,
                                   #   or a margin in metres (mrnav_ros.core.safety)
+    stall_escape: model           # map-free stall escape before the policy (not in the paper):
+                                  #   model = as the model's sidecar records, on, or off
+                                  #   (mrnav_ros.core.escape)

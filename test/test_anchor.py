@@ -18,8 +18,7 @@ from mrnav_ros.train.anchor import anchor_loss  # noqa: E402
 from mrnav_ros.train.checkpoints import BEST_NAME, load_checkpoint  # noqa: E402
 from mrnav_ros.train.config import PPOConfig  # noqa: E402
 from mrnav_ros.train.ppo import PPOTrainer  # noqa: E402
-from mrnav_ros.train.validation import (NO_SELECTION, selection_key,  # noqa: E402
-                                         stored_selection, validate)
+from mrnav_ros.train.validation import NO_SELECTION, selection_key, stored_selection, validate  # noqa: E402
 
 SPEC = TeamSpec()
 

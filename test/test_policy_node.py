@@ -435,6 +435,35 @@ def test_safety_filter_parameter_caps_the_approach(ctx: Any, models: dict[str, P
         node.destroy_node()
 
 
+def test_stall_escape_parameter_turns_a_stalled_team_aside(ctx: Any,
+                                                          models: dict[str, Path]) -> None:
+    """A team that does not move: stall_steps ticks after the first the goal observation points
+    at the virtual goal 4 m left of the goal direction (the test model drives 0.1 * o_g)."""
+    from mrnav_ros.core.escape import EscapeConfig
+
+    cfg = EscapeConfig()
+    assert PolicyNode(context=ctx, parameter_overrides=params(models["goal"])).escape is None
+    node = PolicyNode(context=ctx, parameter_overrides=params(models["goal"],
+                                                              stall_escape="on"))
+    try:
+        assert node.escape is not None and node.escape.config == cfg
+        node._scan = scan_msg(np.full(720, np.inf))
+        node._poses = {"robot1": (0.0, 0.0, 0.0), "robot2": (0.0, 3.0, 0.0),
+                       "robot3": (-3.0, 0.0, 0.0)}
+        node._goal = np.array([5.0, -1.0])
+        centroid = np.array([-1.0, 1.0])  # goal direction (6, -2) / |.|; left = (2, 6) / |.|
+        for _ in range(cfg.stall_steps):  # the first tick sets the best distance
+            action, _ = node._compute_action()
+        assert action == pytest.approx((0.5, -0.1), abs=1e-5)
+        assert node._escape_status().startswith("heading for the goal")
+        action, problem = node._compute_action()
+        assert problem is None and node._escape_status().startswith("escaping to")
+        virtual = centroid + cfg.distance * np.array([2.0, 6.0]) / math.hypot(2.0, 6.0)
+        assert action == pytest.approx(tuple(0.1 * virtual), abs=1e-5)
+    finally:
+        node.destroy_node()
+
+
 def test_twist_mode_and_velocity_from_command(rig_factory: Any,
                                               models: dict[str, Path]) -> None:
     rig = rig_factory(models["goal"], harness_kwargs={"stamped": False}, cmd_vel_stamped=False,
@@ -497,6 +526,7 @@ def test_bad_model_refuses_to_start(ctx: Any, models: dict[str, Path], tmp_path:
     ("pose_topic_format", "/mocap/{robot}/pose", "name"),
     ("safety_filter", "sometimes", "safety_filter"),
     ("safety_filter", "-0.2", "safety_filter"),
+    ("stall_escape", "sometimes", "stall_escape"),
 ])
 def test_bad_parameters_refuse_to_start(ctx: Any, models: dict[str, Path], name: str,
                                         value: Any, match: str) -> None:

@@ -236,6 +236,27 @@ def test_safety_filter_recorded_in_the_sidecar_is_applied_by_default(tmp_path):
         OnnxPolicy.load(path, SPEC)
 
 
+def test_stall_escape_recorded_in_the_sidecar_is_the_default(tmp_path):
+    from mrnav_ros.core.escape import EscapeConfig
+    from mrnav_ros.train.sidecar import restamp
+
+    esc = EscapeConfig(stall_steps=12)
+    path = export_policy(make_policy(), SPEC, tmp_path / "esc.onnx", {"note": "test"},
+                         escape=esc)
+    assert json.loads(sidecar_path(path).read_text())["stall_escape"] == esc.to_dict()
+    assert OnnxPolicy.load(path, SPEC).escape == esc
+    assert OnnxPolicy.load(path, SPEC, escape=None).escape is None
+    assert OnnxPolicy.load(path, SPEC, escape=EscapeConfig()).escape == EscapeConfig()
+    plain = export_policy(make_policy(), SPEC, tmp_path / "plain.onnx", {"note": "test"})
+    assert OnnxPolicy.load(plain, SPEC).escape is None
+    side = json.loads(sidecar_path(path).read_text())
+    side["stall_escape"] = {"stall_steps": 0}
+    sidecar_path(path).write_text(json.dumps(side))
+    restamp(path)
+    with pytest.raises(ModelError, match="stall_steps"):
+        OnnxPolicy.load(path, SPEC)
+
+
 def test_sidecar_must_describe_the_runtime_observation(tmp_path):
     """A sidecar with goal and velocity swapped in the layout is refused, not driven."""
     path = tmp_path / "policy.onnx"

@@ -13,6 +13,11 @@ for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
   filter the model was trained behind, if any (:mod:`mrnav_ros.core.safety`), ``None`` none,
   a ``SafetyFilter`` that one; the in-memory one takes a ``SafetyFilter`` or ``None``. The
   filter in use is :attr:`safety`.
+- :class:`EscapingController` wraps a learned controller with the map-free stall escape
+  (:mod:`mrnav_ros.core.escape`; ours): when the team's progress stalls it heads for a
+  virtual goal to one side for a while, from ``state``'s positions and goal. The file-based
+  controllers take ``escape`` like ``safety`` (``"model"``: the one the sidecar records) and
+  expose it as :attr:`escape`; :func:`with_escape` wraps them when it is on.
 - :class:`GuidedController` wraps a learned controller with guide points from a planner that
   knows the map (:mod:`mrnav_ros.core.guide`; the paper's remedy for dead ends, not its
   learned method): every step it replaces each robot's goal observation by the team's guide
@@ -40,6 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
+from mrnav_ros.core.escape import EscapeConfig, StallEscape, resolve_escape
 from mrnav_ros.core.guide import GuideConfig, GuidePlanner, with_goal
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.safety import SafetyFilter, resolve_safety
@@ -49,12 +55,14 @@ from mrnav_ros.core.spec import TeamSpec
 __all__ = [
     "ApfController",
     "CheckpointController",
+    "EscapingController",
     "TorchPolicyController",
     "GuidedController",
     "OnnxController",
     "TeacherController",
     "TeamController",
     "TeamState",
+    "with_escape",
 ]
 
 
@@ -63,7 +71,8 @@ class TeamState:
     """The world state a controller may read besides the observations (world frame).
 
     Shapes are ``(N, 2)``, ``(N,)``, ``(2,)`` for one team or carry a leading batch
-    dimension ``B``. Only the APF (global knowledge) uses it.
+    dimension ``B``. The APF (global knowledge), the guide points and the stall escape use
+    it.
     """
 
     positions: np.ndarray
@@ -118,6 +127,8 @@ class _RowPolicyController:
     def __init__(self, spec: TeamSpec) -> None:
         self.spec = spec
         self.safety: SafetyFilter | None = None
+        self.escape: EscapeConfig | None = None
+        """The stall escape this model is deployed with (run by :class:`EscapingController`)."""
 
     def reset(self, scenarios: Any) -> None:
         """Nothing to reset: the learned policy is memoryless."""
@@ -140,14 +151,16 @@ class OnnxController(_RowPolicyController):
     """The learned policy from an ONNX file via ``mrnav_ros.runtime.policy.OnnxPolicy``."""
 
     def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
-                 safety: str | SafetyFilter | None = "model") -> None:
+                 safety: str | SafetyFilter | None = "model",
+                 escape: str | EscapeConfig | None = "model") -> None:
         """Load ``path`` (checked against ``spec``); ``name`` defaults to the file stem."""
         super().__init__(spec)
         from mrnav_ros.runtime.policy import OnnxPolicy
 
         self.path = Path(path)
-        self.policy = OnnxPolicy.load(self.path, spec, safety=safety)
+        self.policy = OnnxPolicy.load(self.path, spec, safety=safety, escape=escape)
         self.safety = self.policy.safety
+        self.escape = self.policy.escape
         self.name = name or self.path.stem
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
@@ -185,8 +198,12 @@ class CheckpointController(TorchPolicyController):
     """The learned policy from a trainer checkpoint (torch is imported here only)."""
 
     def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
-                 safety: str | SafetyFilter | None = "model") -> None:
-        """Load the policy network from ``path`` via ``mrnav_ros.train``."""
+                 safety: str | SafetyFilter | None = "model",
+                 escape: str | EscapeConfig | None = "model") -> None:
+        """Load the policy network from ``path`` via ``mrnav_ros.train``.
+
+        A checkpoint records no stall escape, so ``escape="model"`` means none.
+        """
         from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, spec_differences
         from mrnav_ros.train.checkpoints import (
             CHECKPOINT_NAME,
@@ -212,6 +229,56 @@ class CheckpointController(TorchPolicyController):
         name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                         else self.path.stem)
         super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)))
+        self.escape = resolve_escape(escape, None)
+
+
+class EscapingController:
+    """A learned controller behind the stall escape (:class:`core.escape.StallEscape`).
+
+    Every step it takes the team centroid from ``state.positions`` and the goal from
+    ``state.goal``, asks the escape where to head, and gives the inner controller observations
+    whose o_g points there (:func:`core.guide.with_goal`). The episode keeps the real goal.
+    """
+
+    def __init__(self, inner: _RowPolicyController, spec: TeamSpec,
+                 config: EscapeConfig) -> None:
+        self.inner = inner
+        self.spec = spec
+        self.config = config
+        self.name = inner.name
+        self.deterministic = inner.deterministic
+        self.path = getattr(inner, "path", None)
+        self.safety = inner.safety
+        self.escape: EscapeConfig | None = config
+        self.state: StallEscape | None = None
+        """The escape's per-team state (after :meth:`reset`)."""
+
+    def reset(self, scenarios: Any) -> None:
+        """A fresh escape state per scenario (one, or one per environment)."""
+        self._single = isinstance(scenarios, Scenario)
+        self.state = StallEscape(self.config, 1 if self._single else len(scenarios))
+        self.inner.reset(scenarios)
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """The inner controller's actions on observations aimed where the escape says."""
+        if self.state is None:
+            raise RuntimeError("EscapingController.act: call reset(scenarios) first")
+        if state is None:
+            raise ValueError("EscapingController.act: needs the team state (positions, goal)")
+        obs = _check_observations(observations, self.spec, "EscapingController")
+        pos, head = np.asarray(state.positions), np.asarray(state.headings)
+        goal = np.asarray(state.goal, dtype=np.float64)
+        if self._single:
+            obs, pos, head, goal = obs[None], pos[None], head[None], goal[None]
+        target = self.state.target(pos.mean(axis=1), goal.reshape(-1, 2))
+        actions = self.inner.act(with_goal(obs, pos, head, target, self.spec))
+        return actions[0] if self._single else actions
+
+
+def with_escape(controller: Any, spec: TeamSpec) -> Any:
+    """``controller`` behind its model's stall escape, or itself when it has none."""
+    config = getattr(controller, "escape", None)
+    return controller if config is None else EscapingController(controller, spec, config)
 
 
 class GuidedController:
@@ -232,6 +299,8 @@ class GuidedController:
         self.deterministic = inner.deterministic
         self.path = getattr(inner, "path", None)
         self.safety = inner.safety
+        self.escape: EscapeConfig | None = None
+        """Guide points replace the stall escape."""
         self.planner: GuidePlanner | None = None
         self.last_guide: np.ndarray | None = None
         """The guide points of the last :meth:`act` ``(B, 2)`` (or ``(2,)`` for one team)."""

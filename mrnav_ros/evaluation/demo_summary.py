@@ -61,14 +61,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
     from mrnav_ros.core.safety import parse_safety_choice
-    from mrnav_ros.evaluation.controllers import OnnxController
+    from mrnav_ros.evaluation.controllers import OnnxController, with_escape
     from mrnav_ros.evaluation.evaluate import run_episodes
 
     # The demo's own draw first, then seeds 0 .. draws-1: the evaluator's one heading draw.
     draws = [prepare_scenes(spec, [], [args.scenario], s)[0]
              for s in [args.seed, *range(args.draws)]]
     scene = draws[0][1]
-    ctrl = OnnxController(args.model, spec, safety=parse_safety_choice("model"))
+    # as the demo's nodes run the model: its recorded safety filter and stall escape
+    ctrl = with_escape(OnnxController(args.model, spec, safety=parse_safety_choice("model")),
+                       spec)
     episodes = run_episodes(ctrl, draws, spec)
     same, rest = episodes[0], episodes[1:]
     won = [e for e in rest if e.record.status.name == "SUCCESS"]

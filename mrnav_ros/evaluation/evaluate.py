@@ -60,6 +60,7 @@ import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
+from mrnav_ros.core.escape import EscapeConfigError, parse_escape_choice
 from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import Scenario, load_scenario, named_scenarios
@@ -73,6 +74,7 @@ from mrnav_ros.evaluation.controllers import (
     TeacherController,
     TeamController,
     TeamState,
+    with_escape,
 )
 from mrnav_ros.evaluation.results import (
     ACTION_NOTE,
@@ -249,6 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="lidar safety filter behind the learned policies (not in the "
                         "paper; mrnav_ros.core.safety): 'model' = the one each model was "
                         "trained behind, if any (default); 'off'; or a margin in metres")
+    parser.add_argument("--stall-escape", default="model", metavar="MODE",
+                        help="map-free stall escape around the learned policies (not in the "
+                        "paper; mrnav_ros.core.escape): 'model' = the one each model's "
+                        "sidecar records, if any (default); 'on' (its default settings); "
+                        "'off'. Not combined with --guide-points, which replace it")
     return parser
 
 
@@ -292,6 +299,10 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     """(name, kind, controllers, info) per method, in policy/checkpoint/APF order."""
     groups: list[tuple[str, str, list[Any], dict[str, Any]]] = []
     safety = parse_safety_choice(args.safety_filter)
+    try:
+        escape = parse_escape_choice(args.stall_escape)
+    except EscapeConfigError as exc:
+        raise SystemExit(f"mrnav-eval: --stall-escape: {exc}") from None
 
     guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin,
                          line_of_sight=not args.guide_no_line_of_sight)
@@ -299,18 +310,25 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
 
     def info(ctrls: list[Any]) -> dict[str, Any]:
         filters = [None if c.safety is None else c.safety.to_dict() for c in ctrls]
+        escapes = [None if c.escape is None else c.escape.to_dict() for c in ctrls]
         return {"safety_filter": filters[0] if all(f == filters[0] for f in filters)
-                else filters, "guide_points": None if guide is None else guide.to_dict()}
+                else filters, "guide_points": None if guide is None else guide.to_dict(),
+                "stall_escape": escapes[0] if all(e == escapes[0] for e in escapes)
+                else escapes}
 
     def guided(ctrl: Any) -> Any:
-        return ctrl if guide is None else GuidedController(ctrl, spec, guide)
+        if guide is None:
+            return with_escape(ctrl, spec)
+        ctrl.escape = None  # guide points replace the escape
+        return GuidedController(ctrl, spec, guide)
 
     for k, paths in enumerate(args.policy):
-        ctrls = [guided(OnnxController(p, spec, safety=safety)) for p in paths]
+        ctrls = [guided(OnnxController(p, spec, safety=safety, escape=escape)) for p in paths]
         groups.append((f"policy{k + 1}" if len(args.policy) > 1 else "policy", "onnx", ctrls,
                        info(ctrls)))
     for k, paths in enumerate(args.checkpoint):
-        ctrls = [guided(CheckpointController(p, spec, safety=safety)) for p in paths]
+        ctrls = [guided(CheckpointController(p, spec, safety=safety, escape=escape))
+                 for p in paths]
         groups.append((f"checkpoint{k + 1}" if len(args.checkpoint) > 1 else "checkpoint",
                        "checkpoint", ctrls, info(ctrls)))
     if args.apf:

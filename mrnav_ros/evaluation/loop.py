@@ -99,6 +99,8 @@ class LoopConfig:
     """Extra ``-p key:=value`` for every policy node."""
     safety_filter: str = "model"
     """The policy nodes' ``safety_filter`` (and the batched comparison's)."""
+    stall_escape: str = "model"
+    """The policy nodes' ``stall_escape`` (and the batched comparison's)."""
     episode_timeout: float = 300.0
     """Wall seconds one episode may take before it is abandoned."""
     team_config: str = ""
@@ -217,7 +219,7 @@ def run_loop_episode(scenario_file: Path, cfg: LoopConfig, spec: TeamSpec, seed:
             for name in team:
                 params = [("robot_name", name), ("model_path", cfg.model.resolve()),
                           ("use_sim_time", True), ("safety_filter", cfg.safety_filter),
-                          ("tick_sync", cfg.lockstep),
+                          ("stall_escape", cfg.stall_escape), ("tick_sync", cfg.lockstep),
                           ("team_config", cfg.team_config), *cfg.policy_params]
                 nodes.start(name, [py, "-m", "mrnav_ros.nodes.policy_node", "--ros-args",
                                    "-r", f"__ns:=/{name}", "--params-file",
@@ -420,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--safety-filter", default="model", metavar="MODE",
                         help="the policy nodes' safety_filter: model (default), off or a "
                         "margin in metres")
+    parser.add_argument("--stall-escape", default="model", metavar="MODE",
+                        help="the policy nodes' stall_escape: model (default), on or off")
     parser.add_argument("--episode-timeout", type=float, default=300.0, metavar="S",
                         help="wall seconds per episode before it is abandoned (default 300)")
     parser.add_argument("--team-config", default="", help="team spec YAML "
@@ -447,7 +451,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          horizon=args.horizon,
                          sim_params=parse_params(args.sim_param, "--sim-param"),
                          policy_params=parse_params(args.policy_param, "--policy-param"),
-                         safety_filter=args.safety_filter,
+                         safety_filter=args.safety_filter, stall_escape=args.stall_escape,
                          episode_timeout=args.episode_timeout, team_config=args.team_config)
     except (ValueError, OSError) as exc:  # ConfigError and ScenarioError are ValueErrors
         print(f"mrnav-eval-loop: {exc}", file=sys.stderr)
@@ -496,15 +500,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not episodes:
         return code
     done_keys = {(e.scene, e.seed) for e in episodes}
+    options = {"safety_filter": cfg.safety_filter, "stall_escape": cfg.stall_escape}
     methods = [MethodResult("loop", "onnx-loop", [ModelResult(cfg.model.stem, str(cfg.model),
-                                                              episodes)],
-                            {"safety_filter": cfg.safety_filter})]
+                                                              episodes)], dict(options))]
     agreement = None
     if not args.no_compare:
+        from mrnav_ros.core.escape import parse_escape_choice
         from mrnav_ros.core.safety import parse_safety_choice
-        from mrnav_ros.evaluation.controllers import OnnxController
+        from mrnav_ros.evaluation.controllers import OnnxController, with_escape
 
-        ctrl = OnnxController(cfg.model, spec, safety=parse_safety_choice(cfg.safety_filter))
+        ctrl = with_escape(OnnxController(cfg.model, spec,
+                                          safety=parse_safety_choice(cfg.safety_filter),
+                                          escape=parse_escape_choice(cfg.stall_escape)), spec)
         batched: list[EpisodeResult] = []
         for seed, scenes in plan:
             for e in run_episodes(ctrl, scenes, spec, cfg.horizon, seed):
@@ -512,7 +519,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     batched.append(dataclasses.replace(e, seed=seed))
         methods.append(MethodResult("batched", "onnx", [ModelResult(cfg.model.stem,
                                                                     str(cfg.model), batched)],
-                                    {"safety_filter": cfg.safety_filter}))
+                                    dict(options)))
         agreement, rows = agreement_markdown(episodes, batched, spec)
     dt_physics = float(dict(cfg.sim_params).get("physics_dt", 0.05))
     header = {

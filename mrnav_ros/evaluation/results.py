@@ -165,6 +165,9 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             lines.append(f"- {m.name}: guide points from a planner with the map (not the "
                          "learned method alone) "
                          + ("off" if gp is None else json.dumps(gp, sort_keys=True)))
+            se = m.info.get("stall_escape")
+            lines.append(f"- {m.name}: map-free stall escape (not in the paper) "
+                         + ("off" if se is None else json.dumps(se, sort_keys=True)))
         elif m.kind == "planner":
             lines.append(f"- {m.name}: centralized reference planner with the whole map, all "
                          "robots planned jointly before the first step (not a decentralized "

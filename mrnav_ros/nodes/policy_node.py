@@ -15,7 +15,11 @@ Each control tick (``control_rate``, default 2 Hz = the trained dt) it
    team goal (PointStamped or PoseStamped, reliable + transient-local);
 3. runs the ONNX policy (:class:`mrnav_ros.runtime.policy.OnnxPolicy`), then the lidar safety
    filter (:mod:`mrnav_ros.core.safety`; not in the paper) if the model was trained behind
-   one, or as parameter ``safety_filter`` says (``model`` | ``off`` | a margin in metres);
+   one, or as parameter ``safety_filter`` says (``model`` | ``off`` | a margin in metres).
+   Before it, the map-free stall escape (:mod:`mrnav_ros.core.escape`; not in the paper), if
+   the model's sidecar records one or parameter ``stall_escape`` (``model`` | ``on`` | ``off``)
+   asks for it, aims the goal observation at a virtual goal while the team's progress stalls;
+   each robot runs its own copy on the same mocap poses, so the team agrees without messages;
 4. publishes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``):
    holonomic ``linear.x``/``linear.y`` in ``base_link``, ``angular.z = 0``, norm <= v_max.
 
@@ -51,6 +55,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
+from mrnav_ros.core.escape import EscapeConfigError, StallEscape, parse_escape_choice
 from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
 from mrnav_ros.nodes.parameters import (
@@ -147,8 +152,16 @@ class PolicyNode(Node):
             safety = parse_safety_choice(p["safety_filter"])
         except SafetyFilterError as exc:
             raise StartupError(f"parameter safety_filter: {exc}") from None
+        try:
+            escape_choice = parse_escape_choice(p["stall_escape"])
+        except EscapeConfigError as exc:
+            raise StartupError(f"parameter stall_escape: {exc}") from None
         self.policy = policy if policy is not None else \
-            self._load_policy(p["model_path"], safety)
+            self._load_policy(p["model_path"], safety, escape_choice)
+        escape = getattr(self.policy, "escape", None) if escape_choice == "model" \
+            else escape_choice
+        self.escape = None if escape is None else StallEscape(escape)
+        """The stall escape's state (None: off); it advances once per driving tick."""
         self.model_name = str(getattr(self.policy, "path", p["model_path"]))
         sf = getattr(self.policy, "safety", None)
         self.safety_name = "off" if sf is None else \
@@ -208,7 +221,8 @@ class PolicyNode(Node):
             f"{self.robot_name}: model {self.model_name}, team {team}, control "
             f"{1.0 / self.control_period:g} Hz, input timeout {timeout:g} s, v_max "
             f"{self.v_max:g} m/s, cmd_vel {'TwistStamped' if self.stamped else 'Twist'}, "
-            f"safety filter {self.safety_name}")
+            f"safety filter {self.safety_name}, stall escape "
+            f"{'off' if self.escape is None else self.escape.config.to_dict()}")
 
     # ----------------------------------------------------------------------------- setup
     def _declare_parameters(self) -> dict[str, Any]:
@@ -239,10 +253,11 @@ class PolicyNode(Node):
             "tick_sync_timeout": 0.5,
             "warn_period": 2.0,
             "safety_filter": "model",
+            "stall_escape": "model",
         }
         return declare_parameters(self, defaults, text_numbers=("safety_filter",))
 
-    def _load_policy(self, name: str, safety: Any = "model") -> Any:
+    def _load_policy(self, name: str, safety: Any = "model", escape: Any = "model") -> Any:
         from mrnav_ros.runtime.policy import ModelError, OnnxPolicy
 
         try:
@@ -251,7 +266,7 @@ class PolicyNode(Node):
             raise StartupError(f"model not found: {exc}. Train and export one "
                                "(models/mrnav_policy.onnx) or set model_path.") from None
         try:
-            return OnnxPolicy.load(Path(path), self.spec, safety=safety)
+            return OnnxPolicy.load(Path(path), self.spec, safety=safety, escape=escape)
         except ModelError as exc:
             raise StartupError(f"model {path} cannot be used: {exc}") from None
 
@@ -318,10 +333,14 @@ class PolicyNode(Node):
         velocity = self._odom_vel if self.velocity_source == "odom" else \
             np.asarray(self._last_command)
         mates = np.array([self._poses[name][:2] for name in self.teammates])
+        goal = self._goal
+        if self.escape is not None:  # the whole team's centroid, as every teammate sees it
+            centroid = np.mean([self._poses[name][:2] for name in self.team], axis=0)
+            goal = self.escape.target(centroid, goal)
         out = policy_command(self.policy, self.spec, scan.ranges, scan.angle_min,
                              scan.angle_increment, scan.range_min, scan.range_max,
                              self.mount_yaw, self.min_coverage, self._poses[self.robot_name],
-                             mates, velocity, self._goal, self.v_max)
+                             mates, velocity, goal, self.v_max)
         self.last_beams = out.beams
         if out.inference is not None:
             self.inference.add(out.inference)
@@ -426,11 +445,23 @@ class PolicyNode(Node):
         values = status_values(d, self._last_command, self.ticks, self.inference,
                                self.processing, self.observation_age, self.model_name,
                                self.safety_name)
+        values["stall_escape"] = self._escape_status()
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [status]
         self.status_pub.publish(msg)
+
+    def _escape_status(self) -> str:
+        """The ``stall_escape`` status value: off, or the escape's state."""
+        esc = self.escape
+        if esc is None:
+            return "off"
+        if esc.escaping[0]:
+            x, y = esc.virtual[0]
+            return (f"escaping to ({x:.2f}, {y:.2f}), {int(esc.remaining[0])} steps left, "
+                    f"escape {int(esc.escapes[0])}")
+        return f"heading for the goal, {int(esc.stalled[0])} steps without progress"
 
     def stop(self, timeout: float = 1.0) -> None:
         """Publish zero velocity and wait (up to ``timeout`` s) until subscribers have it."""

@@ -17,6 +17,9 @@ never returns NaN: a non-finite output row becomes a zero command and is flagged
 If the sidecar records a lidar safety filter (``safety_filter``: the model was trained
 behind :class:`mrnav_ros.core.safety.SafetyFilter`), :meth:`OnnxPolicy.act` applies it after
 the clip by default; ``OnnxPolicy.load(..., safety=...)`` turns it off or sets another one.
+Likewise a recorded stall escape (``stall_escape``, :mod:`mrnav_ros.core.escape`) becomes
+:attr:`OnnxPolicy.escape`, which the callers that know the team's positions (the policy node,
+the evaluator) run; ``load(..., escape=...)`` overrides it.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, resolve_escape
 from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, resolve_safety
 from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, TeamSpec, spec_differences
@@ -87,7 +91,8 @@ class OnnxPolicy:
 
     def __init__(self, session: Any, sidecar: dict[str, Any], spec: TeamSpec, path: Path,
                  spec_differences_ignored: list[str],
-                 safety: SafetyFilter | None = None) -> None:
+                 safety: SafetyFilter | None = None,
+                 escape: EscapeConfig | None = None) -> None:
         """Use :meth:`load`; this only stores an already checked session."""
         self._session = session
         self.sidecar = sidecar
@@ -102,14 +107,19 @@ class OnnxPolicy:
         """Per row of the last :meth:`act` call: the network gave NaN/inf (zero was returned)."""
         self.safety = safety
         """The lidar safety filter :meth:`act` applies after the clip (None: off)."""
+        self.escape = escape
+        """The stall escape for the team around this policy (None: off). :meth:`act` does not
+        run it: it needs the team's positions, which only the caller has."""
 
     @classmethod
     def load(cls, path_onnx: str | Path, spec: TeamSpec,
-             safety: str | SafetyFilter | None = "model") -> "OnnxPolicy":
+             safety: str | SafetyFilter | None = "model",
+             escape: str | EscapeConfig | None = "model") -> "OnnxPolicy":
         """Load and check ``path_onnx`` and its sidecar against ``spec``; ``ModelError`` if bad.
 
         ``safety``: ``"model"`` applies the safety filter the sidecar records (none if it
-        records none), ``None`` none, a :class:`SafetyFilter` that one.
+        records none), ``None`` none, a :class:`SafetyFilter` that one. ``escape`` chooses
+        :attr:`escape` the same way from the sidecar's ``stall_escape``.
         """
         path = Path(path_onnx)
         if not path.is_file():
@@ -179,7 +189,11 @@ class OnnxPolicy:
             chosen = resolve_safety(safety, sidecar.get("safety_filter"))
         except SafetyFilterError as exc:
             raise ModelError(f"{side}: {exc}") from None
-        return cls(session, sidecar, spec, path, ignored, chosen)
+        try:
+            escape_chosen = resolve_escape(escape, sidecar.get("stall_escape"))
+        except EscapeConfigError as exc:
+            raise ModelError(f"{side}: {exc}") from None
+        return cls(session, sidecar, spec, path, ignored, chosen, escape_chosen)
 
     @staticmethod
     def _session_for(path: Path) -> Any:

@@ -50,8 +50,7 @@ from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
 from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
 from mrnav_ros.train.networks import RobotPolicy, TeamValue
-from mrnav_ros.train.validation import (NO_SELECTION, selection_key, stored_selection,
-                                         validate)
+from mrnav_ros.train.validation import NO_SELECTION, selection_key, stored_selection, validate
 
 __all__ = ["DistillConfig", "DistillTrainer", "export_student", "main", "vel_reliance"]
 

@@ -34,6 +34,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from mrnav_ros.core.escape import EscapeConfig, parse_escape_choice
 from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import TeamSpec
@@ -69,11 +70,14 @@ class _DeterministicPolicy(nn.Module):
 
 
 def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
-                  training: dict[str, Any], safety: SafetyFilter | None = None) -> Path:
+                  training: dict[str, Any], safety: SafetyFilter | None = None,
+                  escape: EscapeConfig | None = None) -> Path:
     """Write ``onnx_path`` and its sidecar (each atomically); returns ``onnx_path``.
 
     ``safety``: the lidar safety filter the policy was trained behind (sidecar key
-    ``safety_filter``; null when none). The runtime applies it by default.
+    ``safety_filter``; null when none). ``escape``: the stall escape the model is deployed
+    with (``stall_escape``; :mod:`mrnav_ros.core.escape`; null when none). The runtime applies
+    both by default.
     """
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
@@ -101,13 +105,18 @@ def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
         "action": action_description(spec),
         "team_spec": spec.to_dict(),
         "safety_filter": None if safety is None else safety.to_dict(),
+        "stall_escape": None if escape is None else escape.to_dict(),
         "training": training,
     }
     return stamp(onnx_path, sidecar)
 
 
-def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None) -> Path:
-    """Export the policy stored in a training checkpoint (file or run directory)."""
+def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None,
+                      escape: EscapeConfig | None = None) -> Path:
+    """Export the policy stored in a training checkpoint (file or run directory).
+
+    ``escape``: the stall escape to record in the sidecar (training does not use one).
+    """
     checkpoint = Path(checkpoint)
     if checkpoint.is_dir():
         checkpoint = checkpoint / CHECKPOINT_NAME
@@ -131,7 +140,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     }
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     safety = config_safety_filter(cfg)
-    return export_policy(policy, spec, out, training, safety)
+    return export_policy(policy, spec, out, training, safety, escape)
 
 
 def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy, dict[str, Any]]:
@@ -206,12 +215,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None,
                         help="output .onnx path (default: <run dir>/policy.onnx); the sidecar "
                              "is written next to it with a .json suffix")
+    parser.add_argument("--stall-escape", choices=("off", "on"), default="off",
+                        help="record the stall escape (mrnav_ros.core.escape, its default "
+                        "settings) in the sidecar, so that the nodes and mrnav-eval run it "
+                        "by default (default: off)")
     args = parser.parse_args(argv)
+    if args.restamp and args.stall_escape != "off":
+        parser.error("--stall-escape re-exports from a checkpoint; --restamp keeps the sidecar")
     if args.restamp:
         path = restamp(args.checkpoint)
         print(f"restamped {path} and {sidecar_path(path)}")
         return 0
-    path = export_checkpoint(args.checkpoint, args.out)
+    path = export_checkpoint(args.checkpoint, args.out,
+                             parse_escape_choice(args.stall_escape))  # type: ignore[arg-type]
     print(f"exported {path} and {sidecar_path(path)}")
     return 0
 

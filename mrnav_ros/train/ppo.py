@@ -82,8 +82,7 @@ from mrnav_ros.train.networks import (
     numpy_obs,
 )
 from mrnav_ros.train.run_log import REWARD_TERMS, RunLogger, git_revision
-from mrnav_ros.train.validation import (NO_SELECTION, selection_key, stored_selection,
-                                         validate)
+from mrnav_ros.train.validation import NO_SELECTION, selection_key, stored_selection, validate
 
 
 # --------------------------------------------------------------------------------------------

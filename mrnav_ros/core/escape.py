@@ -1,0 +1,200 @@
+"""Stall escape: a map-free way out of the dead ends that trap the reactive policy (ours).
+
+The learned policy is memoryless and sees 2 m of lidar, so a concave obstacle between the team
+and its goal can hold it: on validation200 every failure of the shipped policy behind the
+safety filter is a timeout, and nine in ten of those end more than 1.5 m from the goal with
+under 2 m of net centroid motion over their last 100 steps, while the same policy heading for
+map-made guide points solves every one of those scenes (docs/training.md). The team does not
+lack the skill to drive out; it lacks the route.
+
+:class:`StallEscape` gives it one without a map. It watches the team centroid's distance to the
+goal, once per policy step. When that distance has not dropped by ``progress`` for
+``stall_steps`` steps, the team heads for a *virtual goal* ``distance`` metres to one side of
+the goal direction, from where the centroid is then, for ``duration_steps`` steps; then it
+heads for the real goal again with a fresh stall count. Successive escapes of one episode
+alternate sides (left first, as seen facing the goal). The policy gets the virtual goal in
+place of the goal in its observation (o_g), exactly as it gets guide points; the episode, its
+goal test and its metrics keep the real goal.
+
+Every input is what each robot already has: the team's positions (mocap) and the goal. Every
+robot of a team sees the same positions at its synchronised tick, so each one runs its own
+copy and all copies take the same decisions; no message is exchanged. It is not in the paper,
+it is off unless a model's sidecar records it (``stall_escape``) or it is asked for, and it is
+recorded beside the safety filter in every result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["EscapeConfig", "EscapeConfigError", "StallEscape", "parse_escape_choice",
+           "resolve_escape"]
+
+
+class EscapeConfigError(ValueError):
+    """An unusable stall-escape setting (the message names the field)."""
+
+
+@dataclass(frozen=True)
+class EscapeConfig:
+    """The stall escape's settings (steps are policy steps of ``dt``)."""
+
+    stall_steps: int = 30
+    """Steps without ``progress`` metres of centroid progress that start an escape (15 s)."""
+    duration_steps: int = 30
+    """Steps an escape heads for its virtual goal."""
+    distance: float = 4.0
+    """How far to the side of the goal direction the virtual goal lies [m]."""
+    progress: float = 0.5
+    """Decrease of the centroid's goal distance below its best so far that counts as progress
+    [m]."""
+
+    def __post_init__(self) -> None:
+        """Reject unusable settings with a message naming the field."""
+        for name in ("stall_steps", "duration_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise EscapeConfigError(f"stall escape: {name} must be an integer >= 1, "
+                                        f"got {v!r}")
+        for name in ("distance", "progress"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v <= 0:
+                raise EscapeConfigError(f"stall escape: {name} must be a finite number > 0 "
+                                        f"[m], got {v!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The sidecar / results form."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> "EscapeConfig | None":
+        """The inverse of :meth:`to_dict` (None stays None); unknown keys are an error."""
+        if data is None:
+            return None
+        if not isinstance(data, Mapping):
+            raise EscapeConfigError(f"stall escape: expected a mapping, got {data!r}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise EscapeConfigError(f"stall escape: unknown keys {unknown} (known: "
+                                    f"{sorted(known)})")
+        return cls(**dict(data))
+
+
+def parse_escape_choice(text: str) -> "str | EscapeConfig | None":
+    """A CLI / parameter value: ``model`` (the sidecar's), ``off``, or ``on`` (the defaults)."""
+    choice = str(text).strip().lower()
+    if choice == "model":
+        return "model"
+    if choice == "off":
+        return None
+    if choice == "on":
+        return EscapeConfig()
+    raise EscapeConfigError(f"stall escape: expected 'model', 'on' or 'off', got {text!r}")
+
+
+def resolve_escape(choice: "str | EscapeConfig | None",
+                   recorded: Mapping[str, Any] | None) -> EscapeConfig | None:
+    """The escape to run: ``choice`` itself, or for ``"model"`` the one a sidecar ``recorded``."""
+    if choice == "model":
+        return EscapeConfig.from_dict(recorded)
+    if choice is None or isinstance(choice, EscapeConfig):
+        return choice
+    raise EscapeConfigError(f"stall escape: expected 'model', None or an EscapeConfig, "
+                            f"got {choice!r}")
+
+
+class StallEscape:
+    """The escape's state for ``batch`` teams; :meth:`target` once per policy step.
+
+    A team's state starts over at :meth:`reset` and whenever its goal moves (a new episode or a
+    new goal from the operator).
+    """
+
+    def __init__(self, config: EscapeConfig, batch: int = 1) -> None:
+        if not isinstance(config, EscapeConfig):
+            raise TypeError(f"StallEscape: config must be an EscapeConfig, got {config!r}")
+        if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+            raise ValueError(f"StallEscape: batch must be an integer >= 1, got {batch!r}")
+        self.config = config
+        self.batch = int(batch)
+        self.goal = np.full((self.batch, 2), np.nan)
+        """The goal each team's state belongs to."""
+        self.best = np.full(self.batch, np.inf)
+        """Smallest centroid goal distance since the last escape (or the start) [m]."""
+        self.stalled = np.zeros(self.batch, dtype=np.int64)
+        """Steps since ``best`` last dropped by ``progress``."""
+        self.remaining = np.zeros(self.batch, dtype=np.int64)
+        """Steps left of the running escape (0: heading for the goal)."""
+        self.escapes = np.zeros(self.batch, dtype=np.int64)
+        """Escapes started this episode (their parity picks the side)."""
+        self.virtual = np.zeros((self.batch, 2))
+        """The running escape's virtual goal [m, world]."""
+
+    def reset(self, envs: Any = None) -> None:
+        """Start over for the teams ``envs`` (all when None)."""
+        idx = slice(None) if envs is None else np.asarray(envs, dtype=np.int64)
+        self.goal[idx] = np.nan
+        self.best[idx] = np.inf
+        self.stalled[idx] = 0
+        self.remaining[idx] = 0
+        self.escapes[idx] = 0
+
+    @property
+    def escaping(self) -> np.ndarray:
+        """(B,) whether each team heads for a virtual goal now."""
+        return self.remaining > 0
+
+    def target(self, centroids: Any, goals: Any) -> np.ndarray:
+        """The point each team heads for this step ``(B, 2)``: its goal or its virtual goal.
+
+        ``centroids`` and ``goals`` are ``(B, 2)`` (or ``(2,)`` for one team) in the world
+        frame. Advances the state by one step.
+        """
+        single = np.ndim(centroids) == 1
+        c = np.asarray(centroids, dtype=np.float64).reshape(-1, 2)
+        g = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        if c.shape != (self.batch, 2) or g.shape != (self.batch, 2):
+            raise ValueError(f"StallEscape.target: centroids and goals must be ({self.batch}, 2)"
+                             f", got {np.shape(centroids)} and {np.shape(goals)}")
+        if not (np.isfinite(c).all() and np.isfinite(g).all()):
+            raise ValueError("StallEscape.target: centroids and goals must be finite")
+        moved = ~np.all(np.isclose(g, self.goal, rtol=0.0, atol=1e-6), axis=1)
+        if moved.any():
+            self.reset(np.flatnonzero(moved))
+            self.goal[moved] = g[moved]
+        cfg = self.config
+        dist = np.linalg.norm(g - c, axis=1)
+        out = g.copy()
+
+        running = self.remaining > 0
+        out[running] = self.virtual[running]
+        self.remaining[running] -= 1
+        ended = running & (self.remaining == 0)
+        self.best[ended] = dist[ended]
+        self.stalled[ended] = 0
+
+        seeking = ~running
+        improved = seeking & (dist < self.best - cfg.progress)
+        self.best[improved] = dist[improved]
+        self.stalled[improved] = 0
+        self.stalled[seeking & ~improved] += 1
+        start = seeking & (self.stalled >= cfg.stall_steps)
+        if start.any():
+            u = (g[start] - c[start]) / np.maximum(dist[start], 1e-9)[:, None]
+            side = np.where(self.escapes[start] % 2 == 0, 1.0, -1.0)[:, None]
+            left = np.stack([-u[:, 1], u[:, 0]], axis=1)
+            self.virtual[start] = c[start] + cfg.distance * side * left
+            out[start] = self.virtual[start]
+            self.escapes[start] += 1
+            self.remaining[start] = cfg.duration_steps - 1
+            self.stalled[start] = 0
+            done_now = start & (self.remaining == 0)
+            self.best[done_now] = dist[done_now]
+        return out[0] if single else out
