@@ -152,6 +152,16 @@ def test_mrnav_eval_records_the_escape_and_runs_it(tmp_path) -> None:
         info = json.loads((out / "results.json").read_text())["methods"][0]
         assert info["stall_escape"] == (None if choice == "off" else EscapeConfig().to_dict())
         assert "map-free stall escape" in (out / "results.md").read_text()
-    with pytest.raises(SystemExit, match="stall-escape"):
-        main(["--policy", str(model), "--scenes", "block", "--stall-escape", "maybe",
-              "--out", str(tmp_path / "bad")])
+    out = tmp_path / "options"
+    assert main(["--policy", str(model), "--scenes", "block", "--stall-escape", "on",
+                 "--stall-escape-options", "stall_steps=7", "distance=2.5", "--no-figures",
+                 "--horizon", "60", "--out", str(out)]) == 0
+    info = json.loads((out / "results.json").read_text())["methods"][0]
+    assert info["stall_escape"] == EscapeConfig(stall_steps=7, distance=2.5).to_dict()
+    for bad in (["--stall-escape", "maybe"],
+                ["--stall-escape-options", "stall_steps=7"],  # the model's: none to change
+                ["--stall-escape", "on", "--stall-escape-options", "stall_steps=0"],
+                ["--stall-escape", "on", "--stall-escape-options", "steps=3"]):
+        with pytest.raises(SystemExit, match="stall-escape"):
+            main(["--policy", str(model), "--scenes", "block", *bad,
+                  "--out", str(tmp_path / "bad")])

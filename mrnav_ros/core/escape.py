@@ -44,9 +44,9 @@ class EscapeConfigError(ValueError):
 class EscapeConfig:
     """The stall escape's settings (steps are policy steps of ``dt``)."""
 
-    stall_steps: int = 30
-    """Steps without ``progress`` metres of centroid progress that start an escape (15 s)."""
-    duration_steps: int = 30
+    stall_steps: int = 25
+    """Steps without ``progress`` metres of centroid progress that start an escape (12.5 s)."""
+    duration_steps: int = 25
     """Steps an escape heads for its virtual goal."""
     distance: float = 4.0
     """How far to the side of the goal direction the virtual goal lies [m]."""

@@ -60,7 +60,7 @@ import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
-from mrnav_ros.core.escape import EscapeConfigError, parse_escape_choice
+from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
 from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import Scenario, load_scenario, named_scenarios
@@ -256,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "paper; mrnav_ros.core.escape): 'model' = the one each model's "
                         "sidecar records, if any (default); 'on' (its default settings); "
                         "'off'. Not combined with --guide-points, which replace it")
+    parser.add_argument("--stall-escape-options", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="with --stall-escape on: override EscapeConfig fields (e.g. "
+                        "stall_steps=20 distance=3)")
     return parser
 
 
@@ -301,7 +304,12 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     safety = parse_safety_choice(args.safety_filter)
     try:
         escape = parse_escape_choice(args.stall_escape)
-    except EscapeConfigError as exc:
+        if args.stall_escape_options:
+            if not isinstance(escape, EscapeConfig):
+                raise EscapeConfigError("--stall-escape-options needs --stall-escape on")
+            escape = parse_overrides(escape, args.stall_escape_options,
+                                     "--stall-escape-options")
+    except (EscapeConfigError, ValueError) as exc:
         raise SystemExit(f"mrnav-eval: --stall-escape: {exc}") from None
 
     guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin,
