@@ -255,3 +255,22 @@ def test_accumulator_running_and_errors():
     with pytest.raises(ValueError, match="goal"):
         EpisodeAccumulator(SPEC, [np.inf, 0.0], traj[0])
     assert math.isnan(fresh.metrics()["connectivity"]) and fresh.metrics()["steps"] == 0
+
+
+def test_is_trapped_tells_circling_far_from_the_goal_from_slow_progress() -> None:
+    from mrnav_ros.core.metrics import TRAP_WINDOW, is_trapped
+
+    goal = np.array([9.0, 5.0])
+    offsets = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    t = np.arange(2 * TRAP_WINDOW + 1)
+    # circling with a 1 m radius round (4, 5): net motion < 2 m, 5 m from the goal
+    circle = np.stack([4.0 + np.cos(0.3 * t), 5.0 + np.sin(0.3 * t)], axis=1)
+    assert is_trapped(circle[:, None, :] + offsets, goal)
+    # creeping 0.03 m per step towards the goal: 3 m of net motion in the window
+    creep = np.stack([1.0 + 0.03 * t, np.full(t.shape, 5.0)], axis=1)
+    assert not is_trapped(creep[:, None, :] + offsets, goal)
+    # circling round (8.5, 5) with a 1 m radius stays within 1.5 m of the goal: not a trap
+    near = circle + [4.5, 0.0]
+    assert not is_trapped(near[:, None, :] + offsets, goal)
+    with pytest.raises(ValueError, match="is_trapped"):
+        is_trapped(np.zeros((5, 2)), goal)

@@ -48,6 +48,7 @@ __all__ = [
     "episode_connectivity",
     "episode_efficiency",
     "episode_status",
+    "is_trapped",
     "pair_distances",
     "pair_indices",
     "summarize",
@@ -196,6 +197,32 @@ def efficiency_factors(positions: Any, goal: Any, spec: TeamSpec) -> tuple[float
     speed = length / (steps * spec.dt * spec.v_max) if steps > 0 else math.nan
     direct = start / length if length > 0 else math.nan
     return speed, direct
+
+
+TRAP_WINDOW = 100
+"""Steps at the end of an episode that :func:`is_trapped` looks at (50 s)."""
+TRAP_MOTION = 2.0
+"""Net centroid motion over ``TRAP_WINDOW`` below which a team counts as trapped [m]."""
+TRAP_DISTANCE = 1.5
+"""Final centroid distance to the goal beyond which a team counts as trapped [m]."""
+
+
+def is_trapped(positions: Any, goal: Any) -> bool:
+    """Whether an episode ended trapped: far from the goal and going nowhere (ours).
+
+    ``positions`` is the trajectory ``(T'+1, N, 2)``. True when the final centroid is more
+    than :data:`TRAP_DISTANCE` from ``goal`` and the centroid's net displacement over the last
+    :data:`TRAP_WINDOW` steps (all of them, if fewer) is under :data:`TRAP_MOTION`: the team
+    circles in a pocket rather than making slow progress. A diagnostic of timeouts, not one of
+    the paper's metrics.
+    """
+    pos = _positions(positions, "is_trapped")
+    if pos.ndim != 3:
+        raise ValueError(f"is_trapped: positions must be (T'+1, N, 2), got {pos.shape}")
+    c = centroid(pos)
+    last = c[-(TRAP_WINDOW + 1):]
+    far = float(np.linalg.norm(c[-1] - np.asarray(goal, dtype=np.float64))) > TRAP_DISTANCE
+    return bool(far and float(np.linalg.norm(last[-1] - last[0])) < TRAP_MOTION)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,7 +20,16 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.guide import GuideConfig, GuideField
-from mrnav_ros.core.metrics import EpisodeRecord, efficiency_factors, summarize
+from mrnav_ros.core.metrics import (
+    TRAP_DISTANCE,
+    TRAP_MOTION,
+    TRAP_WINDOW,
+    EpisodeRecord,
+    EpisodeStatus,
+    efficiency_factors,
+    is_trapped,
+    summarize,
+)
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 
@@ -70,6 +79,7 @@ class EpisodeResult:
             "final_centroid_dist": final, "violation_sum": rec.violation_sum,
             "connectivity": rec.connectivity, "efficiency": rec.efficiency(spec),
             "centroid_speed": speed, "directness": directness,
+            "trapped": is_trapped(self.trajectory, self.goal),
             **({} if self.seed is None else {"seed": self.seed}),
         }
 
@@ -198,6 +208,18 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             cells = [_fmt(agg[k], several) for k in METRICS]
             lines.append(f"| {m.name} | {len(m.models)} | {eps} | " + " | ".join(cells) + " |")
         lines.append("")
+        for m in methods:
+            timeouts = [e for mod in m.models for e in mod.episodes
+                        if (s == "all" or e.scene_set == s)
+                        and e.record.status == EpisodeStatus.TIMEOUT]
+            if timeouts:
+                trapped = sum(is_trapped(e.trajectory, e.goal) for e in timeouts)
+                lines.append(f"- {m.name}: {trapped} of {len(timeouts)} timeouts trapped "
+                             f"(ended over {TRAP_DISTANCE:g} m from the goal with under "
+                             f"{TRAP_MOTION:g} m of net centroid motion in the last "
+                             f"{TRAP_WINDOW} steps)")
+        if lines[-1] != "":
+            lines.append("")
     named = [(m, mod) for m in methods for mod in m.models
              if any(e.scene_set == NAMED_SET for e in mod.episodes)]
     if named:
