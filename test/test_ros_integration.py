@@ -338,7 +338,7 @@ def _group_members(pgid: int) -> list[str]:
     "model (train, then export with mrnav-export into models/); the plumbing tests above use "
     "a fixed linear test policy instead"))
 # The scenes the shipped policy passes in 20 of 20 heading draws in the batched world
-# (models/README.md); it passes corridor_with_corners 16 and groove 12 times in 20.
+# (models/README.md); it passes groove 18 and corridor_with_corners 12 times in 20.
 @pytest.mark.parametrize("scene", ["narrow_passageway", "block", "gear"])
 def test_demo_reaches_goal_with_trained_policy(tmp_path: Path, scene: str) -> None:
     proc, out = run_demo(tmp_path, scene, TRAINED, rtf=3.0, timeout=170.0)
@@ -349,8 +349,8 @@ def test_demo_reaches_goal_with_trained_policy(tmp_path: Path, scene: str) -> No
 
 @pytest.mark.skipif(not TRAINED.is_file(), reason="no trained policy in models/ yet")
 def test_demo_with_guide_points_passes_the_groove(tmp_path: Path) -> None:
-    """The groove's dead end traps the shipped policy alone (it times out there in the
-    batched world, models/README.md); with the guide-point node the team goes round it."""
+    """The groove's dead end traps the shipped policy in 2 of 20 heading draws even with its
+    stall escape (models/README.md); with the guide-point node the team goes round it."""
     proc, out = run_demo(tmp_path, "groove", TRAINED, rtf=3.0, timeout=170.0,
                          extra=("--guide",))
     assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
