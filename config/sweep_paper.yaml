@@ -31,6 +31,9 @@ sweep:
     checkpoint_every: 10
   eval:
     select: validation200
+    checkpoint: last               # the policy at the end of the equal budget: with the
+                                   #   connectivity floor first, every trial's best.pt is its
+                                   #   start (iteration 20, before any policy update)
     suites: [validation200, random100]
     horizon: 256
     safety_filter: model

@@ -90,6 +90,7 @@ def test_grid_trials_and_their_mrnav_train_arguments() -> None:
     (grid_dict(methods=["joint", "qmix"]), "unknown method 'qmix'"),
     (grid_dict(seeds=[1, 1]), "repeated"),
     (grid_dict(train={"num_envs": [2, 4]}), "expected one value"),
+    (grid_dict(eval={"checkpoint": "first"}), "eval.checkpoint"),
 ])
 def test_grid_rejects_bad_keys_and_values(data: dict, message: str) -> None:
     with pytest.raises(ConfigError) as err:
@@ -151,6 +152,19 @@ def test_last_progress_reads_the_last_complete_row(tmp_path: Path) -> None:
     row = trial.last_progress(tmp_path)
     assert row == {"iteration": 3.0, "global_step": 48.0, "train_time_s": 1.5,
                    "train_success": 0.75, "val_success": 0.5}
+
+
+def test_eval_checkpoint_chooses_best_or_last(tmp_path: Path) -> None:
+    assert trial.selected_checkpoint(tmp_path) is None
+    (tmp_path / "checkpoint.pt").write_bytes(b"last")
+    assert trial.selected_checkpoint(tmp_path).name == "checkpoint.pt"
+    (tmp_path / "best.pt").write_bytes(b"best")
+    assert trial.selected_checkpoint(tmp_path, "best").name == "best.pt"
+    assert trial.selected_checkpoint(tmp_path, "last").name == "checkpoint.pt"
+    grid = Grid.from_dict(grid_dict(eval={"checkpoint": "last"}), source="g.yaml")
+    args, key = trial.eval_request(tmp_path, "validation200", grid.eval)
+    assert args[:2] == ["--checkpoint", str((tmp_path / "checkpoint.pt").resolve())]
+    assert key["checkpoint"] == "checkpoint.pt" and grid.eval.to_dict()["checkpoint"] == "last"
 
 
 # --------------------------------------------------------------------------- report (fixture)

@@ -16,6 +16,9 @@ error naming the file and the key::
         ippo: {}
       eval:                             # how each trial's selected checkpoint is evaluated
         select: validation200           # the suite that ranks trials (progress, best so far)
+        checkpoint: best                # best: best.pt if the trainer kept one, else
+                                        #   checkpoint.pt; last: checkpoint.pt (the end of
+                                        #   the budget)
         suites: [validation200, random100]  # suites of mrnav-sweep-report
         horizon: 256                    # mrnav-eval --horizon
         safety_filter: model            # mrnav-eval --safety-filter
@@ -47,6 +50,7 @@ from mrnav_ros.core.spec import ConfigError
 
 __all__ = [
     "BUDGET_KEYS",
+    "CHECKPOINT_CHOICES",
     "CHECKPOINT_FILES",
     "METHODS",
     "REFERENCES",
@@ -75,8 +79,11 @@ FILE_OPTIONS: frozenset[str] = frozenset({"config", "team"})
 REFERENCES: tuple[str, ...] = ("apf", "planner")
 """Reference controllers of the report (``mrnav-eval --apf`` / ``--planner``)."""
 CHECKPOINT_FILES: tuple[str, ...] = ("best.pt", "checkpoint.pt")
-"""A run directory's selected checkpoint: the first of these that exists (``best.pt`` is the
-trainer's best by validation200 when it validates during training, ``checkpoint.pt`` the last)."""
+"""A run directory's selected checkpoint with ``eval.checkpoint: best``: the first of these that
+exists (``best.pt`` is the trainer's best by validation200 when it validates during training,
+``checkpoint.pt`` the last). With ``eval.checkpoint: last`` it is ``checkpoint.pt``."""
+CHECKPOINT_CHOICES: tuple[str, ...] = ("best", "last")
+"""Values of ``eval.checkpoint``."""
 
 
 def _mapping(value: Any, where: str, keys: Iterable[str]) -> dict[str, Any]:
@@ -221,8 +228,13 @@ class EvalSpec:
     horizon: int = 256
     safety_filter: str = "model"
     references: tuple[str, ...] = REFERENCES
+    checkpoint: str = "best"
+    """Which checkpoint of a trial is evaluated (:data:`CHECKPOINT_CHOICES`)."""
 
     def __post_init__(self) -> None:
+        if self.checkpoint not in CHECKPOINT_CHOICES:
+            raise ConfigError(f"eval.checkpoint: {self.checkpoint!r}, expected one of "
+                              f"{list(CHECKPOINT_CHOICES)}")
         suites = known_suites()
         for suite in self.suites:
             if suites is not None and suite not in suites:
@@ -245,7 +257,8 @@ class EvalSpec:
     def to_dict(self) -> dict[str, Any]:
         """The evaluation protocol as in the grid file."""
         return {"select": self.select, "suites": list(self.suites), "horizon": self.horizon,
-                "safety_filter": self.safety_filter, "references": list(self.references)}
+                "safety_filter": self.safety_filter, "references": list(self.references),
+                "checkpoint": self.checkpoint}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -91,7 +91,7 @@ def make_report(sweep_dir: str | Path, out: str | Path, suites: Sequence[str] | 
                                "group": t.group(several), "budget": t.budget.to_dict(),
                                "run_dir": str(run_dir), "progress": last_progress(run_dir),
                                "checkpoint": None, "metrics": {}}
-        ckpt = selected_checkpoint(run_dir)
+        ckpt = selected_checkpoint(run_dir, grid.eval.checkpoint)
         if ckpt is None:
             log(f"mrnav-sweep-report: {t.name}: no checkpoint yet, left out")
             trials.append(row)

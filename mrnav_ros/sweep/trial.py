@@ -57,9 +57,13 @@ PROGRESS_KEYS = {"iteration": "iteration", "global_step": "global_step",
 """progress.csv columns reported to Tune while training (column -> metric name)."""
 
 
-def selected_checkpoint(run_dir: str | Path) -> Path | None:
-    """The run's selected checkpoint (:data:`~mrnav_ros.sweep.grid.CHECKPOINT_FILES` order)."""
-    for name in CHECKPOINT_FILES:
+def selected_checkpoint(run_dir: str | Path, which: str = "best") -> Path | None:
+    """The run's checkpoint that ``eval.checkpoint`` (``which``) selects, or None.
+
+    ``best``: the first of :data:`~mrnav_ros.sweep.grid.CHECKPOINT_FILES` that exists;
+    ``last``: ``checkpoint.pt``.
+    """
+    for name in CHECKPOINT_FILES if which == "best" else CHECKPOINT_FILES[-1:]:
         path = Path(run_dir) / name
         if path.is_file():
             return path
@@ -198,7 +202,7 @@ def eval_request(run_dir: str | Path, suite: str, spec: EvalSpec,
                  name: str | None = None) -> tuple[list[str], dict[str, Any]]:
     """``mrnav-eval`` arguments and cache key for the run's selected checkpoint on ``suite``."""
     run_dir = Path(run_dir).resolve()
-    ckpt = selected_checkpoint(run_dir)
+    ckpt = selected_checkpoint(run_dir, spec.checkpoint)
     if ckpt is None:
         raise FileNotFoundError(f"{run_dir}: no {' or '.join(CHECKPOINT_FILES)} to evaluate")
     stat = ckpt.stat()
