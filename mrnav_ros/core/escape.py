@@ -16,9 +16,12 @@ alternate sides (left first, as seen facing the goal). The policy gets the virtu
 place of the goal in its observation (o_g), exactly as it gets guide points; the episode, its
 goal test and its metrics keep the real goal.
 
-Every input is what each robot already has: the team's positions (mocap) and the goal. Every
-robot of a team sees the same positions at its synchronised tick, so each one runs its own
-copy and all copies take the same decisions; no message is exchanged. It is not in the paper,
+Every input is what each robot already has: the team's positions (mocap) and the goal. Each
+policy node runs its own copy and no message is exchanged: the robots see the same mocap poses,
+so copies that tick together (``tick_sync`` in the loop evaluator) take the same decisions, and
+copies whose ticks are up to one period apart start an escape up to one step apart, towards
+virtual goals up to ``v_max * dt`` apart. A node restarted mid-episode starts over, and may then
+pick the other side than its teammates for its next escape. It is not in the paper,
 it is off unless a model's sidecar records it (``stall_escape``) or it is asked for, and it is
 recorded beside the safety filter in every result.
 """
