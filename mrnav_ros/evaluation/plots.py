@@ -154,6 +154,7 @@ def training_curves(path: str | Path, runs: Mapping[str, Sequence[str | Path]],
     their ranges) and drawn as mean with a min-max band, as for the paper's three seeds.
     """
     from matplotlib.figure import Figure
+    from matplotlib.ticker import EngFormatter
 
     path = Path(path)
     panels = (("episode_return", "Episode return"), ("success_rate", "Success rate"))
@@ -181,6 +182,7 @@ def training_curves(path: str | Path, runs: Mapping[str, Sequence[str | Path]],
                                 alpha=0.2, linewidth=0)
             ax.set_title(label, fontsize=10)
             ax.set_xlabel("team steps" if xkey == "global_step" else "iteration")
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 200k, 1.5M: no overlap
             ax.grid(alpha=0.3)
     for ax in axes:
         if ax.get_legend_handles_labels()[0]:
