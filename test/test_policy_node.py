@@ -460,6 +460,10 @@ def test_stall_escape_parameter_turns_a_stalled_team_aside(ctx: Any,
         assert problem is None and node._escape_status().startswith("escaping to")
         virtual = centroid + cfg.distance * np.array([2.0, 6.0]) / math.hypot(2.0, 6.0)
         assert action == pytest.approx(tuple(0.1 * virtual), abs=1e-5)
+        # a pose that slipped past the watchdog as NaN gives no command, not an exception
+        node._poses["robot3"] = (math.nan, 0.0, 0.0)
+        action, problem = node._compute_action()
+        assert action is None and problem is not None and "finite" in problem.detail
     finally:
         node.destroy_node()
 

@@ -336,7 +336,10 @@ class PolicyNode(Node):
         goal = self._goal
         if self.escape is not None:  # the whole team's centroid, as every teammate sees it
             centroid = np.mean([self._poses[name][:2] for name in self.team], axis=0)
-            goal = self.escape.target(centroid, goal)
+            try:
+                goal = self.escape.target(centroid, goal)
+            except ValueError as exc:  # a non-finite pose or goal: no command from it
+                return None, InputProblem("observation", "invalid", None, str(exc))
         out = policy_command(self.policy, self.spec, scan.ranges, scan.angle_min,
                              scan.angle_increment, scan.range_min, scan.range_max,
                              self.mount_yaw, self.min_coverage, self._poses[self.robot_name],
