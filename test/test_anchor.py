@@ -127,22 +127,29 @@ def test_value_warmup_freezes_the_policy_and_fits_the_value(tmp_path) -> None:
     assert not torch.equal(policy_params(trainer), pol)
 
 
-def test_validation_keeps_best_pt_only_when_it_improves(tmp_path, monkeypatch) -> None:
-    scores = iter([0.4, 0.2, 0.6])
+def validate_three_times(run, monkeypatch, scores):
+    """Train 3 iterations, each validated with the next (success, connectivity) of ``scores``;
+    returns the trainer and best.pt's iteration after each."""
+    scores = iter(scores)
 
     def fake_validate(policy, spec, safety=None, horizon=256, prefix="val", suite=""):
-        value = next(scores)
-        return {f"{prefix}_success": value, f"{prefix}_collision": 0.0,
-                f"{prefix}_efficiency": 0.5, f"{prefix}_connectivity": 0.0}
+        success, connectivity = next(scores)
+        return {f"{prefix}_success": success, f"{prefix}_collision": 0.0,
+                f"{prefix}_efficiency": 0.5, f"{prefix}_connectivity": connectivity}
 
     monkeypatch.setattr(ppo, "validate", fake_validate)
-    run = tmp_path / "run"
     trainer = PPOTrainer(cfg(eval_every=1, total_steps=16 * 3, checkpoint_every=1), SPEC, run,
                          make_world=small_world)
     kept = []
     for _ in range(3):
         trainer.train(max_iterations=1)
         kept.append(load_checkpoint(run / BEST_NAME)["iteration"])
+    return trainer, kept
+
+
+def test_validation_keeps_best_pt_only_when_it_improves(tmp_path, monkeypatch) -> None:
+    run = tmp_path / "run"
+    trainer, kept = validate_three_times(run, monkeypatch, [(0.4, 0.0), (0.2, 0.0), (0.6, 0.0)])
     assert kept == [1, 1, 3]
     assert trainer.best == (1.0, 0.6, 0.5)
     rows = (run / "progress.csv").read_text().splitlines()
@@ -153,23 +160,10 @@ def test_validation_keeps_best_pt_only_when_it_improves(tmp_path, monkeypatch) -
 
 
 def test_validation_prefers_the_connectivity_floor_over_success(tmp_path, monkeypatch) -> None:
-    # (success, connectivity) per validation: the second succeeds more but stretches the team
-    # below the floor, so best.pt stays at the first until the third meets both.
-    scores = iter([(0.5, -0.04), (0.9, -0.08), (0.6, -0.03)])
-
-    def fake_validate(policy, spec, safety=None, horizon=256, prefix="val", suite=""):
-        success, connectivity = next(scores)
-        return {f"{prefix}_success": success, f"{prefix}_collision": 0.0,
-                f"{prefix}_efficiency": 0.5, f"{prefix}_connectivity": connectivity}
-
-    monkeypatch.setattr(ppo, "validate", fake_validate)
-    run = tmp_path / "run"
-    trainer = PPOTrainer(cfg(eval_every=1, total_steps=16 * 3, checkpoint_every=1), SPEC, run,
-                         make_world=small_world)
-    kept = []
-    for _ in range(3):
-        trainer.train(max_iterations=1)
-        kept.append(load_checkpoint(run / BEST_NAME)["iteration"])
+    # the second succeeds more but stretches the team below the floor, so best.pt stays at
+    # the first until the third meets both
+    trainer, kept = validate_three_times(tmp_path / "run", monkeypatch,
+                                         [(0.5, -0.04), (0.9, -0.08), (0.6, -0.03)])
     assert kept == [1, 1, 3]
     assert trainer.best == (1.0, 0.6, 0.5)
 
