@@ -173,6 +173,9 @@ while kill -0 "$monitor" 2>/dev/null; do
         if ! kill -0 "$pid" 2>/dev/null; then
             wait "$pid"
             code=$?
+            if (( code == 130 || code == 143 )); then  # stopped by the same Ctrl-C or kill
+                say "interrupted: stopping every node"; rc=$code; break 2
+            fi
             say "${names[$k]} exited early (code $code); last lines of $out/logs/${names[$k]}.log:"
             tail -n 15 "$out/logs/${names[$k]}.log" | sed 's/^/    /'
             rc=4
@@ -192,6 +195,7 @@ if [[ -z "$rc" ]]; then
         0) rc=0 ;;
         10|11) rc=1 ;;
         12) rc=3 ;;
+        130|143) rc=130; say "interrupted: stopping every node" ;;  # stopped before a result
         *) rc=4; say "the monitor failed; last lines of $out/logs/monitor.log:"
            tail -n 15 "$out/logs/monitor.log" | sed 's/^/    /' ;;
     esac
@@ -206,6 +210,7 @@ case "$rc" in
        say "figure: $png" ;;
     1) say "FAILED (collision or timeout): see $json and $png" ;;
     3) say "the simulator delivered no ground truth; see $out/logs/sim.log" ;;
+    130|143) ;;  # interrupted: said above
     *) say "FAILED (exit code $rc); see $out/logs/" ;;
 esac
 if [[ -f "$json" && ( "$rc" == 0 || "$rc" == 1 ) ]]; then

@@ -138,8 +138,13 @@ class _Probe:
 
         from mrnav_ros.nodes import qos
 
+        from rclpy.signals import SignalHandlerOptions
+
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain)
+        # rclpy's own SIGINT handler would shut the context down instead of letting Ctrl-C
+        # reach this process as KeyboardInterrupt, and the episode would run on
+        rclpy.init(context=self.context, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("mrnav_eval_loop_probe", context=self.context)
         self.ticks: dict[str, list[tuple[float, str, float, float]]] = {n: [] for n in team}
         self.sim: dict[str, str] = {}
