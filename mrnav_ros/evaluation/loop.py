@@ -135,10 +135,9 @@ class _Probe:
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
+        from rclpy.signals import SignalHandlerOptions
 
         from mrnav_ros.nodes import qos
-
-        from rclpy.signals import SignalHandlerOptions
 
         self.context = rclpy.Context()
         # rclpy's own SIGINT handler would shut the context down instead of letting Ctrl-C
@@ -462,8 +461,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mrnav-eval-loop: {exc}", file=sys.stderr)
         return 2
     command = "mrnav-eval-loop " + " ".join(sys.argv[1:] if argv is None else list(argv))
-    # SIGTERM ends the run as Ctrl-C does: the running episode's nodes are stopped.
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # SIGTERM ends the run as Ctrl-C does: the running episode's nodes are stopped. SIGINT
+    # gets a handler of its own too, since a process that a script started in the background
+    # inherits SIGINT ignored.
+    previous = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT,
+                                                                      signal.SIGTERM)}
     episodes: list[EpisodeResult] = []
     runs: list[dict[str, Any]] = []
     interrupted = failed = False
@@ -500,7 +502,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mrnav-eval-loop: episode {k} failed: {exc}", file=sys.stderr, flush=True)
         failed = True
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     code = 130 if interrupted else 1 if failed else 0
     if not episodes:
         return code
