@@ -232,47 +232,76 @@ class CheckpointController(TorchPolicyController):
         self.escape = resolve_escape(escape, None)
 
 
-class EscapingController:
-    """A learned controller behind the stall escape (:class:`core.escape.StallEscape`).
+class _ReaimedController:
+    """Shared part of the wrappers that re-aim a learned controller's o_g (escape, guide points).
 
-    Every step it takes the team centroid from ``state.positions`` and the goal from
-    ``state.goal``, asks the escape where to head, and gives the inner controller observations
-    whose o_g points there (:func:`core.guide.with_goal`). The episode keeps the real goal.
+    Every step it reads the team's world state, asks :meth:`_targets` where each team heads,
+    and gives the inner controller observations whose o_g points there
+    (:func:`core.guide.with_goal`). The episode, its goal test and its metrics keep the goal.
     """
 
-    def __init__(self, inner: _RowPolicyController, spec: TeamSpec,
-                 config: EscapeConfig) -> None:
+    escape: EscapeConfig | None = None
+
+    def __init__(self, inner: _RowPolicyController, spec: TeamSpec) -> None:
         self.inner = inner
         self.spec = spec
-        self.config = config
         self.name = inner.name
         self.deterministic = inner.deterministic
         self.path = getattr(inner, "path", None)
         self.safety = inner.safety
-        self.escape: EscapeConfig | None = config
-        self.state: StallEscape | None = None
-        """The escape's per-team state (after :meth:`reset`)."""
+        self._ready = False
 
     def reset(self, scenarios: Any) -> None:
-        """A fresh escape state per scenario (one, or one per environment)."""
+        """Start the wrapper's per-team state for one scenario or one per environment."""
         self._single = isinstance(scenarios, Scenario)
-        self.state = StallEscape(self.config, 1 if self._single else len(scenarios))
+        self._start([scenarios] if self._single else list(scenarios))
+        self._ready = True
         self.inner.reset(scenarios)
 
     def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
-        """The inner controller's actions on observations aimed where the escape says."""
-        if self.state is None:
-            raise RuntimeError("EscapingController.act: call reset(scenarios) first")
+        """The inner controller's actions on observations aimed at :meth:`_targets`."""
+        where = type(self).__name__
+        if not self._ready:
+            raise RuntimeError(f"{where}.act: call reset(scenarios) first")
         if state is None:
-            raise ValueError("EscapingController.act: needs the team state (positions, goal)")
-        obs = _check_observations(observations, self.spec, "EscapingController")
+            raise ValueError(f"{where}.act: needs the team state (positions, headings, goal)")
+        obs = _check_observations(observations, self.spec, where)
         pos, head = np.asarray(state.positions), np.asarray(state.headings)
         goal = np.asarray(state.goal, dtype=np.float64)
         if self._single:
             obs, pos, head, goal = obs[None], pos[None], head[None], goal[None]
-        target = self.state.target(pos.mean(axis=1), goal.reshape(-1, 2))
+        target = self._targets(pos, goal.reshape(-1, 2))
         actions = self.inner.act(with_goal(obs, pos, head, target, self.spec))
         return actions[0] if self._single else actions
+
+    def _start(self, scenarios: list[Any]) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _targets(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+
+class EscapingController(_ReaimedController):
+    """A learned controller behind the stall escape (:class:`core.escape.StallEscape`).
+
+    Every step the escape takes the team centroid from ``state.positions`` and the goal from
+    ``state.goal`` and says where to head: the goal, or a virtual goal while a stall lasts.
+    """
+
+    def __init__(self, inner: _RowPolicyController, spec: TeamSpec,
+                 config: EscapeConfig) -> None:
+        super().__init__(inner, spec)
+        self.config = config
+        self.escape = config
+        self.state: StallEscape | None = None
+        """The escape's per-team state (after :meth:`reset`)."""
+
+    def _start(self, scenarios: list[Any]) -> None:
+        self.state = StallEscape(self.config, len(scenarios))
+
+    def _targets(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        assert self.state is not None
+        return self.state.target(positions.mean(axis=1), goals)
 
 
 def with_escape(controller: Any, spec: TeamSpec) -> Any:
@@ -281,51 +310,30 @@ def with_escape(controller: Any, spec: TeamSpec) -> Any:
     return controller if config is None else EscapingController(controller, spec, config)
 
 
-class GuidedController:
+class GuidedController(_ReaimedController):
     """A learned controller that heads for guide points instead of the goal (global map).
 
     At :meth:`reset` it builds a :class:`core.guide.GuidePlanner` for the scenarios; at every
-    :meth:`act` it takes the team's guide point from ``state.positions`` and gives the inner
-    controller observations whose o_g points at it (:func:`core.guide.with_goal`). The episode,
-    its goal test and its metrics still use the scenario's goal.
+    :meth:`act` it takes the team's guide point from ``state.positions``. Guide points replace
+    the stall escape (:attr:`escape` is None).
     """
 
     def __init__(self, inner: _RowPolicyController, spec: TeamSpec,
                  config: GuideConfig | None = None) -> None:
-        self.inner = inner
-        self.spec = spec
+        super().__init__(inner, spec)
         self.config = config or GuideConfig()
-        self.name = inner.name
-        self.deterministic = inner.deterministic
-        self.path = getattr(inner, "path", None)
-        self.safety = inner.safety
-        self.escape: EscapeConfig | None = None
-        """Guide points replace the stall escape."""
         self.planner: GuidePlanner | None = None
         self.last_guide: np.ndarray | None = None
         """The guide points of the last :meth:`act` ``(B, 2)`` (or ``(2,)`` for one team)."""
 
-    def reset(self, scenarios: Any) -> None:
-        """Build the guide fields of the scenarios (one, or one per environment)."""
-        self._single = isinstance(scenarios, Scenario)
-        self.planner = GuidePlanner([scenarios] if self._single else list(scenarios),
-                                    self.spec, self.config)
-        self.inner.reset(scenarios)
+    def _start(self, scenarios: list[Any]) -> None:
+        self.planner = GuidePlanner(scenarios, self.spec, self.config)
 
-    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
-        """The inner controller's actions on observations re-aimed at the guide points."""
-        if self.planner is None:
-            raise RuntimeError("GuidedController.act: call reset(scenarios) first")
-        if state is None:
-            raise ValueError("GuidedController.act: needs the team state (positions, headings)")
-        obs = _check_observations(observations, self.spec, "GuidedController")
-        pos, head = np.asarray(state.positions), np.asarray(state.headings)
-        if self._single:
-            obs, pos, head = obs[None], pos[None], head[None]
-        guide = self.planner.guide_points(pos)
-        actions = self.inner.act(with_goal(obs, pos, head, guide, self.spec))
+    def _targets(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        assert self.planner is not None
+        guide = self.planner.guide_points(positions)
         self.last_guide = guide[0] if self._single else guide
-        return actions[0] if self._single else actions
+        return guide
 
 
 class ApfController:
