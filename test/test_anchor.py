@@ -7,9 +7,10 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from mrnav_ros.core.escape import EscapeConfig  # noqa: E402
 from mrnav_ros.core.metrics import summarize  # noqa: E402
 from mrnav_ros.core.spec import ConfigError, TeamSpec  # noqa: E402
-from mrnav_ros.evaluation.controllers import CheckpointController  # noqa: E402
+from mrnav_ros.evaluation.controllers import CheckpointController, with_escape  # noqa: E402
 from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes  # noqa: E402
 from mrnav_ros.sim.teacher_fields import TeacherFields  # noqa: E402
 from mrnav_ros.sim.world import BatchedWorld, SceneSource  # noqa: E402
@@ -132,7 +133,8 @@ def validate_three_times(run, monkeypatch, scores):
     returns the trainer and best.pt's iteration after each."""
     scores = iter(scores)
 
-    def fake_validate(policy, spec, safety=None, horizon=256, prefix="val", suite=""):
+    def fake_validate(policy, spec, safety=None, horizon=256, prefix="val", suite="",
+                      escape=None):
         success, connectivity = next(scores)
         return {f"{prefix}_success": success, f"{prefix}_collision": 0.0,
                 f"{prefix}_efficiency": 0.5, f"{prefix}_connectivity": connectivity}
@@ -185,15 +187,16 @@ def test_stored_selection_reads_old_and_new_checkpoint_keys() -> None:
         stored_selection([0.8])
 
 
-def test_validate_is_what_mrnav_eval_reports(tmp_path) -> None:
+@pytest.mark.parametrize("escape", [None, EscapeConfig(stall_steps=3, duration_steps=4)])
+def test_validate_is_what_mrnav_eval_reports(tmp_path, escape) -> None:
     # The same network through the trainers' validate and through mrnav-eval's checkpoint
-    # controller on the same suite and headings: the same summary.
+    # controller (behind the same escape) on the same suite and headings: the same summary.
     run = tmp_path / "run"
     trainer = PPOTrainer(cfg(), SPEC, run, make_world=small_world)
     trainer.save_checkpoint()
-    mine = validate(trainer.policy, SPEC, suite="named", horizon=40)
+    mine = validate(trainer.policy, SPEC, suite="named", horizon=40, escape=escape)
     scenes = prepare_scenes(SPEC, ["named"], [], seed=0)
-    controller = CheckpointController(run, SPEC, safety=None)
+    controller = with_escape(CheckpointController(run, SPEC, safety=None, escape=escape), SPEC)
     summary = summarize([r.record for r in run_episodes(controller, scenes, SPEC, horizon=40)],
                         SPEC)
     assert mine["val_success"] == summary["success_rate"]

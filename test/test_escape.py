@@ -165,3 +165,120 @@ def test_mrnav_eval_records_the_escape_and_runs_it(tmp_path) -> None:
         with pytest.raises(SystemExit, match="stall-escape"):
             main(["--policy", str(model), "--scenes", "block", *bad,
                   "--out", str(tmp_path / "bad")])
+
+
+# --- training behind the escape (PPOConfig.stall_escape) -------------------------------------
+
+
+class _RecordingWorld:
+    """A small BatchedWorld that records, after reset and every step, what the trainer reads."""
+
+    def __new__(cls, spec, n_envs, seed):
+        from mrnav_ros.sim.world import BatchedWorld, SceneSource
+
+        class Recording(BatchedWorld):
+            def _record(self, obs, done):
+                self.log.append((np.array(obs), self.positions.astype(np.float64),
+                                 self.headings.astype(np.float64),
+                                 self.goal.astype(np.float64), np.array(done)))
+
+            def reset(self, seed=None):
+                obs = super().reset(seed=seed)
+                self.log = []
+                self._record(obs, np.zeros(self.n_envs, bool))
+                return obs
+
+            def step(self, actions):
+                out = super().step(actions)
+                self._record(out.obs, out.done)
+                return out
+
+        return Recording(spec, n_envs, scenes=SceneSource.pool(size=4, cache=False,
+                                                               symmetries=False),
+                         horizon=45, seed=seed)
+
+
+def _escape_trainer(tmp_path, **changes):
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.train.config import PPOConfig
+    from mrnav_ros.train.ppo import PPOTrainer
+
+    base = dict(num_envs=2, num_steps=60, num_minibatches=2, update_epochs=1, total_steps=120,
+                progress_bar=False, tensorboard=False, export_at_end=False, torch_threads=1,
+                stall_escape=True)
+    trainer = PPOTrainer(PPOConfig(**{**base, **changes}), SPEC, tmp_path / "run",
+                         make_world=_RecordingWorld)
+    with torch.no_grad():  # a team that stands still: every episode stalls
+        trainer.policy.mean_head.weight.zero_()
+        trainer.policy.mean_head.bias.zero_()
+        trainer.policy.log_std.fill_(math.log(1e-3))
+    return trainer
+
+
+def test_training_behind_the_escape_reaims_what_the_policy_sees(tmp_path) -> None:
+    from mrnav_ros.core.guide import with_goal
+
+    trainer = _escape_trainer(tmp_path)
+    stats = trainer.collect_rollout()
+    log = trainer.world.log  # reset, then one entry per step
+    # An independent escape fed the recorded world: the buffer holds its re-aimed rows.
+    esc = StallEscape(EscapeConfig(), 2)
+    escaping = 0
+    for t in range(trainer.cfg.num_steps):
+        obs, pos, head, goal, done_before = log[t]
+        if done_before.any():
+            esc.reset(np.flatnonzero(done_before))
+        target = esc.target(pos.mean(axis=1), goal)
+        np.testing.assert_allclose(trainer.buffer.obs[t].numpy(),
+                                   with_goal(obs, pos, head, target, SPEC), atol=1e-5)
+        escaping += int(np.count_nonzero(esc.escaping))
+    assert escaping > 0  # the standing team did stall and escape
+    assert stats["charts/escaping"] == pytest.approx(
+        escaping / trainer.cfg.batch_size, abs=2 / trainer.cfg.batch_size)
+    goal_part = obs_slices(SPEC).goal
+    raw = np.stack([entry[0] for entry in log[:trainer.cfg.num_steps]])
+    assert not np.allclose(trainer.buffer.obs.numpy()[..., goal_part], raw[..., goal_part])
+
+
+def test_training_without_the_escape_keeps_the_world_observations(tmp_path) -> None:
+    trainer = _escape_trainer(tmp_path, stall_escape=False)
+    stats = trainer.collect_rollout()
+    raw = np.stack([entry[0] for entry in trainer.world.log[:trainer.cfg.num_steps]])
+    np.testing.assert_array_equal(trainer.buffer.obs.numpy(), raw)
+    assert math.isnan(stats["charts/escaping"])
+
+
+def test_a_run_trained_behind_the_escape_exports_and_evaluates_with_it(tmp_path) -> None:
+    from mrnav_ros.evaluation.controllers import CheckpointController
+    from mrnav_ros.runtime.policy import OnnxPolicy
+    from mrnav_ros.train.export import export_checkpoint
+
+    trainer = _escape_trainer(tmp_path)
+    trainer.save_checkpoint()
+    run = tmp_path / "run"
+    assert OnnxPolicy.load(export_checkpoint(run, tmp_path / "a.onnx"), SPEC).escape \
+        == EscapeConfig()
+    assert OnnxPolicy.load(export_checkpoint(run, tmp_path / "b.onnx", None), SPEC).escape \
+        is None
+    assert CheckpointController(run, SPEC).escape == EscapeConfig()
+    assert CheckpointController(run, SPEC, escape=None).escape is None
+    plain = _escape_trainer(tmp_path / "plain", stall_escape=False)
+    plain.save_checkpoint()
+    assert OnnxPolicy.load(export_checkpoint(tmp_path / "plain" / "run", tmp_path / "c.onnx"),
+                           SPEC).escape is None
+    assert CheckpointController(tmp_path / "plain" / "run", SPEC).escape is None
+
+
+def test_the_escape_needs_a_world_with_poses(tmp_path) -> None:
+    pytest.importorskip("torch")
+    import types
+
+    from mrnav_ros.core.spec import ConfigError
+    from mrnav_ros.train.config import PPOConfig
+    from mrnav_ros.train.ppo import PPOTrainer
+
+    with pytest.raises(ConfigError, match="stall_escape needs a world"):
+        PPOTrainer(PPOConfig(num_envs=2, num_steps=8, num_minibatches=2, total_steps=16,
+                             progress_bar=False, tensorboard=False, export_at_end=False,
+                             stall_escape=True), SPEC, tmp_path / "run",
+                   make_world=lambda spec, n, seed: types.SimpleNamespace())

@@ -202,7 +202,8 @@ class CheckpointController(TorchPolicyController):
                  escape: str | EscapeConfig | None = "model") -> None:
         """Load the policy network from ``path`` via ``mrnav_ros.train``.
 
-        A checkpoint records no stall escape, so ``escape="model"`` means none.
+        ``escape="model"``: the stall escape's default settings when the run trained behind
+        it (``stall_escape`` in its config), else none.
         """
         from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, spec_differences
         from mrnav_ros.train.checkpoints import (
@@ -229,7 +230,8 @@ class CheckpointController(TorchPolicyController):
         name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                         else self.path.stem)
         super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)))
-        self.escape = resolve_escape(escape, None)
+        self.escape = resolve_escape(
+            escape, EscapeConfig().to_dict() if cfg.get("stall_escape") else None)
 
 
 class _ReaimedController:

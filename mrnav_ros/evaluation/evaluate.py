@@ -254,7 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--stall-escape", default="model", metavar="MODE",
                         help="map-free stall escape around the learned policies (not in the "
                         "paper; mrnav_ros.core.escape): 'model' = the one each model's "
-                        "sidecar records, if any (default); 'on' (its default settings); "
+                        "sidecar records (a checkpoint: the one it trained behind), if any "
+                        "(default); 'on' (its default settings); "
                         "'off'. Not combined with --guide-points, which replace it")
     parser.add_argument("--stall-escape-options", nargs="+", default=[], metavar="KEY=VALUE",
                         help="with --stall-escape on: override EscapeConfig fields (e.g. "

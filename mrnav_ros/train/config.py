@@ -181,6 +181,15 @@ class PPOConfig:
     """
     teacher_decay: float = 0.5
     """Fraction of the budget over which the teacher anchor's weight falls to 0 (ours)."""
+    stall_escape: bool = False
+    """Train behind the stall escape (:mod:`mrnav_ros.core.escape`, its defaults; ours).
+
+    Every rollout step the escape reads each team's centroid and goal and, while a stall
+    lasts, turns the goal that the policy sees (o_g) towards its virtual goal, as the runtime
+    does for a model whose sidecar records the escape. The reward and the episode keep the
+    real goal. Validation runs the escape too, and the export records it. A resumed run starts
+    the escape's per-team state afresh.
+    """
     value_warmup: int = 0
     """Iterations at the start that update only the value (the policy is frozen; ours).
 

@@ -111,11 +111,17 @@ def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
     return stamp(onnx_path, sidecar)
 
 
+AS_TRAINED = "trained"
+"""``export_checkpoint(escape=AS_TRAINED)``: record the stall escape when the run trained
+behind it (``PPOConfig.stall_escape``), else none."""
+
+
 def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None,
-                      escape: EscapeConfig | None = None) -> Path:
+                      escape: EscapeConfig | None | str = AS_TRAINED) -> Path:
     """Export the policy stored in a training checkpoint (file or run directory).
 
-    ``escape``: the stall escape to record in the sidecar (training does not use one).
+    ``escape``: the stall escape to record in the sidecar; :data:`AS_TRAINED` (the default)
+    records its default settings when the run trained behind it and none otherwise.
     """
     checkpoint = Path(checkpoint)
     if checkpoint.is_dir():
@@ -140,6 +146,11 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     }
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     safety = config_safety_filter(cfg)
+    if escape == AS_TRAINED:
+        escape = EscapeConfig() if cfg.get("stall_escape") else None
+    elif escape is not None and not isinstance(escape, EscapeConfig):
+        raise ValueError(f"export_checkpoint: escape must be an EscapeConfig, None or "
+                         f"{AS_TRAINED!r}, got {escape!r}")
     return export_policy(policy, spec, out, training, safety, escape)
 
 
@@ -215,19 +226,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None,
                         help="output .onnx path (default: <run dir>/policy.onnx); the sidecar "
                              "is written next to it with a .json suffix")
-    parser.add_argument("--stall-escape", choices=("off", "on"), default="off",
+    parser.add_argument("--stall-escape", choices=("off", "on"), default=None,
                         help="record the stall escape (mrnav_ros.core.escape, its default "
                         "settings) in the sidecar, so that the nodes and mrnav-eval run it "
-                        "by default (default: off)")
+                        "by default (default: on when the run trained behind it)")
     args = parser.parse_args(argv)
-    if args.restamp and args.stall_escape != "off":
+    if args.restamp and args.stall_escape is not None:
         parser.error("--stall-escape re-exports from a checkpoint; --restamp keeps the sidecar")
     if args.restamp:
         path = restamp(args.checkpoint)
         print(f"restamped {path} and {sidecar_path(path)}")
         return 0
-    path = export_checkpoint(args.checkpoint, args.out,
-                             parse_escape_choice(args.stall_escape))  # type: ignore[arg-type]
+    escape = (AS_TRAINED if args.stall_escape is None
+              else parse_escape_choice(args.stall_escape))
+    path = export_checkpoint(args.checkpoint, args.out, escape)  # type: ignore[arg-type]
     print(f"exported {path} and {sidecar_path(path)}")
     return 0
 

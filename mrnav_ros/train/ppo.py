@@ -57,6 +57,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from mrnav_ros.core.escape import EscapeConfig, StallEscape
+from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.spec import (
@@ -338,7 +340,9 @@ class PPOTrainer:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         """Generator for action noise and minibatch permutations (saved in checkpoints)."""
         self.world = self.make_world(spec, cfg.num_envs, cfg.seed)
-        self.next_obs = numpy_obs(self.world.reset(seed=cfg.seed)).clone()
+        self.escape = self._make_escape()
+        """The stall escape's per-team state (None: ``stall_escape`` is off)."""
+        self.next_obs = self._aimed(self.world.reset(seed=cfg.seed))
         self.iteration = 0
         self.global_step = 0
         self.elapsed = 0.0
@@ -491,7 +495,7 @@ class PPOTrainer:
             self.episode_length = state["episode_length"].copy()
         else:
             seed = resume_world_seed(cfg.seed, self.iteration)
-            self.next_obs = numpy_obs(self.world.reset(seed=seed)).clone()
+            self.next_obs = self._aimed(self.world.reset(seed=seed))
         self.recent_success.extend(state["recent_success"])
         self.best = stored_selection(state.get("best"))
         if self.anchor is not None:
@@ -528,6 +532,28 @@ class PPOTrainer:
         share = min(1.0, progress / cfg.goal_curriculum)
         return cfg.goal_curriculum_start + (1.0 - cfg.goal_curriculum_start) * share
 
+    def _make_escape(self) -> StallEscape | None:
+        """The stall escape's state for the W teams, or None when ``stall_escape`` is off."""
+        if not self.cfg.stall_escape:
+            return None
+        if not all(hasattr(self.world, k) for k in ("positions", "headings", "goal")):
+            raise ConfigError("stall_escape needs a world with positions, headings and goal "
+                              "attributes (BatchedWorld); set stall_escape: false")
+        return StallEscape(EscapeConfig(), self.cfg.num_envs)
+
+    def _aimed(self, obs: Any) -> torch.Tensor:
+        """The world's observations as the policy sees them: o_g re-aimed by the escape.
+
+        Advances the escape by one step (call once per world step). Without the escape the
+        observations are returned unchanged.
+        """
+        if self.escape is None:
+            return numpy_obs(obs).clone()
+        pos = np.asarray(self.world.positions, dtype=np.float64)
+        head = np.asarray(self.world.headings, dtype=np.float64)
+        target = self.escape.target(pos.mean(axis=1), np.asarray(self.world.goal))
+        return numpy_obs(with_goal(obs, pos, head, target, self.spec))
+
     def collect_rollout(self) -> dict[str, float]:
         """Step the W worlds T times with the shared policy (all robots in one batch)."""
         cfg, buf = self.cfg, self.buffer
@@ -543,6 +569,7 @@ class PPOTrainer:
         std = torch.exp(log_std)
         smooth_cut = 1.0 - self.smoothness_factor()
         filtered = 0.0
+        escaping = 0.0
         for t in range(cfg.num_steps):
             obs = self.next_obs
             if self.anchor is not None:
@@ -591,13 +618,19 @@ class PPOTrainer:
                                 quality[key].append(float(np.asarray(getattr(out, key))[w]))
                 self.episode_return[done] = 0.0
                 self.episode_length[done] = 0
-            self.next_obs = numpy_obs(out.obs).clone()
+            if self.escape is not None:
+                escaping += float(np.count_nonzero(self.escape.escaping))
+                if done.any():
+                    self.escape.reset(np.flatnonzero(done))
+            self.next_obs = self._aimed(out.obs)
         buf.last_obs.copy_(self.next_obs)
         self.global_step += cfg.batch_size
         n = cfg.batch_size
         stats = {f"reward/{k}": (v / n if k in out.terms else float("nan"))
                  for k, v in term_sums.items()}
         stats["charts/episodes"] = float(len(ended))
+        stats["charts/escaping"] = (escaping / n if self.escape is not None
+                                    else float("nan"))
         stats["charts/safety_filtered"] = (filtered / (n * self.spec.n_robots)
                                            if self.safety is not None else float("nan"))
         nan = float("nan")
@@ -690,10 +723,12 @@ class PPOTrainer:
         Keeps ``best.pt`` (a full checkpoint) when the selection key improves. Validation
         time is not counted in ``elapsed`` (the training budget).
         """
-        row = validate(self.policy, self.spec, self.safety, prefix="val")
+        escape = EscapeConfig() if self.cfg.stall_escape else None
+        row = validate(self.policy, self.spec, self.safety, prefix="val", escape=escape)
         prefixes: tuple[str, ...] = ("val",)
         if self.safety is not None:
-            row.update(validate(self.policy, self.spec, None, prefix="val_nofilter"))
+            row.update(validate(self.policy, self.spec, None, prefix="val_nofilter",
+                                escape=escape))
             prefixes = ("val", "val_nofilter")
         key = selection_key(row, prefixes)
         if key > self.best:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from mrnav_ros.core.escape import EscapeConfig
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import TeamSpec
 
@@ -28,18 +29,22 @@ VALIDATION_SUITE = "validation200"
 
 def validate(policy: Any, spec: TeamSpec, safety: SafetyFilter | None = None,
              horizon: int = 256, prefix: str = "val",
-             suite: str = VALIDATION_SUITE) -> dict[str, float]:
+             suite: str = VALIDATION_SUITE,
+             escape: EscapeConfig | None = None) -> dict[str, float]:
     """``policy`` on ``suite``: ``{prefix}_success``, ``_collision``, ``_efficiency``, ...
 
-    ``safety``: the lidar safety filter between the policy and the world (None: off). The
-    headings are ``mrnav-eval``'s (seed 0).
+    ``safety``: the lidar safety filter between the policy and the world (None: off).
+    ``escape``: the stall escape in front of the policy (None: off). The headings are
+    ``mrnav-eval``'s (seed 0).
     """
     from mrnav_ros.core.metrics import summarize
-    from mrnav_ros.evaluation.controllers import TorchPolicyController
+    from mrnav_ros.evaluation.controllers import EscapingController, TorchPolicyController
     from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
 
     scenes = prepare_scenes(spec, [suite], [], seed=0)
-    controller = TorchPolicyController(policy, spec, safety=safety)
+    controller: Any = TorchPolicyController(policy, spec, safety=safety)
+    if escape is not None:
+        controller = EscapingController(controller, spec, escape)
     was_training = policy.training
     policy.eval()
     try:
