@@ -408,3 +408,39 @@ def test_bench_learn_prints_the_update_breakdown(capsys):
     assert len(shares) == len(GROUPS) + 1
     assert sum(shares) == pytest.approx(100.0, abs=0.5)
     assert bench(["--repeat", "0"]) == 2
+
+
+@pytest.mark.parametrize("penalty", [0.0, 4.0])
+def test_filter_penalty_charges_the_filters_corrections_in_the_training_reward(tmp_path,
+                                                                              penalty):
+    """Training reward = the world's reward - penalty * sum_i |a_exec - clip(a)| / v_max."""
+    from mrnav_ros.core.observation import clip_action
+
+    cfg = tiny_cfg(num_envs=4, num_steps=8, seed=2, init_std=3.0, safety_margin=0.05,
+                   filter_penalty=penalty, smoothness_warmup=0.0)
+    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=stand_in)
+    executed, rewards = [], []
+    step = trainer.world.step
+
+    def recording_step(actions):
+        executed.append(np.array(actions))
+        out = step(actions)
+        rewards.append(np.array(out.reward, dtype=np.float64))
+        return out
+
+    trainer.world.step = recording_step
+    stats = trainer.collect_rollout()
+    sampled = clip_action(trainer.buffer.actions.numpy(), SPEC.v_max)
+    correction = np.linalg.norm(np.stack(executed) - sampled, axis=-1).sum(-1) / SPEC.v_max
+    assert correction.max() > 0.1  # wide actions: the filter corrected them
+    want = (np.stack(rewards) - penalty * correction) * cfg.reward_scale
+    np.testing.assert_allclose(trainer.buffer.rewards.numpy(), want, rtol=1e-5, atol=1e-4)
+    assert stats["charts/filter_correction"] == pytest.approx(correction.mean(), rel=1e-5)
+
+
+def test_filter_penalty_needs_the_filter_and_a_finite_weight():
+    with pytest.raises(ConfigError, match="filter_penalty"):
+        tiny_cfg(filter_penalty=1.0)
+    with pytest.raises(ConfigError, match="filter_penalty"):
+        tiny_cfg(filter_penalty=-1.0, safety_margin=0.05)
+    tiny_cfg(filter_penalty=1.0, safety_margin=0.05)

@@ -181,6 +181,16 @@ class PPOConfig:
     """
     teacher_decay: float = 0.5
     """Fraction of the budget over which the teacher anchor's weight falls to 0 (ours)."""
+    filter_penalty: float = 0.0
+    """Training-only cost of the safety filter's corrections (ours; 0 = off).
+
+    Each team-step's training reward loses ``filter_penalty * sum_i |a_exec,i - a_i| / v_max``,
+    where ``a_i`` is robot i's sampled command (norm-clipped to v_max) and ``a_exec,i`` what the
+    filter let through. A policy trained behind the filter otherwise learns to lean on it: the
+    filter turns its grazing approaches into near misses, so no collision penalty ever teaches
+    it to keep its distance, and without the filter it collides. Logged rewards and returns
+    stay the paper's. Needs ``safety_margin >= 0``.
+    """
     stall_escape: bool = False
     """Train behind the stall escape (:mod:`mrnav_ros.core.escape`, its defaults; ours).
 
@@ -251,6 +261,8 @@ class PPOConfig:
             "teacher_coef": math.isfinite(self.teacher_coef) and self.teacher_coef >= 0,
             "teacher_decay": 0 < self.teacher_decay <= 1,
             "value_warmup": self.value_warmup >= 0,
+            "filter_penalty": (math.isfinite(self.filter_penalty) and self.filter_penalty >= 0
+                               and (self.filter_penalty == 0 or self.safety_margin >= 0)),
             "eval_every": self.eval_every >= 0,
             "torch_threads": self.torch_threads >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,

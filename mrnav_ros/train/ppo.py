@@ -568,8 +568,7 @@ class PPOTrainer:
         log_std = self.policy.log_std.detach()
         std = torch.exp(log_std)
         smooth_cut = 1.0 - self.smoothness_factor()
-        filtered = 0.0
-        escaping = 0.0
+        filtered = corrected = escaping = 0.0
         for t in range(cfg.num_steps):
             obs = self.next_obs
             if self.anchor is not None:
@@ -579,11 +578,14 @@ class PPOTrainer:
                 action = mean + std * torch.randn(mean.shape, generator=self.gen)
                 logprob = gaussian_log_prob(mean, log_std, action)
             executed = action.numpy()
+            correction = 0.0
             if self.safety is not None:
                 executed = self.safety.apply(executed, obs.numpy(), self.spec)
-                filtered += float(np.count_nonzero(
-                    np.abs(executed - clip_action(action.numpy(), self.spec.v_max)).max(-1)
-                    > 1e-6))
+                change = np.linalg.norm(executed - clip_action(action.numpy(), self.spec.v_max),
+                                        axis=-1)
+                filtered += float(np.count_nonzero(change > 1e-6))
+                correction = change.sum(axis=-1) / self.spec.v_max
+                corrected += float(correction.sum())
             out = self.world.step(executed)
             reward = np.asarray(out.reward, dtype=np.float64)
             done = np.asarray(out.done, dtype=bool)
@@ -594,7 +596,8 @@ class PPOTrainer:
             buf.obs[t] = obs
             buf.actions[t] = action
             buf.logprobs[t] = logprob
-            train_reward = reward - smooth_cut * np.asarray(out.terms.get("smoothness", 0.0))
+            train_reward = (reward - smooth_cut * np.asarray(out.terms.get("smoothness", 0.0))
+                            - cfg.filter_penalty * correction)
             buf.rewards[t] = torch.as_tensor(train_reward * cfg.reward_scale,
                                              dtype=torch.float32)
             buf.dones[t] = torch.as_tensor(done)
@@ -633,6 +636,8 @@ class PPOTrainer:
                                     else float("nan"))
         stats["charts/safety_filtered"] = (filtered / (n * self.spec.n_robots)
                                            if self.safety is not None else float("nan"))
+        stats["charts/filter_correction"] = (corrected / n if self.safety is not None
+                                             else float("nan"))
         nan = float("nan")
         if ended:
             returns, lengths, statuses = zip(*ended, strict=True)
