@@ -444,3 +444,19 @@ def test_filter_penalty_needs_the_filter_and_a_finite_weight():
     with pytest.raises(ConfigError, match="filter_penalty"):
         tiny_cfg(filter_penalty=-1.0, safety_margin=0.05)
     tiny_cfg(filter_penalty=1.0, safety_margin=0.05)
+
+
+def test_every_rollout_statistic_is_a_progress_csv_column(tmp_path):
+    """progress.csv has a fixed header: a statistic missing from it would be dropped silently."""
+    import csv
+
+    from mrnav_ros.train.run_log import LOG_KEYS
+
+    trainer = PPOTrainer(tiny_cfg(safety_margin=0.05, filter_penalty=1.0), SPEC,
+                         tmp_path / "run", make_world=stand_in)
+    assert set(trainer.collect_rollout()) <= set(LOG_KEYS)
+    trainer.train(max_iterations=1)
+    with (tmp_path / "run" / "progress.csv").open(newline="") as f:
+        row = next(csv.DictReader(f))
+    assert float(row["charts/filter_correction"]) >= 0.0
+    assert row["charts/escaping"] == "nan"

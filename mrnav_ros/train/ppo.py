@@ -6,7 +6,9 @@ the three modes (:func:`ppo_loss`), the rollout buffer, and the training loop
 is :class:`mrnav_ros.train.config.PPOConfig`, the log :mod:`mrnav_ros.train.run_log`, the
 networks and their Gaussian helpers :mod:`mrnav_ros.train.networks`; fine-tuning from a
 distilled policy adds the teacher anchor (:mod:`mrnav_ros.train.anchor`) and the value
-warm-up, and selection runs :func:`mrnav_ros.train.validation.validate`.
+warm-up; the deployed loop's safety filter and stall escape can sit inside the rollout
+(``safety_margin``, ``filter_penalty``, ``stall_escape``); and selection runs
+:func:`mrnav_ros.train.validation.validate`.
 
 Modes (``--mode``), all with the same shared robot-level policy pi_hat (parameter sharing):
 
@@ -36,11 +38,12 @@ seed :func:`resume_world_seed` ``(seed, iteration)``, so a resumed run is reprod
 bit-identical to an uninterrupted one.
 
 Timing (``time/env_s`` = rollout: world steps + policy sampling; ``time/learn_s`` = values, GAE
-and the E x minibatch updates). Measured with W=16, T=128, N=3 (2048 team-steps per
-iteration) on a 2-core machine shared with other jobs: env 0.21 s + learn 0.50 s per iteration
-at 2 torch threads (about 2.9k team-steps/s), learn 0.69 s at 1 thread; with the cores
-oversubscribed (load about 5) and OpenMP spin-waiting, learn took 8-11 s at 2 threads and
-0.7-1.1 s at 1 thread (see ``torch_threads`` and :mod:`mrnav_ros.train`).
+and the E x minibatch updates), W=16, T=128, N=3 (2048 team-steps per iteration) on the
+2-core machine: alone at 2 torch threads env 0.21 s + learn 0.50 s per iteration (about 2.9k
+team-steps/s); two runs side by side at 1 thread each, behind the filter and the escape, env
+0.34-0.43 s + learn 1.2-1.4 s each (``progress.csv``); with the cores oversubscribed (load
+about 5) and OpenMP spin-waiting, learn took 8-11 s at 2 threads (see ``torch_threads`` and
+:mod:`mrnav_ros.train`).
 """
 
 from __future__ import annotations

@@ -42,7 +42,8 @@ LOG_KEYS = (
     "losses/pg_loss", "losses/v_loss", "losses/entropy", "losses/approx_kl",
     "losses/clipfrac", "losses/explained_variance", "charts/action_std",
     "time/sps", "time/env_sps", "time/env_s", "time/learn_s",
-    "charts/safety_filtered", "charts/teacher_weight", "losses/teacher_mse",
+    "charts/safety_filtered", "charts/filter_correction", "charts/escaping",
+    "charts/teacher_weight", "losses/teacher_mse",
     *(f"{p}_{k}" for p in ("val", "val_nofilter")
       for k in ("success", "collision", "efficiency", "connectivity")),
 )
