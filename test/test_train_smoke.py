@@ -354,6 +354,16 @@ def test_init_from_copies_the_weights_and_refuses_what_does_not_fit(tmp_path):
                       tmp_path / "fine", make_world=stand_in)
     assert torch.equal(params(fine), params(src))
     assert fine.iteration == 0
+    # init_from_std widens sigma and copies every other weight.
+    wide = PPOTrainer(tiny_cfg(seed=6, init_from=str(tmp_path / "src"), init_from_std=0.3),
+                      SPEC, tmp_path / "wide", make_world=stand_in)
+    torch.testing.assert_close(torch.exp(wide.policy.log_std),
+                               torch.full((2,), 0.3 * SPEC.v_max))
+    assert not torch.allclose(wide.policy.log_std, src.policy.log_std)
+    for (name, mine), theirs in zip(wide.policy.state_dict().items(),
+                                    src.policy.state_dict().values(), strict=True):
+        if name != "log_std":
+            assert torch.equal(mine, theirs), name
     fresh = PPOTrainer(tiny_cfg(seed=6), SPEC, tmp_path / "fresh", make_world=stand_in)
     assert not torch.equal(params(fresh), params(src))
     # Resume keeps the run's own weights (init_from is read only at the start).

@@ -171,6 +171,13 @@ class PPOConfig:
     others (reward weights, dt, arena, d) may differ; the differences are printed at the
     start (the run's own team spec is in its checkpoints and sidecar).
     """
+    init_from_std: float = 0.0
+    """A fine-tune's action sigma at its start, as a fraction of v_max (ours; 0 = keep the sigma
+    of the ``init_from`` weights).
+
+    PPO shrinks sigma as it converges (the shipped stage 2: 0.043 m/s, 6 % of v_max), and a
+    fine-tune from such weights explores little; a larger start widens it again.
+    """
     teacher_coef: float = 0.0
     """Weight of the teacher anchor at the start: MSE / v_max^2 to the teacher (ours; 0 = off).
 
@@ -258,6 +265,7 @@ class PPOConfig:
             "policy_frame": self.policy_frame in FRAMES,
             "safety_margin": math.isfinite(self.safety_margin),
             "safety_project": self.safety_project >= 0,
+            "init_from_std": math.isfinite(self.init_from_std) and self.init_from_std >= 0,
             "teacher_coef": math.isfinite(self.teacher_coef) and self.teacher_coef >= 0,
             "teacher_decay": 0 < self.teacher_decay <= 1,
             "value_warmup": self.value_warmup >= 0,

@@ -49,6 +49,7 @@ about 5) and OpenMP spin-waiting, learn took 8-11 s at 2 threads (see ``torch_th
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 import time
@@ -334,6 +335,9 @@ class PPOTrainer:
         """Team-spec fields this fine-tune changed from its ``init_from`` checkpoint."""
         if cfg.init_from and load_init:
             self._load_initial_weights(cfg.init_from)
+            if cfg.init_from_std > 0:
+                with torch.no_grad():
+                    self.policy.log_std.fill_(math.log(cfg.init_from_std * spec.v_max))
         self.safety = cfg.safety_filter()
         """The lidar safety filter between sampled and executed actions (None: off)."""
         self.optimizer = torch.optim.Adam(
