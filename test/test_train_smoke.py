@@ -470,3 +470,37 @@ def test_every_rollout_statistic_is_a_progress_csv_column(tmp_path):
         row = next(csv.DictReader(f))
     assert float(row["charts/filter_correction"]) >= 0.0
     assert row["charts/escaping"] == "nan"
+
+
+def test_filter_anchor_labels_each_state_with_the_filtered_mean_and_pulls_towards_it(tmp_path):
+    """Labels = SafetyFilter.apply(clip(mu(o)), o) on the rollout states; the update lowers
+    the policy's distance to them."""
+    from mrnav_ros.core.observation import clip_action
+    from mrnav_ros.core.safety import SafetyFilter
+
+    cfg = tiny_cfg(num_envs=4, num_steps=8, seed=2, safety_margin=0.05, filter_anchor=50.0,
+                   update_epochs=4, num_minibatches=1, learning_rate=3e-3)
+    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=stand_in)
+    with torch.no_grad():  # a policy that drives fast, so that the filter corrects it
+        trainer.policy.mean_head.bias.fill_(2.0)
+    trainer.collect_rollout()
+    buf = trainer.buffer
+    with torch.no_grad():
+        mean = trainer.policy(buf.obs).numpy()
+    want = SafetyFilter(margin=0.05, teammates=True).apply(
+        clip_action(mean, SPEC.v_max), buf.obs.numpy(), SPEC)
+    np.testing.assert_allclose(buf.filtered_mean.numpy(), want, atol=1e-5)
+    assert np.abs(want - clip_action(mean, SPEC.v_max)).max() > 0.05  # the filter acted
+
+    def gap():
+        with torch.no_grad():
+            return float(((trainer.policy(buf.obs) - buf.filtered_mean) ** 2).mean())
+
+    before = gap()
+    assert before > 1e-3
+    values, adv, ret = trainer.compute_advantages()
+    stats = trainer.update(values, adv, ret, cfg.learning_rate)
+    assert stats["losses/filter_mse"] > 0
+    assert gap() < 0.5 * before
+    with pytest.raises(ConfigError, match="filter_anchor"):
+        tiny_cfg(filter_anchor=1.0)

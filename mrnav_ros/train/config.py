@@ -198,6 +198,17 @@ class PPOConfig:
     it to keep its distance, and without the filter it collides. Logged rewards and returns
     stay the paper's. Needs ``safety_margin >= 0``.
     """
+    filter_anchor: float = 0.0
+    """Weight of the filter anchor: MSE / v_max^2 of the policy's mean to its filtered mean
+    (ours; 0 = off).
+
+    Every rollout state is labelled with what the safety filter makes of the policy's own mean
+    command there, ``SafetyFilter.apply(clip(mu(o)), o)``, and the update adds
+    ``filter_anchor * mean(((mu(o) - label) / v_max)^2)`` to the PPO loss. Where the filter
+    lets the mean through the label is the mean itself; where it corrects it, the policy is
+    pulled to the corrected command. A policy whose mean needs no correction drives the same
+    with and without the filter. Needs ``safety_margin >= 0``.
+    """
     stall_escape: bool = False
     """Train behind the stall escape (:mod:`mrnav_ros.core.escape`, its defaults; ours).
 
@@ -271,6 +282,8 @@ class PPOConfig:
             "value_warmup": self.value_warmup >= 0,
             "filter_penalty": (math.isfinite(self.filter_penalty) and self.filter_penalty >= 0
                                and (self.filter_penalty == 0 or self.safety_margin >= 0)),
+            "filter_anchor": (math.isfinite(self.filter_anchor) and self.filter_anchor >= 0
+                              and (self.filter_anchor == 0 or self.safety_margin >= 0)),
             "eval_every": self.eval_every >= 0,
             "torch_threads": self.torch_threads >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,

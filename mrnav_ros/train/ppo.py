@@ -239,6 +239,8 @@ class RolloutBuffer:
         self.last_obs = torch.zeros(w, n, d)
         self.teacher = torch.zeros(t, w, n, 2)
         """The teacher's action on every state (filled only with the teacher anchor on)."""
+        self.filtered_mean = torch.zeros(t, w, n, 2)
+        """The safety filter's version of the policy's mean on every state (filter anchor)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -584,6 +586,10 @@ class PPOTrainer:
                 mean = self.policy(obs)
                 action = mean + std * torch.randn(mean.shape, generator=self.gen)
                 logprob = gaussian_log_prob(mean, log_std, action)
+            if cfg.filter_anchor > 0:
+                assert self.safety is not None  # PPOConfig checks it
+                buf.filtered_mean[t] = torch.from_numpy(self.safety.apply(
+                    clip_action(mean.numpy(), self.spec.v_max), obs.numpy(), self.spec))
             executed = action.numpy()
             correction = 0.0
             if self.safety is not None:
@@ -691,8 +697,9 @@ class PPOTrainer:
         value_shape = (-1, n) if cfg.mode == "ippo" else (-1,)
         b_adv, b_ret = advantages.reshape(value_shape), returns.reshape(value_shape)
         b_teacher = buf.teacher.reshape(-1, n, 2)
+        b_filtered = buf.filtered_mean.reshape(-1, n, 2)
         sums = dict.fromkeys(("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
-                              "teacher_mse"), 0.0)
+                              "teacher_mse", "filter_mse"), 0.0)
         count = 0
         policy_params = list(self.policy.parameters())
         value_params = list(self.value.parameters())
@@ -708,22 +715,30 @@ class PPOTrainer:
                 loss = terms.loss
                 teacher_mse = anchor_loss(mean, b_teacher[mb], self.spec.v_max) \
                     if self.anchor is not None else torch.zeros(())
+                filter_mse = anchor_loss(mean, b_filtered[mb], self.spec.v_max) \
+                    if cfg.filter_anchor > 0 else torch.zeros(())
                 if value_only:
                     loss = cfg.vf_coef * terms.v_loss
-                elif teacher_weight > 0:
-                    loss = loss + teacher_weight * teacher_mse
+                else:
+                    if teacher_weight > 0:
+                        loss = loss + teacher_weight * teacher_mse
+                    if cfg.filter_anchor > 0:
+                        loss = loss + cfg.filter_anchor * filter_mse
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
                 torch.nn.utils.clip_grad_norm_(value_params, cfg.max_grad_norm)
                 self.optimizer.step()
                 for key in sums:
-                    term = teacher_mse if key == "teacher_mse" else getattr(terms, key)
+                    term = {"teacher_mse": teacher_mse, "filter_mse": filter_mse}.get(key)
+                    term = getattr(terms, key) if term is None else term
                     sums[key] += float(term.detach())
                 count += 1
         stats = {f"losses/{k}": v / count for k, v in sums.items()}
         if self.anchor is None:
             stats["losses/teacher_mse"] = float("nan")
+        if cfg.filter_anchor <= 0:
+            stats["losses/filter_mse"] = float("nan")
         stats["losses/explained_variance"] = explained_variance(
             values.flatten().numpy(), returns.flatten().numpy())
         stats["charts/action_std"] = float(torch.exp(self.policy.log_std.detach()).mean())

@@ -43,7 +43,7 @@ LOG_KEYS = (
     "losses/clipfrac", "losses/explained_variance", "charts/action_std",
     "time/sps", "time/env_sps", "time/env_s", "time/learn_s",
     "charts/safety_filtered", "charts/filter_correction", "charts/escaping",
-    "charts/teacher_weight", "losses/teacher_mse",
+    "charts/teacher_weight", "losses/teacher_mse", "losses/filter_mse",
     *(f"{p}_{k}" for p in ("val", "val_nofilter")
       for k in ("success", "collision", "efficiency", "connectivity")),
 )
