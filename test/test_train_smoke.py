@@ -477,10 +477,16 @@ def test_filter_anchor_labels_each_state_with_the_filtered_mean_and_pulls_toward
     the policy's distance to them."""
     from mrnav_ros.core.observation import clip_action
     from mrnav_ros.core.safety import SafetyFilter
+    from mrnav_ros.sim.world import BatchedWorld, SceneSource
 
-    cfg = tiny_cfg(num_envs=4, num_steps=8, seed=2, safety_margin=0.05, filter_anchor=50.0,
+    def world(spec, n_envs, seed):  # obstacles, so that the filter has something to do
+        return BatchedWorld(spec, n_envs, scenes=SceneSource.pool(size=4, cache=False,
+                                                                  symmetries=False),
+                            horizon=40, seed=seed)
+
+    cfg = tiny_cfg(num_envs=4, num_steps=16, seed=2, safety_margin=0.05, filter_anchor=50.0,
                    update_epochs=4, num_minibatches=1, learning_rate=3e-3)
-    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=stand_in)
+    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=world)
     with torch.no_grad():  # a policy that drives fast, so that the filter corrects it
         trainer.policy.mean_head.bias.fill_(2.0)
     trainer.collect_rollout()
