@@ -209,6 +209,7 @@ class CheckpointController(TorchPolicyController):
         from mrnav_ros.train.checkpoints import (
             CHECKPOINT_NAME,
             checkpoint_config,
+            config_escape,
             config_safety_filter,
             load_checkpoint,
         )
@@ -230,8 +231,8 @@ class CheckpointController(TorchPolicyController):
         name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                         else self.path.stem)
         super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)))
-        self.escape = resolve_escape(
-            escape, EscapeConfig().to_dict() if cfg.get("stall_escape") else None)
+        trained = config_escape(cfg)
+        self.escape = resolve_escape(escape, None if trained is None else trained.to_dict())
 
 
 class _ReaimedController:

@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from mrnav_ros.core.escape import EscapeConfig
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import ConfigError
 
 __all__ = ["BEST_NAME", "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "SAFE_GLOBALS",
-           "checkpoint_config", "config_safety_filter", "load_checkpoint"]
+           "checkpoint_config", "config_escape", "config_safety_filter", "load_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 """The checkpoint's file name in a run directory."""
@@ -78,3 +79,12 @@ def config_safety_filter(config: dict[str, Any]) -> SafetyFilter | None:
         return None
     return SafetyFilter(margin=margin, n_project=int(config.get("safety_project", 4)),
                         teammates=bool(config.get("safety_teammates", True)))
+
+
+def config_escape(config: dict[str, Any]) -> EscapeConfig | None:
+    """The stall escape a training config's rollout runs behind (None: ``stall_escape`` off).
+
+    The one definition, used by ``PPOConfig.escape``, the trainer's validation, the export of
+    a checkpoint and ``mrnav-eval --checkpoint``.
+    """
+    return EscapeConfig() if config.get("stall_escape") else None

@@ -15,9 +15,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from mrnav_ros.core.escape import EscapeConfig
 from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import ConfigError, dataclass_from_mapping, load_yaml_mapping
-from mrnav_ros.train.checkpoints import config_safety_filter
+from mrnav_ros.train.checkpoints import config_escape, config_safety_filter
 from mrnav_ros.train.networks import FRAMES
 
 __all__ = ["MODES", "PAPER_TEAM_STEPS", "PPOConfig", "config_field_docs"]
@@ -297,6 +298,10 @@ class PPOConfig:
     def safety_filter(self) -> SafetyFilter | None:
         """The safety filter the rollout applies, or None when ``safety_margin < 0``."""
         return config_safety_filter(self.to_dict())
+
+    def escape(self) -> EscapeConfig | None:
+        """The stall escape the rollout runs behind, or None when ``stall_escape`` is off."""
+        return config_escape(self.to_dict())
 
     # Derived sizes, computed once and named (CleanRL).
     @property

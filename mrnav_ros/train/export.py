@@ -48,6 +48,7 @@ from mrnav_ros.runtime.policy import (
 from mrnav_ros.train.checkpoints import (
     CHECKPOINT_NAME,
     checkpoint_config,
+    config_escape,
     config_safety_filter,
     load_checkpoint,
 )
@@ -147,7 +148,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     safety = config_safety_filter(cfg)
     if escape == AS_TRAINED:
-        escape = EscapeConfig() if cfg.get("stall_escape") else None
+        escape = config_escape(cfg)
     elif escape is not None and not isinstance(escape, EscapeConfig):
         raise ValueError(f"export_checkpoint: escape must be an EscapeConfig, None or "
                          f"{AS_TRAINED!r}, got {escape!r}")

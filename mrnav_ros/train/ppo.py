@@ -61,7 +61,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from mrnav_ros.core.escape import EscapeConfig, StallEscape
+from mrnav_ros.core.escape import StallEscape
 from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import clip_action
@@ -548,7 +548,9 @@ class PPOTrainer:
         if not all(hasattr(self.world, k) for k in ("positions", "headings", "goal")):
             raise ConfigError("stall_escape needs a world with positions, headings and goal "
                               "attributes (BatchedWorld); set stall_escape: false")
-        return StallEscape(EscapeConfig(), self.cfg.num_envs)
+        config = self.cfg.escape()
+        assert config is not None
+        return StallEscape(config, self.cfg.num_envs)
 
     def _aimed(self, obs: Any) -> torch.Tensor:
         """The world's observations as the policy sees them: o_g re-aimed by the escape.
@@ -588,8 +590,9 @@ class PPOTrainer:
                 logprob = gaussian_log_prob(mean, log_std, action)
             if cfg.filter_anchor > 0:
                 assert self.safety is not None  # PPOConfig checks it
-                buf.filtered_mean[t] = torch.from_numpy(self.safety.apply(
-                    clip_action(mean.numpy(), self.spec.v_max), obs.numpy(), self.spec))
+                # SafetyFilter.apply norm-clips to v_max before it filters.
+                buf.filtered_mean[t] = torch.from_numpy(
+                    self.safety.apply(mean.numpy(), obs.numpy(), self.spec))
             executed = action.numpy()
             correction = 0.0
             if self.safety is not None:
@@ -750,7 +753,7 @@ class PPOTrainer:
         Keeps ``best.pt`` (a full checkpoint) when the selection key improves. Validation
         time is not counted in ``elapsed`` (the training budget).
         """
-        escape = EscapeConfig() if self.cfg.stall_escape else None
+        escape = self.cfg.escape()
         row = validate(self.policy, self.spec, self.safety, prefix="val", escape=escape)
         prefixes: tuple[str, ...] = ("val",)
         if self.safety is not None:
