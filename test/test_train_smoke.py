@@ -510,3 +510,46 @@ def test_filter_anchor_labels_each_state_with_the_filtered_mean_and_pulls_toward
     assert gap() < 0.5 * before
     with pytest.raises(ConfigError, match="filter_anchor"):
         tiny_cfg(filter_anchor=1.0)
+
+
+def test_unfiltered_fraction_steps_those_environments_without_the_filter(tmp_path):
+    """The first round(F * W) environments execute the clipped sampled command, the others
+    what the filter lets through; the anchor labels both."""
+    from mrnav_ros.core.observation import clip_action
+    from mrnav_ros.core.safety import SafetyFilter
+    from mrnav_ros.sim.world import BatchedWorld, SceneSource
+
+    executed: list[np.ndarray] = []
+
+    class Recording(BatchedWorld):
+        def step(self, actions):
+            executed.append(np.array(actions, dtype=np.float64))
+            return super().step(actions)
+
+    def world(spec, n_envs, seed):
+        return Recording(spec, n_envs, scenes=SceneSource.pool(size=4, cache=False,
+                                                              symmetries=False),
+                         horizon=40, seed=seed)
+
+    cfg = tiny_cfg(num_envs=4, num_steps=16, seed=2, safety_margin=0.05, filter_anchor=5.0,
+                   unfiltered_fraction=0.5)
+    trainer = PPOTrainer(cfg, SPEC, tmp_path / "run", make_world=world)
+    with torch.no_grad():  # a policy that drives fast, so that the filter corrects it
+        trainer.policy.mean_head.bias.fill_(2.0)
+    trainer.collect_rollout()
+    buf = trainer.buffer
+    done = np.asarray(executed)
+    actions, obs = buf.actions.numpy(), buf.obs.numpy()
+    np.testing.assert_allclose(done[:, :2], clip_action(actions[:, :2], SPEC.v_max), atol=1e-6)
+    filtered = SafetyFilter(margin=0.05, teammates=True).apply(actions[:, 2:], obs[:, 2:], SPEC)
+    np.testing.assert_allclose(done[:, 2:], filtered, atol=1e-5)
+    assert np.abs(filtered - clip_action(actions[:, 2:], SPEC.v_max)).max() > 0.05
+    with torch.no_grad():
+        mean = trainer.policy(buf.obs[:, :2]).numpy()
+    np.testing.assert_allclose(  # unfiltered states are labelled too
+        buf.filtered_mean.numpy()[:, :2],
+        SafetyFilter(margin=0.05, teammates=True).apply(mean, obs[:, :2], SPEC), atol=1e-5)
+    with pytest.raises(ConfigError, match="unfiltered_fraction"):
+        tiny_cfg(unfiltered_fraction=0.5)
+    with pytest.raises(ConfigError, match="unfiltered_fraction"):
+        tiny_cfg(unfiltered_fraction=1.5, safety_margin=0.05)

@@ -210,6 +210,16 @@ class PPOConfig:
     pulled to the corrected command. A policy whose mean needs no correction drives the same
     with and without the filter. Needs ``safety_margin >= 0``.
     """
+    unfiltered_fraction: float = 0.0
+    """Fraction of the rollout's environments stepped without the safety filter (ours; 0 = all
+    behind it).
+
+    The first ``round(unfiltered_fraction * num_envs)`` environments execute the sampled
+    command unfiltered (norm-clipped to v_max), so that the rollout visits the states that the
+    policy reaches on its own, where the filter would have stepped in. With ``filter_anchor``
+    those states are labelled too, with what the filter would make of the policy's mean there
+    (the DAgger argument, applied to the filter). Needs ``safety_margin >= 0``.
+    """
     stall_escape: bool = False
     """Train behind the stall escape (:mod:`mrnav_ros.core.escape`, its defaults; ours).
 
@@ -285,6 +295,9 @@ class PPOConfig:
                                and (self.filter_penalty == 0 or self.safety_margin >= 0)),
             "filter_anchor": (math.isfinite(self.filter_anchor) and self.filter_anchor >= 0
                               and (self.filter_anchor == 0 or self.safety_margin >= 0)),
+            "unfiltered_fraction": (0 <= self.unfiltered_fraction <= 1
+                                    and (self.unfiltered_fraction == 0
+                                         or self.safety_margin >= 0)),
             "eval_every": self.eval_every >= 0,
             "torch_threads": self.torch_threads >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,

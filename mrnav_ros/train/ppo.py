@@ -342,6 +342,8 @@ class PPOTrainer:
                     self.policy.log_std.fill_(math.log(cfg.init_from_std * spec.v_max))
         self.safety = cfg.safety_filter()
         """The lidar safety filter between sampled and executed actions (None: off)."""
+        self.unfiltered = np.arange(cfg.num_envs) < round(cfg.unfiltered_fraction * cfg.num_envs)
+        """Per environment: stepped without the safety filter (``unfiltered_fraction``)."""
         self.optimizer = torch.optim.Adam(
             [*self.policy.parameters(), *self.value.parameters()],
             lr=cfg.learning_rate, eps=cfg.adam_eps,
@@ -596,9 +598,10 @@ class PPOTrainer:
             executed = action.numpy()
             correction = 0.0
             if self.safety is not None:
-                executed = self.safety.apply(executed, obs.numpy(), self.spec)
-                change = np.linalg.norm(executed - clip_action(action.numpy(), self.spec.v_max),
-                                        axis=-1)
+                clipped = clip_action(executed, self.spec.v_max)
+                executed = np.where(self.unfiltered[:, None, None], clipped,
+                                    self.safety.apply(executed, obs.numpy(), self.spec))
+                change = np.linalg.norm(executed - clipped, axis=-1)
                 filtered += float(np.count_nonzero(change > 1e-6))
                 correction = change.sum(axis=-1) / self.spec.v_max
                 corrected += float(correction.sum())
