@@ -298,6 +298,21 @@ def test_model_and_sidecar_vouch_for_each_other(tmp_path):
         OnnxPolicy.load(path, SPEC)
 
 
+def test_restamp_refuses_out_rather_than_ignore_it(tmp_path, capsys):
+    """``mrnav-export --restamp`` works in place; an --out that it would ignore is an error."""
+    from mrnav_ros.train.export import main
+
+    path = tmp_path / "policy.onnx"
+    export_policy(make_policy(SPEC), SPEC, path, {"note": "original"})
+    before = path.read_bytes()
+    with pytest.raises(SystemExit):
+        main(["--restamp", str(path), "--out", str(tmp_path / "copy.onnx")])
+    assert "--out does not apply" in capsys.readouterr().err
+    assert path.read_bytes() == before and not (tmp_path / "copy.onnx").exists()
+    assert main(["--restamp", str(path)]) == 0
+    OnnxPolicy.load(path, SPEC)
+
+
 def test_shipped_model_is_stamped():
     from mrnav_ros.resources import model_path
 

@@ -234,6 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.restamp and args.stall_escape is not None:
         parser.error("--stall-escape re-exports from a checkpoint; --restamp keeps the sidecar")
+    if args.restamp and args.out is not None:
+        parser.error("--restamp re-stamps the model and its sidecar in place; copy them first "
+                     "to keep the originals (--out does not apply)")
     if args.restamp:
         path = restamp(args.checkpoint)
         print(f"restamped {path} and {sidecar_path(path)}")
