@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -88,6 +89,15 @@ def test_cli_trains_exports_and_the_runtime_loads_it(tmp_path) -> None:
     assert main(["--resume", str(run), "--iterations", "3"]) == 0
     assert load_checkpoint(run / CHECKPOINT_NAME)["iteration"] == 3
     assert export_student(run / CHECKPOINT_NAME, tmp_path / "again.onnx").is_file()
+    # mrnav-export takes a distillation checkpoint too (it has no PPO config or sigma).
+    from mrnav_ros.train.export import main as export_main
+
+    assert export_main([str(run / CHECKPOINT_NAME), "--out", str(tmp_path / "cli.onnx")]) == 0
+    obs = np.random.default_rng(0).uniform(0, 1, (8, SPEC.obs_dim)).astype(np.float32)
+    np.testing.assert_array_equal(
+        OnnxPolicy.load(tmp_path / "cli.onnx", SPEC, safety="off").act(obs),
+        OnnxPolicy.load(tmp_path / "again.onnx", SPEC, safety="off").act(obs))
+    assert json.loads((tmp_path / "cli.json").read_text())["training"]["method"] == "dagger"
 
 
 def test_checkpoint_feeds_ppo_fine_tuning(tmp_path) -> None:

@@ -347,18 +347,10 @@ class DistillTrainer:
 
 
 def export_student(checkpoint: str | Path, onnx_path: str | Path) -> Path:
-    """Export the student of a distillation checkpoint (:func:`train.export.export_policy`)."""
-    from mrnav_ros.train.checkpoints import load_checkpoint
-    from mrnav_ros.train.export import export_policy
+    """Export the student of a distillation checkpoint (what ``mrnav-export`` does with it)."""
+    from mrnav_ros.train.export import export_checkpoint
 
-    state = load_checkpoint(checkpoint)
-    spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
-    policy = RobotPolicy(spec, frame=state["config"]["policy_frame"])
-    policy.load_state_dict(state["policy"])
-    training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
-                "teacher": state["teacher"], "iterations": state["iteration"],
-                "wall_time_s": state["elapsed"], "config": state["config"]}
-    return export_policy(policy, spec, onnx_path, training, None)
+    return export_checkpoint(checkpoint, onnx_path)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -129,6 +129,9 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         checkpoint = checkpoint / CHECKPOINT_NAME
     state = load_checkpoint(checkpoint)
     spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
+    out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
+    if "distill" in state:  # a mrnav-distill checkpoint: its student, trained without PPO
+        return _export_student(state, spec, out, escape)
     cfg = checkpoint_config(state)
     policy = RobotPolicy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"])
     policy.load_state_dict(state["policy"])
@@ -145,14 +148,31 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         "sim_config": state.get("sim_config"),
         "action_std": torch.exp(policy.log_std.detach()).tolist(),
     }
-    out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     safety = config_safety_filter(cfg)
+    return export_policy(policy, spec, out, training, safety, _escape(escape, cfg))
+
+
+def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any]) -> EscapeConfig | None:
+    """The stall escape to record: ``escape``, or with :data:`AS_TRAINED` the run's own."""
     if escape == AS_TRAINED:
-        escape = config_escape(cfg)
-    elif escape is not None and not isinstance(escape, EscapeConfig):
+        return config_escape(cfg)
+    if escape is not None and not isinstance(escape, EscapeConfig):
         raise ValueError(f"export_checkpoint: escape must be an EscapeConfig, None or "
                          f"{AS_TRAINED!r}, got {escape!r}")
-    return export_policy(policy, spec, out, training, safety, escape)
+    return escape
+
+
+def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
+                    escape: EscapeConfig | None | str) -> Path:
+    """Export the student of a ``mrnav-distill`` checkpoint (DAgger: no PPO config, no sigma)."""
+    cfg = state["config"]
+    policy = RobotPolicy(spec, frame=cfg["policy_frame"])
+    policy.load_state_dict(state["policy"])
+    training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
+                "teacher": state["teacher"], "iterations": state["iteration"],
+                "wall_time_s": state["elapsed"], "config": cfg}
+    return export_policy(policy, spec, out, training, config_safety_filter(cfg),
+                         _escape(escape, cfg))
 
 
 def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy, dict[str, Any]]:
