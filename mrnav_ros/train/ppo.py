@@ -599,8 +599,10 @@ class PPOTrainer:
             correction = 0.0
             if self.safety is not None:
                 clipped = clip_action(executed, self.spec.v_max)
-                executed = np.where(self.unfiltered[:, None, None], clipped,
-                                    self.safety.apply(executed, obs.numpy(), self.spec))
+                executed = clipped.copy()
+                behind = ~self.unfiltered  # only these environments pay for the filter
+                executed[behind] = self.safety.apply(clipped[behind], obs.numpy()[behind],
+                                                     self.spec)
                 change = np.linalg.norm(executed - clipped, axis=-1)
                 filtered += float(np.count_nonzero(change > 1e-6))
                 correction = change.sum(axis=-1) / self.spec.v_max
@@ -735,9 +737,9 @@ class PPOTrainer:
                 torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
                 torch.nn.utils.clip_grad_norm_(value_params, cfg.max_grad_norm)
                 self.optimizer.step()
+                anchors = {"teacher_mse": teacher_mse, "filter_mse": filter_mse}
                 for key in sums:
-                    term = {"teacher_mse": teacher_mse, "filter_mse": filter_mse}.get(key)
-                    term = getattr(terms, key) if term is None else term
+                    term = anchors[key] if key in anchors else getattr(terms, key)
                     sums[key] += float(term.detach())
                 count += 1
         stats = {f"losses/{k}": v / count for k, v in sums.items()}
