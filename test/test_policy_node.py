@@ -488,6 +488,44 @@ def test_tick_on_scan_runs_one_step_per_period(rig_factory: Any,
     assert np.diff(stamps).min() >= 0.5 - 1e-6
 
 
+def test_tick_sync_defers_a_tick_for_a_late_scan_and_counts_each_release(
+        rig_factory: Any, models: dict[str, Path]) -> None:
+    """tick_sync: the clock of a tick that overtook its scan defers the tick; the scan (or
+    the wall-clock tick_sync_timeout) releases it, and the status counts how."""
+    rig = rig_factory(models["goal"], tick_sync=True, tick_sync_timeout=0.3)
+    rig.run(1.45)  # scans and poses every STEP, stamped with the clock (each after it)
+    h, node = rig.harness, rig.node
+    before = dict(node.deferred)
+
+    def tick_without_data() -> int:
+        h.t = round(h.t + STEP, 9)  # a control tick (period 0.5 s), its data not yet here
+        assert abs(h.t / 0.5 - round(h.t / 0.5)) < 1e-9
+        n = len(h.commands)
+        h.publish({"clock"})
+        assert spin_until(rig.executor, lambda: node._now() >= h.t - 1e-9)
+        assert spin_until(rig.executor, lambda: node._tick_pending, max_spins=50)
+        return n
+
+    n = tick_without_data()
+    h.publish(h.streams - {"clock"})  # the tick's data arrives: the tick runs with it
+    assert spin_until(rig.executor, lambda: len(h.commands) > n)
+    assert not node._tick_pending and node.observation_age[0] == pytest.approx(0.0, abs=1e-6)
+    assert node.deferred["scan"] + node.deferred["pose"] == \
+        before["scan"] + before["pose"] + 1
+    rig.run(0.45)
+    before = dict(node.deferred)
+    n = tick_without_data()  # this time the data never comes: the timeout releases the tick
+    assert spin_until(rig.executor, lambda: len(h.commands) > n, max_spins=2000)
+    assert node.deferred == {**before, "timeout": before["timeout"] + 1}
+    assert node.observation_age[0] == pytest.approx(STEP, abs=1e-6)  # the older scan
+    m = len(h.statuses)
+    node.publish_status()
+    assert spin_until(rig.executor, lambda: len(h.statuses) > m)
+    values = {kv.key: kv.value for kv in h.statuses[-1].status[0].values}
+    assert values["tick_sync_released"] == " ".join(f"{k}={v}" for k, v in node.deferred.items())
+    assert values["tick_sync_released"].endswith(f"timeout={before['timeout'] + 1}")
+
+
 def test_stop_publishes_zero(rig_factory: Any, models: dict[str, Path]) -> None:
     rig = rig_factory(models["goal"])
     rig.run(1.1)

@@ -152,3 +152,50 @@ def test_teacher_controller_runs_through_the_evaluator() -> None:
     scenes = prepare_scenes(SPEC, [], ["block"], seed=0)
     results = run_episodes(TeacherController(SPEC), scenes, SPEC)
     assert [r.record.success for r in results] == [True]
+
+
+# ------------------------------------------------------- the map-free reference (sensed map)
+def _wall_scene() -> Scenario:
+    """A wall across x in [6, 6.4], y in [2, 8]; the team starts near x = 2."""
+    wall = np.array([[6.0, 2.0], [6.4, 2.0], [6.4, 8.0], [6.0, 8.0]])
+    return Scenario("wall", (wall,), np.array([[1.0, 5.0], [2.0, 5.8], [2.0, 4.2]]),
+                    np.array([8.5, 5.0]))
+
+
+@pytest.mark.parametrize("memory", [True, False])
+def test_sensed_obstacles_are_the_parts_within_lidar_range(memory: bool) -> None:
+    from mrnav_ros.evaluation.seen_teacher import SensedObstacles
+
+    sc = _wall_scene()
+    sensed = SensedObstacles(sc, SPEC.lidar_range, memory)
+    first = sensed.update(sc.starts)
+    assert first is not None and first.obstacles == ()  # the wall is 4 m away: nothing seen
+    assert sensed.update(sc.starts) is None  # unchanged: no new fields
+    near = sc.starts + [3.0, 0.0]  # the lead robots 1 m from the wall
+    seen = sensed.update(near)
+    assert seen is not None and len(seen.obstacles) == 1
+    part = seen.obstacles[0]
+    reach = np.hypot(*(part[:, None, :] - near[None]).transpose(2, 0, 1)).min(axis=1)
+    assert reach.max() <= SPEC.lidar_range + 1e-3  # every vertex within range of a robot
+    assert 0.5 < np.ptp(part[:, 1]) < 6.0  # a stretch of the wall, not all of it
+    away = sensed.update(sc.starts)  # back where it started
+    if memory:
+        assert away is None  # what was seen stays
+    else:
+        assert away is not None and away.obstacles == ()
+
+
+def test_sensed_teacher_reaches_the_goal_round_a_wall_it_discovers() -> None:
+    from mrnav_ros.evaluation.evaluate import run_episodes
+    from mrnav_ros.evaluation.seen_teacher import SensedTeacherController
+
+    sc = _wall_scene()
+    sc = Scenario(sc.name, sc.obstacles, sc.starts, sc.goal, headings=np.zeros(3))
+    ctrl = SensedTeacherController(SPEC, sensing="seen")
+    (result,) = run_episodes(ctrl, [("named", sc)], SPEC)
+    assert result.record.success
+    assert ctrl.recomputed >= 3  # fields rebuilt as the wall came into view
+    straight = np.hypot(*(sc.goal - sc.starts.mean(axis=0))) / (SPEC.v_max * SPEC.dt)
+    assert result.record.steps > straight + 2  # it had to go round what it found
+    with pytest.raises(ValueError, match="sensing"):
+        SensedTeacherController(SPEC, sensing="map")

@@ -219,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--teacher-plan", action="store_true",
                         help="the teacher follows the reference planner's tracks and goal "
                         "places instead of placing and routing the team itself")
+    parser.add_argument("--teacher-sensing", choices=("map", "seen", "visible"), default="map",
+                        help="what the teacher plans on: the map (default); 'seen', the "
+                        "obstacles within lidar range of anywhere the team has been; "
+                        "'visible', those within lidar range now (a map-free reference, "
+                        "mrnav_ros.evaluation.seen_teacher)")
     parser.add_argument("--names", nargs="+", default=None,
                         help="method names: policy groups, then checkpoint groups, then APF, "
                         "then the planner, then the teacher")
@@ -351,11 +356,18 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     if args.teacher:
         from mrnav_ros.sim.teacher import TeacherConfig
 
-        teacher = TeacherController(spec, parse_overrides(TeacherConfig(), args.teacher_options,
-                                                          "--teacher-options"),
-                                    use_plan=args.teacher_plan)
+        config = parse_overrides(TeacherConfig(), args.teacher_options, "--teacher-options")
+        if args.teacher_sensing == "map":
+            teacher = TeacherController(spec, config, use_plan=args.teacher_plan)
+        elif args.teacher_plan:
+            raise SystemExit("mrnav-eval: --teacher-plan needs the map (--teacher-sensing map)")
+        else:
+            from mrnav_ros.evaluation.seen_teacher import SensedTeacherController
+
+            teacher = SensedTeacherController(spec, config, sensing=args.teacher_sensing)
         groups.append(("teacher", "teacher", [teacher],
-                       {"teacher": teacher.config.to_dict(), "plan": teacher.use_plan}))
+                       {"teacher": teacher.config.to_dict(), "plan": teacher.use_plan,
+                        "sensing": args.teacher_sensing}))
     if args.names is not None:
         if len(args.names) != len(groups):
             raise SystemExit(f"mrnav-eval: --names has {len(args.names)} names for "

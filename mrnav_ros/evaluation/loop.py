@@ -147,6 +147,7 @@ class _Probe:
         self.node = Node("mrnav_eval_loop_probe", context=self.context)
         self.ticks: dict[str, list[tuple[float, str, float, float]]] = {n: [] for n in team}
         self.sim: dict[str, str] = {}
+        self.released: dict[str, str] = {}
         for name in team:
             self.node.create_subscription(
                 DiagnosticArray, f"/{name}/status",
@@ -162,6 +163,7 @@ class _Probe:
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             self.ticks[name].append((t, v.get("state", ""), _float(v.get("scan_age_ms")),
                                      _float(v.get("pose_age_ms"))))
+            self.released[name] = v.get("tick_sync_released", "")
 
     def _on_sim(self, msg: Any) -> None:
         for st in msg.status:
@@ -256,11 +258,11 @@ def run_loop_episode(scenario_file: Path, cfg: LoopConfig, spec: TeamSpec, seed:
             wall = time.monotonic() - t0
         finally:
             if probe is not None:
-                ticks, sim_status = probe.ticks, probe.sim
+                ticks, sim_status, released = probe.ticks, probe.sim, probe.released
                 probe.close()
             nodes.stop()
     return {"result": result, "wall_time": wall, "domain": domain, "ticks": ticks,
-            "sim_status": sim_status}
+            "sim_status": sim_status, "tick_sync_released": released}
 
 
 def loop_episode_result(run: dict[str, Any], scenario: Scenario, seed: int,
@@ -543,6 +545,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "wall_time": r["wall_time"],
                           "sim_real_time_factor": r["sim_status"].get("real_time_factor"),
                           "gate_timeouts": r["sim_status"].get("gate_timeouts"),
+                          "tick_sync_released": r.get("tick_sync_released", {}),
                           "commands_between_ticks": r["sim_status"].get(
                               "commands_between_ticks"),
                           "command_delay_steps": r["sim_status"].get("command_delay_steps")}

@@ -146,6 +146,7 @@ class PolicyNode(Node):
         self._tick_pending = False
         self._pending_since = 0.0
         self._pending_clock = -math.inf
+        self.deferred = {"scan": 0, "pose": 0, "clock": 0, "timeout": 0}
         self.tick_sync_timeout = float(p["tick_sync_timeout"])
 
         try:
@@ -284,7 +285,7 @@ class PolicyNode(Node):
         self.watchdog.mark("scan", now, not problem, problem)
         self.freshness["scan"].scan(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
         if self._tick_pending and not self._overdue(now):
-            self.tick(force=True)
+            self._run_deferred("scan")
             return
         if self.tick_on_scan and now - self._last_tick >= self.control_period * 0.999:
             self.tick()
@@ -303,7 +304,7 @@ class PolicyNode(Node):
             self._pose_stamps[name] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             self.freshness["pose " + name].scan(self._pose_stamps[name])
             if self._tick_pending and not self._overdue(self._now()):
-                self.tick(force=True)
+                self._run_deferred("pose")
 
     def _overdue(self, now: float) -> bool:
         """tick_sync: whether the scan or a mocap pose is overdue (see nodes.tick_sync)."""
@@ -383,15 +384,20 @@ class PolicyNode(Node):
         self.publish_command(safe_command(action, self.v_max, decision.drive))
         self.publish_status()
 
+    def _run_deferred(self, reason: str) -> None:
+        """Run the deferred tick now; ``reason`` (scan, pose, clock, timeout) is counted."""
+        self.deferred[reason] += 1
+        self.tick(force=True)
+
     def _release_tick(self) -> None:
         if self._tick_pending and \
                 time.monotonic() - self._pending_since >= self.tick_sync_timeout:
-            self.tick(force=True)
+            self._run_deferred("timeout")
 
     def check_inputs(self) -> None:
         """Between ticks: stop at once when an input goes stale (zero within the timeout)."""
         if self._tick_pending and self._now() > self._pending_clock:
-            self.tick(force=True)  # a deferred tick waits until the clock moves on at most
+            self._run_deferred("clock")  # a deferred tick waits until the clock moves on at most
             return
         if self.decision.state is not PolicyState.DRIVING:
             return
@@ -449,6 +455,8 @@ class PolicyNode(Node):
                                self.processing, self.observation_age, self.model_name,
                                self.safety_name)
         values["stall_escape"] = self._escape_status()
+        values["tick_sync_released"] = (" ".join(f"{k}={v}" for k, v in self.deferred.items())
+                                        if self.tick_sync else "off")
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -98,9 +98,13 @@ def scene_fields(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = N
     else:
         slots = goal_placement(goal, clear, spec, cfg, start_cost(scenario, clear, weight, res))
         routes = [team_route(scenario, goal, clear, weight, res)] * spec.n_robots
-    weights = [weight if cfg.route_weight <= 0 else weight * (1.0 + cfg.route_weight * np.clip(
-        polyline_distance(centres, route) - cfg.route_width, 0.0, cfg.route_cap))
-        for route in routes]
+    by_route: dict[int, np.ndarray] = {}  # without a plan every robot shares one route
+    for route in routes:
+        if id(route) not in by_route:
+            by_route[id(route)] = weight if cfg.route_weight <= 0 else weight * (
+                1.0 + cfg.route_weight * np.clip(polyline_distance(centres, route)
+                                                 - cfg.route_width, 0.0, cfg.route_cap))
+    weights = [by_route[id(route)] for route in routes]
     cost = np.full((len(slots), m, m), np.inf)
     for k, slot in enumerate(slots):
         free = clear >= 0.0
