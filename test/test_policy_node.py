@@ -490,8 +490,9 @@ def test_tick_on_scan_runs_one_step_per_period(rig_factory: Any,
 
 def test_tick_sync_defers_a_tick_for_a_late_scan_and_counts_each_release(
         rig_factory: Any, models: dict[str, Path]) -> None:
-    """tick_sync: the clock of a tick that overtook its scan defers the tick; the scan (or
-    the wall-clock tick_sync_timeout) releases it, and the status counts how."""
+    """tick_sync: the clock of a tick that overtook its data defers the tick; the data (the
+    scan, poses and, for o_v, odometry) or the wall-clock tick_sync_timeout releases it, and
+    the status counts how."""
     rig = rig_factory(models["goal"], tick_sync=True, tick_sync_timeout=0.3)
     rig.run(1.45)  # scans and poses every STEP, stamped with the clock (each after it)
     h, node = rig.harness, rig.node
@@ -510,8 +511,18 @@ def test_tick_sync_defers_a_tick_for_a_late_scan_and_counts_each_release(
     h.publish(h.streams - {"clock"})  # the tick's data arrives: the tick runs with it
     assert spin_until(rig.executor, lambda: len(h.commands) > n)
     assert not node._tick_pending and node.observation_age[0] == pytest.approx(0.0, abs=1e-6)
-    assert node.deferred["scan"] + node.deferred["pose"] == \
-        before["scan"] + before["pose"] + 1
+    data = ("scan", "pose", "odom")  # released by whichever of the tick's data came last
+    assert sum(node.deferred[k] for k in data) == sum(before[k] for k in data) + 1
+    rig.run(0.45)
+    before = dict(node.deferred)
+    n = tick_without_data()
+    h.publish(h.streams - {"clock", "odom"})  # all but the velocity input: still waiting
+    for _ in range(20):
+        rig.executor.spin_once(timeout_sec=0.005)
+    assert node._tick_pending and len(h.commands) == n
+    h.publish({"odom"})
+    assert spin_until(rig.executor, lambda: len(h.commands) > n)
+    assert node.deferred == {**before, "odom": before["odom"] + 1}
     rig.run(0.45)
     before = dict(node.deferred)
     n = tick_without_data()  # this time the data never comes: the timeout releases the tick

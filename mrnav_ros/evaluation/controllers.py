@@ -449,16 +449,22 @@ class TeacherController:
     def reset(self, scenarios: Any) -> None:
         """Build the fields of one scenario or a sequence of B scenarios."""
         from mrnav_ros.baselines.planner import plan_team
+
+        items = self._new_fields(scenarios)
+        for i, sc in enumerate(items):
+            plan = plan_team(sc, self.spec) if self.use_plan else None
+            self.fields.assign(i, sc, plan=None if plan is None else plan.positions)
+
+    def _new_fields(self, scenarios: Any) -> list[Scenario]:
+        """Empty fields for one scenario or a sequence of them; the scenarios as a list."""
         from mrnav_ros.sim.teacher_fields import TeacherFields
 
         self._single = isinstance(scenarios, Scenario)
         items = [scenarios] if self._single else list(scenarios)
         if not items:
-            raise ValueError("TeacherController.reset: no scenarios")
+            raise ValueError(f"{type(self).__name__}.reset: no scenarios")
         self.fields = TeacherFields(self.spec, len(items), self.config)
-        for i, sc in enumerate(items):
-            plan = plan_team(sc, self.spec) if self.use_plan else None
-            self.fields.assign(i, sc, plan=None if plan is None else plan.positions)
+        return items
 
     def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
         """Body-frame teacher commands from ``state`` (``observations`` give the shape only)."""

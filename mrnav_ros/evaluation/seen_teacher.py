@@ -105,13 +105,7 @@ class SensedTeacherController(TeacherController):
 
     def reset(self, scenarios: Any) -> None:
         """Start every scene with nothing sensed yet (the first act senses the starts)."""
-        from mrnav_ros.sim.teacher_fields import TeacherFields
-
-        self._single = isinstance(scenarios, Scenario)
-        items = [scenarios] if self._single else list(scenarios)
-        if not items:
-            raise ValueError("SensedTeacherController.reset: no scenarios")
-        self.fields = TeacherFields(self.spec, len(items), self.config)
+        items = self._new_fields(scenarios)
         self.sensed = [SensedObstacles(sc, self.spec.lidar_range, self.sensing == "seen")
                        for sc in items]
 

@@ -33,8 +33,10 @@ stops the node at start-up with a clear message (exit code 2).
 ``status`` (diagnostic_msgs/DiagnosticArray) reports the state every tick with the inference and
 processing latencies, and the age of the scan and of the oldest mocap pose that the tick's
 observation used (``scan_age_ms``, ``pose_age_ms``: tick time minus the messages' stamps, in the
-node's clock). With ``tick_sync`` a tick waits for a scan that is overdue or mocap pose that is
-overdue (:mod:`mrnav_ros.nodes.tick_sync`; the sim-in-the-loop evaluation sets it). Runtime
+node's clock). With ``tick_sync`` a tick waits for a scan, mocap pose or (with
+``velocity_source: odom``) odometry message that is overdue (:mod:`mrnav_ros.nodes.tick_sync`;
+the sim-in-the-loop evaluation sets it; ``tick_sync_released`` in the status counts what
+released the deferred ticks). Runtime
 imports: rclpy, message packages, numpy, onnxruntime (via the runtime module) and the numpy-only
 core; never torch or numba.
 """
@@ -143,10 +145,13 @@ class PolicyNode(Node):
         self.tick_sync = bool(p["tick_sync"])
         self.freshness = {"scan": ScanFreshness(),
                           **{f"pose {name}": ScanFreshness() for name in team}}
+        if self.velocity_source == "odom":  # o_v comes from odometry: a late one counts too
+            self.freshness["odom"] = ScanFreshness()
+        self._odom_stamp = math.nan
         self._tick_pending = False
         self._pending_since = 0.0
         self._pending_clock = -math.inf
-        self.deferred = {"scan": 0, "pose": 0, "clock": 0, "timeout": 0}
+        self.deferred = {"scan": 0, "pose": 0, "odom": 0, "clock": 0, "timeout": 0}
         self.tick_sync_timeout = float(p["tick_sync_timeout"])
 
         try:
@@ -296,6 +301,11 @@ class PolicyNode(Node):
         if ok:
             self._odom_vel = np.array([v.x, v.y])
         self.watchdog.mark("odom", self._now(), ok, "" if ok else "twist contains NaN or inf")
+        if ok and "odom" in self.freshness:
+            self._odom_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self.freshness["odom"].scan(self._odom_stamp)
+            if self._tick_pending and not self._overdue(self._now()):
+                self._run_deferred("odom")
 
     def _on_pose(self, name: str, msg: PoseStamped) -> None:
         pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
@@ -307,7 +317,7 @@ class PolicyNode(Node):
                 self._run_deferred("pose")
 
     def _overdue(self, now: float) -> bool:
-        """tick_sync: whether the scan or a mocap pose is overdue (see nodes.tick_sync)."""
+        """tick_sync: whether the scan, a mocap pose or odometry is overdue (nodes.tick_sync)."""
         return any(f.overdue(now) for f in self.freshness.values())
 
     def _on_goal(self, msg: PointStamped | PoseStamped) -> None:
@@ -354,7 +364,7 @@ class PolicyNode(Node):
         """One control step: decide, compute the action if driving, publish command + status.
 
         ``processing`` times steps 1-3 (resampling, observation, inference) of driving ticks.
-        With ``tick_sync``, a tick (not ``force``) while the scan is overdue waits for it.
+        With ``tick_sync``, a tick (not ``force``) while an input is overdue waits for it.
         """
         now = self._now()
         if self.tick_sync and not force and self._overdue(now):
@@ -378,6 +388,8 @@ class PolicyNode(Node):
             for name in self.team:
                 self.freshness["pose " + name].tick_age(
                     now - self._pose_stamps.get(name, math.nan))
+            if "odom" in self.freshness:
+                self.freshness["odom"].tick_age(now - self._odom_stamp)
             if problem is not None:
                 decision = Decision(PolicyState.STALE, (problem,))
         self._set_decision(decision, now)

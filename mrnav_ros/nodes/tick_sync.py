@@ -1,7 +1,8 @@
 """ROS-free: whether a control tick should wait for a scan that is due but not yet here.
 
-With ``tick_sync`` the policy node defers a tick while the scan is **overdue**: the newest
-scan's age (tick time minus its stamp) exceeds the smallest age seen at recent ticks by half
+With ``tick_sync`` the policy node defers a tick while an input stream (the scan, each mocap
+pose, odometry when it gives the velocity input) is **overdue**, here said of the scan: the
+newest scan's age (tick time minus its stamp) exceeds the smallest age seen at recent ticks by half
 the scan period (the median interval between scan stamps). The deferred tick runs when a
 scan arrives that is no longer overdue, after ``tick_sync_timeout`` wall seconds, or at the
 first watchdog check after the node's clock moved on, whichever comes first.
