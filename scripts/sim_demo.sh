@@ -147,11 +147,16 @@ if [[ $guide -eq 1 ]]; then
     goal_topic="/team/guide"
     say "guide points on $goal_topic (mrnav_guide, map $scenario)"
 fi
+# In lockstep the clock races between ticks, so a node lagging behind it could find the
+# republished goal older than goal_timeout at a tick; the sim's goal is latched and fixed, so
+# it never expires there (mrnav_ros.evaluation.loop.LOCKSTEP_POLICY_PARAMS, the same rule).
+lockstep_params=()
+[[ $lockstep == true ]] && lockstep_params=(-p goal_timeout:=0.0)
 for i in 1 2 3; do
     start "robot$i" mrnav_ros.nodes.policy_node --ros-args -r "__ns:=/robot$i" \
         --params-file config/policy_node.yaml -p "robot_name:=robot$i" \
         -p "model_path:=$model" -p use_sim_time:=true -p "goal_topic:=$goal_topic" \
-        -p "tick_sync:=$lockstep"
+        -p "tick_sync:=$lockstep" "${lockstep_params[@]}"
 done
 result_name="$(basename "${scenario%.yaml}")"
 # The monitor's progress lines (stdout) go to the terminal, its ROS log to its log file.

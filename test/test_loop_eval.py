@@ -32,7 +32,13 @@ from ros_testing import (
 
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.evaluation.evaluate import prepare_scenes
-from mrnav_ros.evaluation.loop import agreement_markdown, parse_params, scene_plan
+from mrnav_ros.evaluation.loop import (
+    LoopConfig,
+    agreement_markdown,
+    parse_params,
+    policy_node_params,
+    scene_plan,
+)
 from mrnav_ros.evaluation.processes import NodeGroup, domain_lease, ros_environment
 from mrnav_ros.nodes.tick_sync import ScanFreshness
 from mrnav_ros.sim.lockstep import CommandDelays, TickGate, is_tick, pace
@@ -118,6 +124,20 @@ def test_scan_freshness_defers_only_a_late_scan() -> None:
         g.scan(0.1 * k)
     g.tick_age(0.2)
     assert not g.overdue(0.7) and g.overdue(0.8)
+
+
+def test_lockstep_policy_nodes_sync_their_ticks_and_keep_the_goal() -> None:
+    """Lockstep: tick_sync on and a goal that never expires (the racing clock would age it);
+    free running: the nodes' own defaults; --policy-param still wins."""
+    model = Path("model.onnx")
+    lock = dict(policy_node_params(LoopConfig(model), "robot2"))
+    assert lock["robot_name"] == "robot2" and lock["tick_sync"] is True
+    assert lock["goal_timeout"] == 0.0 and lock["model_path"] == model.resolve()
+    free = dict(policy_node_params(LoopConfig(model, lockstep=False), "robot1"))
+    assert free["tick_sync"] is False and "goal_timeout" not in free
+    mine = dict(policy_node_params(
+        LoopConfig(model, policy_params=(("goal_timeout", "2.0"),)), "robot1"))
+    assert mine["goal_timeout"] == "2.0"
 
 
 def test_domain_lease_is_exclusive(tmp_path: Path) -> None:

@@ -70,8 +70,9 @@ from mrnav_ros.evaluation.results import (
 )
 from mrnav_ros.resources import config_path
 
-__all__ = ["LoopConfig", "LoopError", "agreement_markdown", "build_parser", "latency_summary",
-           "loop_episode_result", "main", "parse_params", "run_loop_episode", "scene_plan"]
+__all__ = ["LOCKSTEP_POLICY_PARAMS", "LoopConfig", "LoopError", "agreement_markdown",
+           "build_parser", "latency_summary", "loop_episode_result", "main", "parse_params",
+           "policy_node_params", "run_loop_episode", "scene_plan"]
 
 MONITOR_EXIT_CODES = {0: "SUCCESS", 10: "COLLISION", 11: "TIMEOUT"}
 """The team monitor's exit codes of a finished episode (``nodes.team_monitor``)."""
@@ -105,6 +106,23 @@ class LoopConfig:
     """Wall seconds one episode may take before it is abandoned."""
     team_config: str = ""
     """Team spec YAML ("" = config/team.yaml)."""
+
+
+LOCKSTEP_POLICY_PARAMS = (("goal_timeout", 0.0),)
+"""Policy-node parameters of a lockstep run. Between ticks the clock races (up to ``--rtf``
+times wall time), so a node that lags behind it by a few hundredths of a wall second finds the
+simulator's goal, republished at 5 Hz of simulated time, older than the 0.5 s
+``goal_timeout`` at a tick and commands zero for it: on a loaded machine one episode in 25
+changed so. The simulator's goal is latched and never changes, so a lockstep run lets it never
+expire (``--policy-param goal_timeout=...`` still overrides this)."""
+
+
+def policy_node_params(cfg: LoopConfig, name: str) -> list[tuple[str, Any]]:
+    """The ``-p`` parameters of robot ``name``'s policy node (later ones win)."""
+    return [("robot_name", name), ("model_path", cfg.model.resolve()), ("use_sim_time", True),
+            ("safety_filter", cfg.safety_filter), ("stall_escape", cfg.stall_escape),
+            ("tick_sync", cfg.lockstep), *(LOCKSTEP_POLICY_PARAMS if cfg.lockstep else ()),
+            ("team_config", cfg.team_config), *cfg.policy_params]
 
 
 def parse_params(items: Sequence[str], flag: str) -> tuple[tuple[str, str], ...]:
@@ -223,13 +241,10 @@ def run_loop_episode(scenario_file: Path, cfg: LoopConfig, spec: TeamSpec, seed:
                                 "--params-file", str(config_path("sim_node.yaml")),
                                 *_ros_args(sim)])
             for name in team:
-                params = [("robot_name", name), ("model_path", cfg.model.resolve()),
-                          ("use_sim_time", True), ("safety_filter", cfg.safety_filter),
-                          ("stall_escape", cfg.stall_escape), ("tick_sync", cfg.lockstep),
-                          ("team_config", cfg.team_config), *cfg.policy_params]
                 nodes.start(name, [py, "-m", "mrnav_ros.nodes.policy_node", "--ros-args",
                                    "-r", f"__ns:=/{name}", "--params-file",
-                                   str(config_path("policy_node.yaml")), *_ros_args(params)])
+                                   str(config_path("policy_node.yaml")),
+                                   *_ros_args(policy_node_params(cfg, name))])
             monitor = [("scenario", scenario_file), ("result_dir", workdir),
                        ("result_name", "result"), ("use_sim_time", True),
                        ("time_limit", cfg.horizon * spec.dt), ("progress_period", 1e6),
