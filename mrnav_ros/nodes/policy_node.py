@@ -397,7 +397,7 @@ class PolicyNode(Node):
         self.publish_status()
 
     def _run_deferred(self, reason: str) -> None:
-        """Run the deferred tick now; ``reason`` (scan, pose, clock, timeout) is counted."""
+        """Run the deferred tick now; ``reason`` (a key of ``deferred``) is counted."""
         self.deferred[reason] += 1
         self.tick(force=True)
 
