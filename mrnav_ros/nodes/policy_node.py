@@ -93,6 +93,11 @@ __all__ = ["PolicyNode", "StartupError", "main"]
 NODE_NAME = "mrnav_policy"
 
 
+def _stamp_seconds(msg: Any) -> float:
+    """A stamped message's ``header.stamp`` in seconds."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
 class PolicyNode(Node):
     """One robot's learned navigation policy as a ROS 2 node (see the module docstring).
 
@@ -288,9 +293,7 @@ class PolicyNode(Node):
                                range_max=msg.range_max)
         self._scan = msg
         self.watchdog.mark("scan", now, not problem, problem)
-        self.freshness["scan"].scan(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-        if self._tick_pending and not self._overdue(now):
-            self._run_deferred("scan")
+        if self._arrived("scan", _stamp_seconds(msg), "scan"):
             return
         if self.tick_on_scan and now - self._last_tick >= self.control_period * 0.999:
             self.tick()
@@ -302,19 +305,26 @@ class PolicyNode(Node):
             self._odom_vel = np.array([v.x, v.y])
         self.watchdog.mark("odom", self._now(), ok, "" if ok else "twist contains NaN or inf")
         if ok and "odom" in self.freshness:
-            self._odom_stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            self.freshness["odom"].scan(self._odom_stamp)
-            if self._tick_pending and not self._overdue(self._now()):
-                self._run_deferred("odom")
+            self._odom_stamp = _stamp_seconds(msg)
+            self._arrived("odom", self._odom_stamp, "odom")
 
     def _on_pose(self, name: str, msg: PoseStamped) -> None:
         pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
         if pose is not None:
             self._poses[name] = pose
-            self._pose_stamps[name] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-            self.freshness["pose " + name].scan(self._pose_stamps[name])
-            if self._tick_pending and not self._overdue(self._now()):
-                self._run_deferred("pose")
+            self._pose_stamps[name] = _stamp_seconds(msg)
+            self._arrived("pose " + name, self._pose_stamps[name], "pose")
+
+    def _arrived(self, stream: str, stamp: float, reason: str) -> bool:
+        """A ``stream`` message stamped ``stamp`` came: whether a deferred tick then ran.
+
+        The deferred tick runs (counted under ``reason``) once no input holds it back.
+        """
+        self.freshness[stream].scan(stamp)
+        if self._tick_pending and not self._overdue(self._now()):
+            self._run_deferred(reason)
+            return True
+        return False
 
     def _overdue(self, now: float) -> bool:
         """tick_sync: whether the scan, a mocap pose or odometry is overdue (nodes.tick_sync)."""
@@ -381,7 +391,7 @@ class PolicyNode(Node):
             start = time.perf_counter()
             action, problem = self._compute_action()
             self.processing.add(time.perf_counter() - start)
-            scan_stamp = self._scan.header.stamp.sec + self._scan.header.stamp.nanosec * 1e-9
+            scan_stamp = _stamp_seconds(self._scan)
             self.observation_age = (now - scan_stamp, now - min(
                 self._pose_stamps.get(name, math.nan) for name in self.team))
             self.freshness["scan"].tick_age(self.observation_age[0])
