@@ -178,8 +178,12 @@ while kill -0 "$monitor" 2>/dev/null; do
         if ! kill -0 "$pid" 2>/dev/null; then
             wait "$pid"
             code=$?
-            if (( code == 130 || code == 143 )); then  # stopped by the same Ctrl-C or kill
-                say "interrupted: stopping every node"; rc=$code; break 2
+            # A node a signal stopped exits 128 + its number. This also catches the Ctrl-C
+            # whose trap bash cannot run (a shell started with SIGINT ignored, as a
+            # background job is, cannot trap it).
+            if (( code == 130 || code == 143 )); then
+                say "interrupted (${names[$k]} stopped by a signal): stopping every node"
+                rc=$code; break 2
             fi
             say "${names[$k]} exited early (code $code); last lines of $out/logs/${names[$k]}.log:"
             tail -n 15 "$out/logs/${names[$k]}.log" | sed 's/^/    /'

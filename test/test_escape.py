@@ -79,8 +79,10 @@ def test_bad_inputs_and_settings_are_refused_by_name() -> None:
         EscapeConfig(stall_steps=0)
     with pytest.raises(EscapeConfigError, match="distance"):
         EscapeConfig(distance=math.nan)
-    with pytest.raises(EscapeConfigError, match="unknown keys"):
+    with pytest.raises(EscapeConfigError, match=r"unknown settings key\(s\) \['stall'\]"):
         EscapeConfig.from_dict({"stall": 3})
+    with pytest.raises(EscapeConfigError, match="'stall_steps' must be an integer"):
+        EscapeConfig.from_dict({"stall_steps": "3"})
     assert EscapeConfig.from_dict(EscapeConfig().to_dict()) == EscapeConfig()
     assert parse_escape_choice("model") == "model" and parse_escape_choice("OFF") is None
     assert parse_escape_choice("on") == EscapeConfig()

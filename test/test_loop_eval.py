@@ -35,6 +35,7 @@ from mrnav_ros.evaluation.evaluate import prepare_scenes
 from mrnav_ros.evaluation.loop import (
     LoopConfig,
     agreement_markdown,
+    await_end_status,
     parse_params,
     policy_node_params,
     scene_plan,
@@ -138,6 +139,37 @@ def test_lockstep_policy_nodes_sync_their_ticks_and_keep_the_goal() -> None:
     mine = dict(policy_node_params(
         LoopConfig(model, policy_params=(("goal_timeout", "2.0"),)), "robot1"))
     assert mine["goal_timeout"] == "2.0"
+
+
+class _LateStatusProbe:
+    """A probe whose simulator statuses arrive one per spin, after ``late`` empty spins."""
+
+    def __init__(self, statuses: list[dict[str, str]], late: int) -> None:
+        self.pending = [{}] * late + statuses
+        self.sim: dict[str, str] = {}
+        self.spins = 0
+
+    def spin(self, seconds: float) -> None:
+        self.spins += 1
+        if self.pending:
+            self.sim = self.pending.pop(0) or self.sim
+
+
+def test_the_end_status_is_awaited_however_late_it_comes() -> None:
+    """The status that covers the episode's end, not the first one nor a fixed few spins: a
+    goal or collision waits for the frozen simulator, a timeout takes any status, and a
+    status that never comes gives up at the bound."""
+    running = {"frozen": "false", "gate_timeouts": "0"}
+    frozen = {"frozen": "true", "gate_timeouts": "0"}
+    probe = _LateStatusProbe([running, running, frozen], late=40)  # 2 s of spins late
+    assert await_end_status(probe, ended_by_sim=True) and probe.sim is frozen
+    assert probe.spins == 43
+    probe = _LateStatusProbe([running, frozen], late=3)
+    assert await_end_status(probe, ended_by_sim=False) and probe.sim is running
+    t0 = time.monotonic()
+    probe = _LateStatusProbe([running], late=0)
+    assert not await_end_status(probe, ended_by_sim=True, bound_s=0.2)
+    assert time.monotonic() - t0 >= 0.2 and probe.sim is running
 
 
 def test_domain_lease_is_exclusive(tmp_path: Path) -> None:

@@ -223,7 +223,7 @@ def test_signal_sends_zero_then_exits(remote: Any, models: dict[str, Path], sig:
                     timeout_sec=0.01)
     spin_until(rig.executor, lambda: False, max_spins=20, timeout_sec=0.01)  # drain
     assert ok, "node did not exit"
-    assert rig.proc.proc.returncode == 0, rig.proc.log()
+    assert rig.proc.proc.returncode == 128 + sig, rig.proc.log()  # as a shell reports it
     assert len(rig.harness.commands) > n and speeds(rig.harness.commands)[-1] == 0.0
 
 
@@ -289,7 +289,12 @@ def test_demo_exits_nonzero_on_collision(tmp_path: Path, models: dict[str, Path]
     assert "FAILED" in proc.stdout
 
 
-def test_demo_ctrl_c_leaves_no_process(tmp_path: Path, models: dict[str, Path]) -> None:
+@pytest.mark.parametrize("sigint", ["default", "ignore"])
+def test_demo_ctrl_c_leaves_no_process(tmp_path: Path, models: dict[str, Path],
+                                       sigint: str) -> None:
+    """Ctrl-C stops every node and the demo says so (130), from a terminal (bash runs its
+    trap) and from a background job (SIGINT ignored at entry, which bash cannot trap: the
+    nodes' own exit code 130 tells it)."""
     scene = write_scenario(tmp_path / "long.yaml", starts=((1.5, 1.5), (0.7, 2.3), (0.7, 0.7)),
                            goal=(8.5, 8.5))
     out = tmp_path / "demo"
@@ -297,7 +302,8 @@ def test_demo_ctrl_c_leaves_no_process(tmp_path: Path, models: dict[str, Path]) 
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     log = (tmp_path / "demo.out").open("w")
     proc = subprocess.Popen(
-        ["bash", str(REPO / "scripts" / "sim_demo.sh"), "--scenario", str(scene), "--model",
+        ["env", f"--{sigint}-signal=INT",
+         "bash", str(REPO / "scripts" / "sim_demo.sh"), "--scenario", str(scene), "--model",
          str(models["centroid"]), "--rtf", "1", "--out", str(out)],
         cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     pgid = proc.pid
@@ -436,7 +442,7 @@ def test_sim_script_serves_a_scenario_until_sigterm(tmp_path: Path) -> None:
             assert values["scenario"] == "gear"
             assert got[-1].status[0].message == "waiting for robots"
             proc.send_signal(signal.SIGTERM)
-            assert proc.wait(20) == 0
+            assert proc.wait(20) == 128 + signal.SIGTERM  # sim.sh execs the node: its code
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)

@@ -35,6 +35,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from mrnav_ros.core.spec import optional_dataclass
+
 __all__ = ["EscapeConfig", "EscapeConfigError", "StallEscape", "parse_escape_choice",
            "resolve_escape"]
 
@@ -78,16 +80,7 @@ class EscapeConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "EscapeConfig | None":
         """The inverse of :meth:`to_dict` (None stays None); unknown keys are an error."""
-        if data is None:
-            return None
-        if not isinstance(data, Mapping):
-            raise EscapeConfigError(f"stall escape: expected a mapping, got {data!r}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise EscapeConfigError(f"stall escape: unknown keys {unknown} (known: "
-                                    f"{sorted(known)})")
-        return cls(**dict(data))
+        return optional_dataclass(cls, data, "stall escape", EscapeConfigError)
 
 
 def parse_escape_choice(text: str) -> "str | EscapeConfig | None":

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.observation import clip_action, obs_slices
-from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.spec import TeamSpec, optional_dataclass
 
 __all__ = ["SAFETY_CHOICES", "SafetyFilter", "SafetyFilterError", "parse_safety_choice",
            "resolve_safety"]
@@ -82,14 +82,7 @@ class SafetyFilter:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "SafetyFilter | None":
         """Inverse of :meth:`to_dict`; ``None`` (filter off) stays ``None``."""
-        if data is None:
-            return None
-        if not isinstance(data, Mapping):
-            raise SafetyFilterError(f"safety filter: expected a mapping, got {data!r}")
-        unknown = sorted(set(data) - {"margin", "n_project", "teammates"})
-        if unknown:
-            raise SafetyFilterError(f"safety filter: unknown keys {unknown}")
-        return cls(**dict(data))
+        return optional_dataclass(cls, data, "safety filter", SafetyFilterError)
 
     # ------------------------------------------------------------------------------------
     def limits(self, obs: Any, spec: TeamSpec) -> tuple[np.ndarray, np.ndarray]:

@@ -206,6 +206,20 @@ def dataclass_from_mapping(cls: type, data: Any, source: str, label: str) -> Any
         raise ConfigError(f"{source}: {exc}") from None
 
 
+def optional_dataclass(cls: type, data: Any, label: str, error: type[Exception]) -> Any:
+    """``None`` (the setting is off) stays None; else :func:`dataclass_from_mapping`.
+
+    For the settings a sidecar or checkpoint stores or omits (safety filter, stall escape);
+    their loader's :class:`ConfigError` is raised as ``error``, the module's own error type.
+    """
+    if data is None:
+        return None
+    try:
+        return dataclass_from_mapping(cls, data, label, "settings")
+    except ConfigError as exc:
+        raise error(str(exc)) from None
+
+
 def _coerce(value: Any, kind: type, where: str) -> Any:
     """Convert a YAML scalar to the field's type, or raise ConfigError."""
     if kind is bool:

@@ -71,8 +71,8 @@ from mrnav_ros.evaluation.results import (
 from mrnav_ros.resources import config_path
 
 __all__ = ["LOCKSTEP_POLICY_PARAMS", "LoopConfig", "LoopError", "agreement_markdown",
-           "build_parser", "latency_summary", "loop_episode_result", "main", "parse_params",
-           "policy_node_params", "run_loop_episode", "scene_plan"]
+           "await_end_status", "build_parser", "latency_summary", "loop_episode_result", "main",
+           "parse_params", "policy_node_params", "run_loop_episode", "scene_plan"]
 
 MONITOR_EXIT_CODES = {0: "SUCCESS", 10: "COLLISION", 11: "TIMEOUT"}
 """The team monitor's exit codes of a finished episode (``nodes.team_monitor``)."""
@@ -199,6 +199,25 @@ class _Probe:
         rclpy.try_shutdown(context=self.context)
 
 
+def await_end_status(probe: Any, ended_by_sim: bool, bound_s: float = 10.0) -> bool:
+    """Spin ``probe`` until it holds the simulator's status of the episode's end; True if so.
+
+    The status is latched, so it arrives once the probe has discovered the simulator, which
+    on a loaded machine can be after a short episode is over. A goal or a collision froze the
+    simulator, which published its status then (``frozen`` true): that is the one to wait
+    for. After a timeout any status will do. The wait is bounded: without the status the
+    episode's simulator counts (gate timeouts) stay unknown, and the episode stands.
+    """
+    deadline = time.monotonic() + bound_s
+    while True:
+        probe.spin(0.05)
+        sim = probe.sim
+        if sim and (not ended_by_sim or sim.get("frozen") == "true"):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+
+
 def _float(text: str | None) -> float:
     try:
         return float(text) if text is not None else math.nan
@@ -263,13 +282,12 @@ def run_loop_episode(scenario_file: Path, cfg: LoopConfig, spec: TeamSpec, seed:
                     raise LoopError(f"{name} exited early (code {code}):\n{nodes.log(name)}")
                 if time.monotonic() - t0 > cfg.episode_timeout:
                     raise LoopError(f"no result after {cfg.episode_timeout:g} s of wall time")
-            for _ in range(6):  # the simulator's last status
-                probe.spin(0.05)
             code = mon.returncode
             result_file = workdir / "result.json"
             if code not in MONITOR_EXIT_CODES or not result_file.is_file():
                 raise LoopError(f"the monitor exited with code {code}:\n{nodes.log('monitor')}")
             result = json.loads(result_file.read_text())
+            await_end_status(probe, ended_by_sim=result.get("status") != "TIMEOUT")
             wall = time.monotonic() - t0
         finally:
             if probe is not None:

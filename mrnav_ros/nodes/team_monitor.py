@@ -45,7 +45,8 @@ __all__ = ["EXIT_CODES", "EpisodeTracker", "TeamMonitor", "main"]
 
 NODE_NAME = "mrnav_team_monitor"
 EXIT_CODES = {EpisodeStatus.SUCCESS: 0, EpisodeStatus.COLLISION: 10, EpisodeStatus.TIMEOUT: 11}
-"""Process exit code per episode outcome (also: 2 cannot start, 12 no ground truth)."""
+"""Process exit code per episode outcome (also: 2 cannot start, 12 no ground truth, and
+128 + the signal number when SIGINT or SIGTERM stopped it before a result)."""
 EXIT_NO_GROUND_TRUTH = 12
 
 
@@ -284,7 +285,7 @@ def main(args: list[str] | None = None) -> int:
         NODE_NAME, TeamMonitor, args,
         until=lambda node: node.exit_code == EXIT_NO_GROUND_TRUTH or (
             node.exit_code is not None and node.exit_on_done),
-        exit_code=lambda node: 130 if node.exit_code is None else node.exit_code)
+        exit_code=lambda node: node.exit_code)  # None before a result: 128 + the signal
 
 
 if __name__ == "__main__":
