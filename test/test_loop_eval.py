@@ -34,12 +34,12 @@ from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.evaluation.evaluate import prepare_scenes
 from mrnav_ros.evaluation.loop import (
     LoopConfig,
-    agreement_markdown,
     await_end_status,
     parse_params,
     policy_node_params,
     scene_plan,
 )
+from mrnav_ros.evaluation.loop_report import agreement_markdown
 from mrnav_ros.evaluation.processes import NodeGroup, domain_lease, ros_environment
 from mrnav_ros.nodes.tick_sync import ScanFreshness
 from mrnav_ros.sim.lockstep import CommandDelays, TickGate, is_tick, pace
