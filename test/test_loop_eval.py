@@ -93,6 +93,20 @@ def test_state_history_looks_back_by_the_latency() -> None:
     early.add(0.0, np.zeros((3, 2)), np.zeros((3, 2)))
     early.add(0.05, np.ones((3, 2)), np.zeros((3, 2)))
     assert early.at_latency()[0] == 0.0  # the oldest sample until enough time has passed
+    # The start on a tick jumps time from 0 to 0.5 with the team standing still: the first
+    # reading is of 0.4 (0.1 s latency), as every later one is latency old, not of 0.
+    start = StateHistory(0.1)
+    start.add(0.0, np.ones((3, 2)), np.zeros((3, 2)))
+    start.jump(0.5)
+    t, pos, _ = start.at_latency()
+    assert t == pytest.approx(0.4) and (pos == 1.0).all()
+    start.add(0.55, np.full((3, 2), 2.0), np.zeros((3, 2)))
+    start.add(0.6, np.full((3, 2), 3.0), np.zeros((3, 2)))
+    assert start.at_latency()[0] == pytest.approx(0.5) and (start.at_latency()[1] == 1.0).all()
+    still = StateHistory(0.0)
+    still.add(0.0, np.ones((3, 2)), np.zeros((3, 2)))
+    still.jump(0.5)
+    assert still.at_latency()[0] == pytest.approx(0.5)
     assert StateHistory(0.0).latency == 0.0
     with pytest.raises(ValueError):
         StateHistory(-0.1)
@@ -125,6 +139,18 @@ def test_scan_freshness_defers_only_a_late_scan() -> None:
         g.scan(0.1 * k)
     g.tick_age(0.2)
     assert not g.overdue(0.7) and g.overdue(0.8)
+    # A first tick that overtook the episode's first message read the world before the start
+    # (one stamp, 0): its age (0.5) is not the usual one, so the next tick still sees that
+    # the message of 1.0 is late.
+    h = ScanFreshness()
+    h.scan(0.0)
+    h.tick_age(0.5)
+    for k in range(5, 10):
+        h.scan(0.1 * k)
+    assert h.usual_age == 0.0 and h.overdue(1.0)
+    h.scan(1.0)
+    h.tick_age(0.0)
+    assert not h.overdue(1.0) and h.usual_age == 0.0
 
 
 def test_lockstep_policy_nodes_sync_their_ticks_and_keep_the_goal() -> None:

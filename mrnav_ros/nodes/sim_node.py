@@ -362,8 +362,8 @@ class SimNode(Node):
         if self.start_on_tick:
             # The policy nodes' timers, created at t = 0, first fire at t = control_period.
             self.sim_time = self.period
-            if self.history is not None:
-                self.history.add(self.sim_time, self.positions, self.velocities)
+            if self.history is not None:  # the team stood still while time jumped
+                self.history.jump(self.sim_time)
             what |= set(self.schedule.every)
             if self.lockstep:
                 what.discard("clock")

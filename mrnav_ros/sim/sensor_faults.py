@@ -35,6 +35,18 @@ class StateHistory:
         while len(self._samples) >= 2 and self._samples[1][0] <= t - self.latency + 1e-9:
             self._samples.popleft()
 
+    def jump(self, t: float) -> None:
+        """Time jumped to ``t`` while the world stood still (the episode's start on a tick).
+
+        The newest state held over the jump, so it is also the state of ``t - latency``:
+        the sensors read it with that stamp, not with the stamp before the jump.
+        """
+        if not self._samples:
+            raise RuntimeError("StateHistory: no sample yet")
+        t_last, positions, velocities = self._samples[-1]
+        self.add(max(t_last, t - self.latency), positions, velocities)
+        self.add(t, positions, velocities)
+
     def at_latency(self) -> tuple[float, np.ndarray, np.ndarray]:
         """The newest sample at or before ``now - latency`` (the oldest one early on)."""
         if not self._samples:
