@@ -537,6 +537,42 @@ def test_tick_sync_defers_a_tick_for_a_late_scan_and_counts_each_release(
     assert values["tick_sync_released"].endswith(f"timeout={before['timeout'] + 1}")
 
 
+def test_a_deferred_tick_alone_commands_its_interval(rig_factory: Any,
+                                                     models: dict[str, Path]) -> None:
+    """While a tick waits for its data, the between-ticks check sends nothing, even when it
+    finds an input stale: a lockstep simulator takes the first command after a tick's clock
+    as that tick's. The released tick then commands, zero if an input is still stale."""
+    rig = rig_factory(models["goal"], tick_sync=True, tick_sync_timeout=5.0)
+    rig.run(1.45)
+    h, node = rig.harness, rig.node
+    h.t = round(h.t + STEP, 9)  # a control tick whose data is late
+    h.publish({"clock"})
+    assert spin_until(rig.executor, lambda: node._tick_pending, max_spins=200)
+    n = len(h.commands)
+    node.watchdog.mark("scan", node._now() - 1.0)  # as if the scan had not come for 1 s
+    assert [p.name for p in node.watchdog.problems(node._now())] == ["scan"]
+    for _ in range(5):
+        node.check_inputs()
+        rig.executor.spin_once(timeout_sec=0.005)
+    assert node._tick_pending and len(h.commands) == n  # nothing sent while it waits
+    h.publish(h.streams - {"clock"})  # the tick's data: the tick runs with it
+    assert spin_until(rig.executor, lambda: len(h.commands) > n)
+    assert not node._tick_pending and speeds(h.commands)[-1] > 0.0
+    # A tick released by the clock with its scan still stale commands zero.
+    rig.run(0.45)
+    h.t = round(h.t + STEP, 9)
+    h.publish({"clock"})
+    assert spin_until(rig.executor, lambda: node._tick_pending, max_spins=200)
+    n = len(h.commands)
+    node.watchdog.mark("scan", node._now() - 1.0)
+    node.check_inputs()
+    assert len(h.commands) == n
+    h.t = round(h.t + STEP, 9)
+    h.publish({"clock"})  # the clock moves on: the deferred tick runs, on a stale scan
+    assert spin_until(rig.executor, lambda: len(h.commands) > n)
+    assert speeds(h.commands)[n] == 0.0
+
+
 def test_stop_publishes_zero(rig_factory: Any, models: dict[str, Path]) -> None:
     rig = rig_factory(models["goal"])
     rig.run(1.1)

@@ -417,9 +417,15 @@ class PolicyNode(Node):
             self._run_deferred("timeout")
 
     def check_inputs(self) -> None:
-        """Between ticks: stop at once when an input goes stale (zero within the timeout)."""
-        if self._tick_pending and self._now() > self._pending_clock:
-            self._run_deferred("clock")  # a deferred tick waits until the clock moves on at most
+        """Between ticks: stop at once when an input goes stale (zero within the timeout).
+
+        Not while a tick is deferred (``tick_sync``): that tick commands its interval, zero
+        too if an input is still stale when it runs. A zero sent while it waits would reach
+        a lockstep simulator's gate first and be taken as the tick's command.
+        """
+        if self._tick_pending:
+            if self._now() > self._pending_clock:
+                self._run_deferred("clock")  # a deferred tick waits until the clock moves on
             return
         if self.decision.state is not PolicyState.DRIVING:
             return
