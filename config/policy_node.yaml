@@ -39,7 +39,8 @@
                                   #   ("" = any frame; an empty goal frame_id counts as this one)
     tick_on_scan: false           # true: run a control step on a scan arrival (rate-limited)
     tick_sync: false              # true: a tick waits for an overdue scan, pose or odom
-                                  #   (at most tick_sync_timeout); the sim-in-the-loop sets it
+                                  #   (at most tick_sync_timeout, and no stale-input zero is
+                                  #   sent while it waits); the sim-in-the-loop sets it
     tick_sync_timeout: 0.5        # [s wall]
     warn_period: 2.0              # [s] between repeated stale-input warnings
     safety_filter: model          # lidar speed cap after the policy (not in the paper):
