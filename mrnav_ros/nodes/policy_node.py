@@ -84,6 +84,7 @@ from mrnav_ros.nodes.watchdog import (
     goal_point,
     safe_command,
     scan_problem,
+    stamp_seconds,
     take_pose,
 )
 from mrnav_ros.resources import ResourceNotFound, model_path
@@ -91,11 +92,6 @@ from mrnav_ros.resources import ResourceNotFound, model_path
 __all__ = ["PolicyNode", "StartupError", "main"]
 
 NODE_NAME = "mrnav_policy"
-
-
-def _stamp_seconds(msg: Any) -> float:
-    """A stamped message's ``header.stamp`` in seconds."""
-    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
 class PolicyNode(Node):
@@ -293,7 +289,7 @@ class PolicyNode(Node):
                                range_max=msg.range_max)
         self._scan = msg
         self.watchdog.mark("scan", now, not problem, problem)
-        if self._arrived("scan", _stamp_seconds(msg), "scan"):
+        if self._arrived("scan", stamp_seconds(msg), "scan"):
             return
         if self.tick_on_scan and now - self._last_tick >= self.control_period * 0.999:
             self.tick()
@@ -305,14 +301,14 @@ class PolicyNode(Node):
             self._odom_vel = np.array([v.x, v.y])
         self.watchdog.mark("odom", self._now(), ok, "" if ok else "twist contains NaN or inf")
         if ok and "odom" in self.freshness:
-            self._odom_stamp = _stamp_seconds(msg)
+            self._odom_stamp = stamp_seconds(msg)
             self._arrived("odom", self._odom_stamp, "odom")
 
     def _on_pose(self, name: str, msg: PoseStamped) -> None:
         pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
         if pose is not None:
             self._poses[name] = pose
-            self._pose_stamps[name] = _stamp_seconds(msg)
+            self._pose_stamps[name] = stamp_seconds(msg)
             self._arrived("pose " + name, self._pose_stamps[name], "pose")
 
     def _arrived(self, stream: str, stamp: float, reason: str) -> bool:
@@ -391,7 +387,7 @@ class PolicyNode(Node):
             start = time.perf_counter()
             action, problem = self._compute_action()
             self.processing.add(time.perf_counter() - start)
-            scan_stamp = _stamp_seconds(self._scan)
+            scan_stamp = stamp_seconds(self._scan)
             self.observation_age = (now - scan_stamp, now - min(
                 self._pose_stamps.get(name, math.nan) for name in self.team))
             self.freshness["scan"].tick_age(self.observation_age[0])

@@ -39,6 +39,7 @@ from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
 from mrnav_ros.nodes.parameters import declare_parameters
 from mrnav_ros.nodes.qos import COMMAND_QOS, LATCHED_QOS
+from mrnav_ros.nodes.watchdog import stamp_seconds
 from mrnav_ros.resources import ResourceNotFound
 
 __all__ = ["EXIT_CODES", "EpisodeTracker", "TeamMonitor", "main"]
@@ -207,7 +208,7 @@ class TeamMonitor(Node):
             f"eps_g {self.spec.goal_eps} m, time limit {self.tracker.horizon * self.spec.dt:g} s")
 
     def _on_truth(self, msg: PoseArray) -> None:
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        t = stamp_seconds(msg)
         if len(msg.poses) != self.spec.n_robots:
             self.get_logger().error(f"ground truth has {len(msg.poses)} poses, team has "
                                     f"{self.spec.n_robots}", throttle_duration_sec=5.0)

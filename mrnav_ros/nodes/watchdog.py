@@ -11,7 +11,8 @@ floats (seconds on the node's clock) and numpy arrays, so it is tested without a
 - :func:`safe_command` is the last guard before a velocity leaves the node: finite, norm
   <= v_max, zero unless driving;
 - :func:`planar_pose`, :func:`scan_problem` and :func:`beams_from_scan` check and convert the
-  contents of incoming messages (already unpacked to numbers and arrays);
+  contents of incoming messages (already unpacked to numbers and arrays), and
+  :func:`stamp_seconds` reads a message's header stamp;
 - :class:`Throttle` and :class:`LatencyWindow` serve the throttled warnings and the status
   topic's latency figures.
 
@@ -48,6 +49,7 @@ __all__ = [
     "planar_pose",
     "safe_command",
     "scan_problem",
+    "stamp_seconds",
     "take_pose",
     "yaw_from_quaternion",
 ]
@@ -347,6 +349,11 @@ def planar_pose(px: float, py: float, qx: float, qy: float, qz: float,
     if math.isnan(yaw):
         return "orientation is not a valid quaternion"
     return float(px), float(py), yaw
+
+
+def stamp_seconds(msg: Any) -> float:
+    """A stamped message's ``header.stamp`` in seconds (duck-typed)."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
 def goal_point(msg: Any, world_frame: str) -> np.ndarray | str:
