@@ -35,7 +35,6 @@ class ScanFreshness:
     def __init__(self, window: int = 10) -> None:
         """Estimate the period and the usual age from the last ``window`` samples."""
         self.newest = math.nan
-        self._stamps = 0  # distinct stamps seen (up to 2)
         self._intervals: deque[float] = deque(maxlen=window)
         self._ages: deque[float] = deque(maxlen=window)
 
@@ -45,7 +44,6 @@ class ScanFreshness:
             if stamp <= self.newest:
                 return
             self._intervals.append(stamp - self.newest)
-        self._stamps = min(self._stamps + 1, 2)
         self.newest = float(stamp)
 
     def tick_age(self, age: float) -> None:
@@ -56,7 +54,7 @@ class ScanFreshness:
         before the start, all of one stamp), whose age would be taken as the stream's usual
         one and blind the next ticks to a late message.
         """
-        if math.isfinite(age) and self._stamps >= 2:
+        if math.isfinite(age) and self._intervals:  # an interval: two stamps seen
             self._ages.append(float(age))
 
     @property
