@@ -12,6 +12,8 @@ team:
   arena_walls: true      # boundary is a visible wall
   goal_eps: 0.15         # epsilon_g [m]
   comm_range: 3.5        # d [m]
+  connectivity: pairwise # every pair within d (the paper); mst: the team's minimum
+                         #   spanning tree within d, i.e. the communication graph connected
   r_e: -0.5
   w_g: 10.0
   w_c: 1.0

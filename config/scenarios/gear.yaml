@@ -43,3 +43,10 @@ starts:          # equilateral triangle, side 1.6 m, centroid (1.5, 5.0)
   - [1.038, 5.8]
   - [1.038, 4.2]
 goal: [8.3, 5.0]  # 6.8 m from the start centroid
+# Starts for other team sizes (core.scenarios: team_starts), regular N-gons of side 1.2 m (N = 2: a pair 1.6 m apart; 6: a hexagon of side
+# 1.1 m, moved down to clear the gear's teeth), all at least 0.19 m clear of the gear and the walls.
+team_starts:
+  2: [[1.5, 5.8], [1.5, 4.2]]
+  4: [[2.1, 5.6], [0.9, 5.6], [0.9, 4.4], [2.1, 4.4]]
+  5: [[1.8, 6.621], [0.829, 5.915], [1.2, 4.774], [2.4, 4.774], [2.771, 5.915]]
+  6: [[2.653, 4.35], [1.7, 4.9], [0.747, 4.35], [0.747, 3.25], [1.7, 2.7], [2.653, 3.25]]

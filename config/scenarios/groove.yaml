@@ -20,3 +20,9 @@ starts:          # equilateral triangle, side 1.6 m, centroid (1.7, 5.0)
   - [1.238, 5.8]
   - [1.238, 4.2]
 goal: [8.5, 5.0]  # 6.8 m from the start centroid, 1.5 m behind the groove's closed end
+# Starts for other team sizes (core.scenarios: team_starts), the same as block's (the groove lies where the block does).
+team_starts:
+  2: [[2.5, 5.0], [0.9, 5.0]]
+  4: [[2.35, 5.65], [1.05, 5.65], [1.05, 4.35], [2.35, 4.35]]
+  5: [[2.906, 5.0], [2.142, 6.052], [0.905, 5.65], [0.905, 4.35], [2.142, 3.948]]
+  6: [[3.126, 5.65], [2.0, 6.3], [0.874, 5.65], [0.874, 4.35], [2.0, 3.7], [3.126, 4.35]]

@@ -78,7 +78,7 @@ def team_can_reach_goal(scenario: Scenario, spec: TeamSpec, resolution: float = 
     """Solvability test used by the generator (grid clearance map, no policy involved).
 
     True iff, on a grid of ``resolution`` cells, every robot's start cell and every robot cell of
-    at least one team placement centred at the goal (the start-like N-gon or a line, side
+    at least one team placement centred at the goal (``formations.goal_formations``, side
     2R + margin, 12 rotations) lie in one 4-connected component of cells whose centre is at
     least R + margin from all obstacles and the arena border. With ``margin >= resolution /
     sqrt(2)`` each such grid path is a continuous path along which a robot disc of radius R

@@ -6,7 +6,8 @@ One definition, used by the simulator, the evaluation CLI and the ROS team monit
   failure), then success (team centroid within ``eps_g`` of the goal), then timeout
   (``t >= horizon``), else running.
 - Connectivity of an episode: ``-(1/T') * sum_{t=1..T'} c_t`` with
-  ``c_t = mean over pairs i<j of max(0, |p_t^i - p_t^j| - d)``. ``T'`` is the number of steps
+  ``c_t = mean over pairs i<j of max(0, |p_t^i - p_t^j| - d)`` (the paper's pairwise rule;
+  see "Connectivity rule" below for the other). ``T'`` is the number of steps
   taken and the sum runs over the states **after** each step, ``p_1 .. p_T'``; the start
   state ``p_0`` is not counted (it is set by the scenario, not by the policy). The simulator
   accumulates ``c`` on ``p_{t+1}`` after every step, which is the same sum.
@@ -23,6 +24,15 @@ One definition, used by the simulator, the evaluation CLI and the ROS team monit
 
 Unordered pairs ``i<j`` give the same average as the paper's ordered pairs ``i != j``.
 A one-robot team has no pairs and its violation is defined as 0.
+
+Connectivity rule (``TeamSpec.connectivity``, :func:`connection_lengths`): the paper's
+``"pairwise"`` rule constrains every pair, so ``c_t`` averages over the N(N-1)/2 pair
+distances. The ``"mst"`` rule (ours, for larger teams) asks only that the communication graph
+(robots within d of each other are linked) be connected, which holds exactly when every edge of
+the team's Euclidean minimum spanning tree is within d; ``c_t`` then averages
+``max(0, |e| - d)`` over the N-1 tree edges. The multiset of tree edge lengths is the same for
+every minimum spanning tree, so ``c_t`` is well defined with ties. For two robots both rules
+measure the one pair.
 """
 
 from __future__ import annotations
@@ -36,19 +46,21 @@ from typing import Any
 
 import numpy as np
 
-from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.spec import CONNECTIVITY_RULES, TeamSpec
 
 __all__ = [
     "EpisodeAccumulator",
     "EpisodeRecord",
     "EpisodeStatus",
     "centroid",
+    "connection_lengths",
     "connectivity_violation",
     "efficiency_factors",
     "episode_connectivity",
     "episode_efficiency",
     "episode_status",
     "is_trapped",
+    "mst_edge_lengths",
     "pair_distances",
     "pair_indices",
     "summarize",
@@ -114,12 +126,61 @@ def pair_distances(positions: Any) -> np.ndarray:
     return np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
 
 
-def connectivity_violation(positions: Any, d: float) -> np.ndarray:
-    """``c_t``: mean over pairs of ``max(0, |p_i - p_j| - d)``: ``(..., N, 2) -> (...)``.
+def mst_edge_lengths(positions: Any) -> np.ndarray:
+    """Edge lengths of the team's Euclidean minimum spanning tree: ``(..., N, 2) -> (..., N-1)``.
 
-    ``d`` is the communication range ``spec.comm_range``. Zero for a one-robot team.
+    Prim's algorithm from robot 0, vectorised over the leading dimensions; the edges are in the
+    order Prim adds them (the first of equal candidates by robot index), each computed as
+    ``sqrt(dx*dx + dy*dy)`` in the positions' float precision, as :func:`pair_distances`.
     """
-    dist = pair_distances(positions)
+    pos = _positions(positions, "mst_edge_lengths")
+    n = pos.shape[-2]
+    diff = pos[..., :, None, :] - pos[..., None, :, :]
+    dist = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
+    batch = pos.shape[:-2]
+    edges = np.empty((*batch, max(n - 1, 0)), dtype=dist.dtype)
+    if n < 2:
+        return edges
+    best = dist[..., 0, :].copy()  # distance of each robot to the tree
+    in_tree = np.zeros((*batch, n), dtype=bool)
+    in_tree[..., 0] = True
+    inf = dist.dtype.type(np.inf)
+    for e in range(n - 1):
+        cand = np.where(in_tree, inf, best)
+        k = np.argmin(cand, axis=-1)[..., None]
+        edges[..., e] = np.take_along_axis(cand, k, axis=-1)[..., 0]
+        np.put_along_axis(in_tree, k, True, axis=-1)
+        row = np.take_along_axis(dist, k[..., None], axis=-2)[..., 0, :]
+        best = np.minimum(best, row)
+    return edges
+
+
+def connection_lengths(positions: Any, rule: str = "pairwise") -> np.ndarray:
+    """The distances a connectivity rule constrains: ``(..., N, 2) -> (..., K)``.
+
+    ``"pairwise"``: the K = N(N-1)/2 pair distances (:func:`pair_distances`); ``"mst"``: the
+    K = N-1 minimum-spanning-tree edges (:func:`mst_edge_lengths`). The team is connected under
+    the rule iff every one is within d, i.e. their maximum is.
+    """
+    if rule == "pairwise":
+        return pair_distances(positions)
+    if rule == "mst":
+        return mst_edge_lengths(positions)
+    raise ValueError(f"connectivity rule must be one of {CONNECTIVITY_RULES}, got {rule!r}")
+
+
+def connectivity_violation(positions: Any, d: float | TeamSpec,
+                           rule: str = "pairwise") -> np.ndarray:
+    """``c_t``: mean of ``max(0, L - d)`` over the rule's lengths L: ``(..., N, 2) -> (...)``.
+
+    ``d`` is the communication range ``spec.comm_range``, or the TeamSpec, which then also
+    gives the rule (``spec.connectivity``). ``rule="pairwise"`` (the paper's) averages over
+    every pair, ``"mst"`` over the minimum spanning tree's edges (:func:`connection_lengths`).
+    Zero for a one-robot team.
+    """
+    if isinstance(d, TeamSpec):
+        d, rule = d.comm_range, d.connectivity
+    dist = connection_lengths(positions, rule)
     if dist.shape[-1] == 0:
         return np.zeros(dist.shape[:-1], dtype=dist.dtype)
     return np.maximum(dist - dist.dtype.type(d), 0).mean(axis=-1)
@@ -294,7 +355,7 @@ class EpisodeRecord:
             raise ValueError(f"EpisodeRecord.from_trajectory: goal must have shape (2,), "
                              f"got {goal.shape}")
         start = float(np.linalg.norm(centroid(pos[0]).astype(np.float64) - goal))
-        vsum = float(connectivity_violation(pos[1:].astype(np.float64), spec.comm_range).sum())
+        vsum = float(connectivity_violation(pos[1:].astype(np.float64), spec).sum())
         return cls(EpisodeStatus(int(status)), pos.shape[0] - 1, start, vsum)
 
 
@@ -379,7 +440,7 @@ class EpisodeAccumulator:
             raise RuntimeError(f"EpisodeAccumulator: episode already ended ({self.status.name})")
         pos = self._check(positions)
         self.steps += 1
-        self.last_violation = float(connectivity_violation(pos, self.spec.comm_range))
+        self.last_violation = float(connectivity_violation(pos, self.spec))
         self.violation_sum += self.last_violation
         self.centroid_dist = float(np.linalg.norm(centroid(pos) - self.goal))
         horizon = np.iinfo(np.int64).max if self.horizon is None else self.horizon

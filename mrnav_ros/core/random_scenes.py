@@ -31,6 +31,7 @@ from mrnav_ros.core.geometry import (
     polygon_edges,
     rotate,
 )
+from mrnav_ros.core.metrics import connection_lengths
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, validate_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
 
@@ -282,7 +283,13 @@ class _Attempt(Exception):
 
 def _sample_team(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Start positions (N, 2) and goal (2,) at least min_goal_distance apart."""
+    """Start positions (N, 2) and goal (2,) at least min_goal_distance apart.
+
+    The start is a jittered regular N-gon of a side drawn in the formation range (N = 2: two
+    robots that far apart); a draw whose pairs come within 2R + 0.05 m or whose team is not
+    connected under ``spec.connectivity`` with 0.05 m to spare is drawn again (for N = 6 under
+    the pairwise rule that keeps the sides below about 1.7 m).
+    """
     n, radius, size = spec.n_robots, spec.radius, spec.arena_size
     for _ in range(200):
         side = rng.uniform(p.formation_side_min, p.formation_side_max)
@@ -291,7 +298,10 @@ def _sample_team(rng: np.random.Generator, spec: TeamSpec, p: RandomSceneParams
         offsets -= offsets.mean(axis=0)
         if n > 1:
             gaps = np.linalg.norm(offsets[:, None] - offsets[None], axis=-1)[np.triu_indices(n, 1)]
-            if gaps.min() < 2 * radius + 0.05 or gaps.max() > spec.comm_range - 0.05:
+            # The team starts connected under the spec's rule, with 5 cm to spare.
+            spread = gaps.max() if spec.connectivity == "pairwise" \
+                else connection_lengths(offsets, spec.connectivity).max()
+            if gaps.min() < 2 * radius + 0.05 or spread > spec.comm_range - 0.05:
                 continue
         pad = radius + p.start_clearance
         lo = pad - offsets.min(axis=0)

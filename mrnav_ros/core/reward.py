@@ -8,7 +8,9 @@ state ``t+1``; weights and constants come from the :class:`TeamSpec`. Time indic
 - ``R_c`` (collision) is about the step's motion (the caller's ``collided``, checked along the
   motion by the simulator): ``r_collision`` if any collision, else 0.
 - ``R_f`` (connectivity) uses ``p_{t+1}``: mean over pairs of ``min(0, d - |p_i - p_j|)``,
-  i.e. ``-connectivity_violation(p_{t+1}, d)``; 0 for a one-robot team.
+  i.e. ``-connectivity_violation(p_{t+1}, spec)``; 0 for a one-robot team. With
+  ``spec.connectivity = "mst"`` the mean runs over the minimum spanning tree's edges instead
+  (:mod:`mrnav_ros.core.metrics`).
 - ``R_p`` (smoothness) uses ``v_t`` (``vel_prev``, the command applied in the previous step;
   zero after a reset) and ``v_{t+1}`` (``vel_next``, this step's command): mean over robots of
   ``-arccos(<v_t, v_{t+1}> / (|v_t| |v_{t+1}|))``, cosine clipped to [-1, 1]. If both speeds are
@@ -149,7 +151,7 @@ def team_reward(
     dist_next = goal_distance(p1, goal)
     r_g = np.where(dist_next <= spec.goal_eps, dtype.type(spec.r_goal), dist_prev - dist_next)
     r_c = np.where(hit, dtype.type(spec.r_collision), dtype.type(0))
-    r_f = dtype.type(0) - connectivity_violation(p1, spec.comm_range)  # +0.0, not -0.0
+    r_f = dtype.type(0) - connectivity_violation(p1, spec)  # +0.0, not -0.0
     r_p = -turn_angles(v0, v1).mean(axis=-1)
 
     efficiency = full(spec.r_e)

@@ -14,6 +14,9 @@ every level, every number must be a finite int/float)::
     starts: [[x, y], ...]       # exactly spec.n_robots robot centres
     goal: [x, y]                # the team centroid's goal
     headings: [yaw, ...]        # optional: spec.n_robots fixed yaws [rad]; omit or null = random
+    team_starts:                # optional: the starts for other team sizes, N -> N centres;
+      5: [[x, y], ...]          # load_scenario takes them for a spec of that n_robots (the
+                                # obstacles and the goal are shared; not with headings)
 
 Validation (:func:`validate_scenario`, run by :func:`load_scenario` and on every generated
 scene): each polygon is valid (``core.geometry.validate_polygon``) and inside the arena;
@@ -21,9 +24,10 @@ there are ``spec.n_robots`` starts; each start disc (radius R) lies inside the a
 no obstacle and no wall (``core.collision``'s rule: closer than R is an overlap, exactly
 touching is not); no two robots overlap (distance < 2R, per ``core.collision.robots_collide``);
 every pair of robots starts within the communication range d (a team that starts disconnected
-is rejected: the connectivity term would punish it before it moved); the goal lies at least
-goal_eps inside the arena and its goal_eps disc overlaps no obstacle; the start centroid is not
-already in the goal zone. Errors are :class:`ScenarioError` and read
+is rejected: the connectivity term would punish it before it moved; with
+``spec.connectivity = "mst"`` every edge of the team's minimum spanning tree); the goal lies
+at least goal_eps inside the arena and its goal_eps disc overlaps no obstacle; the start
+centroid is not already in the goal zone. Errors are :class:`ScenarioError` and read
 ``<file>: field '<field>': <what is wrong>``.
 
 Random scenes come from :mod:`mrnav_ros.core.random_scenes`, the fixed benchmark suites from
@@ -42,6 +46,7 @@ import numpy as np
 import yaml
 
 from mrnav_ros.core import collision, geometry
+from mrnav_ros.core.metrics import connection_lengths
 from mrnav_ros.core.spec import ConfigError, TeamSpec, load_yaml_mapping
 
 __all__ = [
@@ -64,7 +69,7 @@ NAMED_SCENARIOS: tuple[str, ...] = (
 """The paper's named simulation scenes (Figs. "Avoid obstacles of different shapes" and
 "Navigation in narrow scenarios"), one YAML file each in ``config/scenarios/``."""
 
-_SCENARIO_KEYS = ("name", "obstacles", "starts", "goal", "headings")
+_SCENARIO_KEYS = ("name", "obstacles", "starts", "goal", "headings", "team_starts")
 _OBSTACLE_KEYS = ("vertices",)
 
 
@@ -219,8 +224,28 @@ def _reject_unknown(data: Mapping[str, Any], known: Sequence[str], field: str | 
         raise _fail(where, field, f"unknown key(s) {unknown}; known keys: {list(known)}")
 
 
-def _scenario_from_mapping(data: Mapping[str, Any], where: str, default_name: str) -> Scenario:
-    """Parse the file schema into a Scenario (structure only; see validate_scenario)."""
+def _team_starts(value: Any, where: str) -> dict[int, list[list[float]]]:
+    """The ``team_starts`` mapping ``N -> N points`` from YAML (structure only)."""
+    if not isinstance(value, dict):
+        raise _fail(where, "team_starts", f"expected a mapping N -> [[x, y], ...], got {value!r}")
+    out = {}
+    for key, points in value.items():
+        if isinstance(key, bool) or not isinstance(key, int) or key < 1:
+            raise _fail(where, "team_starts", f"keys are team sizes (integers >= 1), got {key!r}")
+        field = f"team_starts[{key}]"
+        out[key] = _point_list(points, field, where)
+        if len(out[key]) != key:
+            raise _fail(where, field, f"expected {key} starts, got {len(out[key])}")
+    return out
+
+
+def _scenario_from_mapping(data: Mapping[str, Any], where: str, default_name: str,
+                           n_robots: int | None = None) -> Scenario:
+    """Parse the file schema into a Scenario (structure only; see validate_scenario).
+
+    ``n_robots`` (the team size to load the scene for) picks ``team_starts[n_robots]`` when
+    ``starts`` holds another number of robots; None: ``starts``.
+    """
     _reject_unknown(data, _SCENARIO_KEYS, None, where)
     for key in ("obstacles", "starts", "goal"):
         if key not in data:
@@ -256,6 +281,16 @@ def _scenario_from_mapping(data: Mapping[str, Any], where: str, default_name: st
         if len(headings) != len(starts):
             raise _fail(where, "headings", f"expected {len(starts)} values (one per start), "
                                            f"got {len(headings)}")
+    if data.get("team_starts") is not None:
+        if headings is not None:
+            raise _fail(where, "team_starts", "not allowed with fixed headings (they are for "
+                                              "the team of 'starts')")
+        sized = _team_starts(data["team_starts"], where)
+        if n_robots is not None and n_robots != len(starts):
+            if n_robots not in sized:
+                raise _fail(where, "team_starts", f"no starts for a team of {n_robots} robots "
+                                                  f"(has {sorted({len(starts), *sized})})")
+            starts = sized[n_robots]
     return Scenario(name=name.strip(), obstacles=tuple(polygons), starts=np.array(starts),
                     goal=np.array(goal), headings=None if headings is None else
                     np.array(headings), source=where)
@@ -339,10 +374,16 @@ def validate_scenario(scenario: Scenario, spec: TeamSpec, where: str | None = No
                         f"needs >= 2R = {2 * radius:g} m)")
         k = int(np.argmax(gaps[iu]))
         i, j = int(iu[0][k]), int(iu[1][k])
-        if gaps[i, j] > spec.comm_range:
+        if spec.connectivity == "pairwise" and gaps[i, j] > spec.comm_range:
             raise _fail(where, f"starts[{j}]",
                         f"robot is {gaps[i, j]:.3f} m from robot {i}, beyond the communication "
                         f"range d = {spec.comm_range:g} m (the team must start connected)")
+        longest = float(connection_lengths(starts, spec.connectivity).max())
+        if longest > spec.comm_range:
+            raise _fail(where, "starts",
+                        f"the team's minimum spanning tree has an edge of {longest:.3f} m, "
+                        f"beyond the communication range d = {spec.comm_range:g} m (the team "
+                        f"must start connected)")
     goal = scenario.goal
     eps = spec.goal_eps
     if not np.all((goal >= eps) & (goal <= size - eps)):
@@ -393,7 +434,8 @@ def load_scenario(name_or_path: str | Path, spec: TeamSpec) -> Scenario:
         data = load_yaml_mapping(path)
     except ConfigError as exc:
         raise ScenarioError(str(exc)) from None
-    scenario = _scenario_from_mapping(data, where, default_name=path.stem)
+    scenario = _scenario_from_mapping(data, where, default_name=path.stem,
+                                      n_robots=spec.n_robots)
     return validate_scenario(scenario, spec, where)
 
 

@@ -19,6 +19,13 @@ class ConfigError(ValueError):
     """A configuration file or value is invalid; the message names the file and the field."""
 
 
+CONNECTIVITY_RULES = ("pairwise", "mst")
+"""Values of :attr:`TeamSpec.connectivity`."""
+
+TEAM_SIZES = range(2, 7)
+"""The team sizes N the scenes, suites and simulator are built and tested for (2 to 6)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class TeamSpec:
     """Constants of the multi-robot navigation task (paper Sec. IV-A)."""
@@ -50,6 +57,11 @@ class TeamSpec:
     """epsilon_g, radius of the goal zone for the team centroid [m]."""
     comm_range: float = 3.5
     """d, communication range threshold between any two robots [m]."""
+    connectivity: str = "pairwise"
+    """Which pairs must stay within d: ``"pairwise"`` (the paper's rule: every pair) or ``"mst"``
+    (the communication graph stays connected: every edge of the team's minimum spanning tree is
+    within d). The connectivity metric, the reward's R_f and the start check follow it
+    (:func:`mrnav_ros.core.metrics.connection_lengths`); for two robots the rules agree."""
     r_e: float = -0.5
     """Per-step efficiency penalty."""
     w_g: float = 10.0
@@ -78,6 +90,7 @@ class TeamSpec:
             "arena_size": self.arena_size > 4 * self.radius,
             "goal_eps": self.goal_eps > 0,
             "comm_range": self.comm_range > 2 * self.radius,
+            "connectivity": self.connectivity in CONNECTIVITY_RULES,
         }
         for name, ok in checks.items():
             value = getattr(self, name)
@@ -156,6 +169,10 @@ dt, comm_range) only shaped training: the runtime loader lists differences in th
 """
 
 
+FIELDS_ADDED_LATER = ("connectivity",)
+"""Team-spec fields that older sidecars and checkpoints lack; a missing one means its default."""
+
+
 def _same(a: Any, b: Any) -> bool:
     """Field equality; floats within 1e-9 relative (JSON round trip is exact anyway)."""
     if isinstance(a, bool) or isinstance(b, bool):
@@ -176,7 +193,11 @@ def spec_differences(trained: Mapping[str, Any], current: TeamSpec,
     now = current.to_dict()
     theirs, ours = labels
     out = []
+    defaults = TeamSpec().to_dict()
     for name in (tuple(now) if fields is None else fields):
+        if name not in trained and _same(now[name], defaults[name]) \
+                and name in FIELDS_ADDED_LATER:
+            continue  # a file from before the field existed used its default
         if name not in trained:
             out.append(f"{name}: missing in the {theirs}'s team spec, {ours}={now[name]!r}")
         elif not _same(trained[name], now[name]):

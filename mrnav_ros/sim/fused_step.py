@@ -43,12 +43,44 @@ digest, so such an edit also changes this file, and numba recompiles the fused s
 
 FUSED_PARAMS = ("v_max", "dt", "radius", "lidar_range", "half_width", "spacing", "arena",
                 "comm_range", "goal_eps", "r_goal", "r_collision", "r_e", "w_g", "w_c", "w_f",
-                "w_p", "speed_eps")
-"""Order of the scalar parameters in the ``params`` array of the fused kernel."""
+                "w_p", "speed_eps", "mst")
+"""Order of the scalar parameters in the ``params`` array of the fused kernel (``mst``: 1 for
+the spanning-tree connectivity rule, 0 for the paper's pairwise one)."""
 
 N_TERMS = 6
 """Rows of the fused step's ``terms (6, B)`` output: total, efficiency, goal, collision,
 connectivity, smoothness (the order of ``core.reward.RewardTerms``)."""
+
+
+@nb.njit(cache=True, fastmath=False)
+def _mst_violation(b, pos, comm):  # pragma: no cover - numba
+    """``(sum of max(0, |e| - d) over the tree edges, N - 1)`` of ``pos[b]``.
+
+    ``core.metrics.mst_edge_lengths`` transcribed: Prim from robot 0, the first of equal
+    candidates by index, float32 lengths.
+    """
+    f32 = np.float32
+    n = pos.shape[1]
+    best = np.empty(n, np.float32)
+    in_tree = np.zeros(n, np.bool_)
+    in_tree[0] = True
+    for j in range(n):
+        ex = pos[b, 0, 0] - pos[b, j, 0]
+        ey = pos[b, 0, 1] - pos[b, j, 1]
+        best[j] = math.sqrt(ex * ex + ey * ey)
+    viol = f32(0.0)
+    for _ in range(n - 1):
+        k = -1
+        for j in range(n):
+            if not in_tree[j] and (k < 0 or best[j] < best[k]):
+                k = j
+        viol += max(best[k] - comm, f32(0.0))
+        in_tree[k] = True
+        for j in range(n):
+            ex = pos[b, k, 0] - pos[b, j, 0]
+            ey = pos[b, k, 1] - pos[b, j, 1]
+            best[j] = min(best[j], f32(math.sqrt(ex * ex + ey * ey)))
+    return viol, n - 1
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -126,12 +158,15 @@ def _fused_env(b, actions, positions, headings, cos_h, sin_h, velocities, goal, 
     viol = f32(0.0)
     n_pairs = 0
     comm = f32(params[7])
-    for i in range(n):
-        for j in range(i + 1, n):
-            ex = new_pos[b, i, 0] - new_pos[b, j, 0]
-            ey = new_pos[b, i, 1] - new_pos[b, j, 1]
-            viol += max(math.sqrt(ex * ex + ey * ey) - comm, f32(0.0))
-            n_pairs += 1
+    if params[17] == 0.0:
+        for i in range(n):
+            for j in range(i + 1, n):
+                ex = new_pos[b, i, 0] - new_pos[b, j, 0]
+                ey = new_pos[b, i, 1] - new_pos[b, j, 1]
+                viol += max(math.sqrt(ex * ex + ey * ey) - comm, f32(0.0))
+                n_pairs += 1
+    else:
+        viol, n_pairs = _mst_violation(b, new_pos, comm)
     if n_pairs:
         viol = viol / f32(n_pairs)
     acc_violation[b] += viol  # float64 += float32, as the world's numpy accumulation
@@ -292,7 +327,7 @@ class FusedStepper:
                   "comm_range": spec.comm_range, "goal_eps": spec.goal_eps,
                   "r_goal": spec.r_goal, "r_collision": spec.r_collision, "r_e": spec.r_e,
                   "w_g": spec.w_g, "w_c": spec.w_c, "w_f": spec.w_f, "w_p": spec.w_p,
-                  "speed_eps": SPEED_EPS}
+                  "speed_eps": SPEED_EPS, "mst": float(spec.connectivity == "mst")}
         self.spec = spec
         self.n_envs = int(n_envs)
         self.params = np.array([values[k] for k in FUSED_PARAMS], np.float64)

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core import clearance, collision, formations, geometry, random_scenes, suites
+from mrnav_ros.core import metrics as core_metrics
 from mrnav_ros.core import scenarios as core_scenarios
 from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.random_scenes import RandomSceneParams, random_scenario
@@ -58,7 +59,8 @@ _LOG = logging.getLogger(__name__)
 _CACHE_VERSION = 2
 _SOURCE_KINDS = ("pool", "random", "list")
 # The modules whose code decides what random_scenario generates (the pool cache key hashes them).
-_GENERATOR_MODULES = (random_scenes, core_scenarios, clearance, formations, geometry, collision)
+_GENERATOR_MODULES = (random_scenes, core_scenarios, clearance, formations, geometry, collision,
+                      core_metrics)
 
 
 def pool_cache_dir() -> Path:

@@ -435,7 +435,7 @@ class BatchedWorld:
         status = episode_status(goal_distance(p1, self.goal), collided, self.t,
                                 self._horizon_steps, spec)
         self._return += terms.total
-        self._violation += connectivity_violation(p1, spec.comm_range)
+        self._violation += connectivity_violation(p1, spec)
         fresh = self._observe(slice(None))
         return fresh, terms._asdict(), status, collided
 
