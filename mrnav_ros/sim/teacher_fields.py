@@ -37,8 +37,8 @@ from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.sim.geodesic import STEP_TABLE, fill_unfree, weighted_dijkstra
 from mrnav_ros.sim.teacher import TeacherConfig, descend, teacher_actions
 
-__all__ = ["SceneFields", "TeacherFields", "clearance_grid", "goal_placement", "scene_fields",
-           "team_route"]
+__all__ = ["SceneFields", "TeacherFields", "clearance_grid", "goal_placement", "plan_fields",
+           "scene_fields", "team_route"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +53,8 @@ class SceneFields:
     """``(N, 2)`` the goal placement: where the robots stand when the centroid is on the goal."""
     fixed: bool = False
     """Robot i always heads for slot i (fields from a plan); else the cheapest assignment."""
+    route: np.ndarray | None = None
+    """``(K, 2)`` the route the fields prefer (robot 0's with a plan) [m]."""
 
 
 def clearance_grid(scenario: Scenario, spec: TeamSpec, resolution: float) -> np.ndarray:
@@ -79,10 +81,27 @@ def scene_fields(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = N
     """
     cfg = config or TeacherConfig()
     goal = np.asarray(scenario.goal if goal is None else goal, dtype=np.float64)
+    clear = clearance_grid(scenario, spec, cfg.resolution)
+    return plan_fields(clear, goal, scenario.start_centroid, spec, cfg, plan=plan)
+
+
+def plan_fields(clear: np.ndarray, goal: np.ndarray, start: np.ndarray, spec: TeamSpec,
+                config: TeacherConfig, plan: np.ndarray | None = None,
+                slots: np.ndarray | None = None) -> SceneFields:
+    """The teacher's fields on the clearance grid ``clear (m, m)``, the team at ``start``.
+
+    The one definition behind :func:`scene_fields` (the map's clearance) and the sensed
+    teacher (:mod:`mrnav_ros.sim.sensed_teacher`, the clearance of what the team has sensed).
+    ``start`` is the team centroid the route and the placement are planned from; ``slots``
+    keeps a placement chosen before instead of choosing one; ``plan`` as in
+    :func:`scene_fields`.
+    """
+    cfg = config
+    goal = np.asarray(goal, dtype=np.float64)
     if goal.shape != (2,) or not np.isfinite(goal).all():
         raise ValueError(f"scene_fields: goal must be a finite (2,) position, got {goal!r}")
     res = cfg.resolution
-    clear = clearance_grid(scenario, spec, res)
+    clear = np.asarray(clear, dtype=np.float64)
     air = np.clip(clear / cfg.clearance_pref, 0.0, 1.0)
     weight = 1.0 + cfg.clearance_weight * (1.0 - air) ** 2
     m = clear.shape[0]
@@ -96,8 +115,9 @@ def scene_fields(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = N
         slots = plan[-1].copy()
         routes = [plan[:, i] for i in range(spec.n_robots)]
     else:
-        slots = goal_placement(goal, clear, spec, cfg, start_cost(scenario, clear, weight, res))
-        routes = [team_route(scenario, goal, clear, weight, res)] * spec.n_robots
+        if slots is None:
+            slots = goal_placement(goal, clear, spec, cfg, start_cost(start, clear, weight, res))
+        routes = [team_route(start, goal, clear, weight, res)] * spec.n_robots
     by_route: dict[int, np.ndarray] = {}  # without a plan every robot shares one route
     for route in routes:
         if id(route) not in by_route:
@@ -112,13 +132,13 @@ def scene_fields(scenario: Scenario, spec: TeamSpec, goal: np.ndarray | None = N
         free[gi, gj] = True
         weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weights[k], cost[k])
         fill_unfree(free, float(res), STEP_TABLE, cost[k])
-    return SceneFields(cost.astype(np.float32), clear.astype(np.float32), slots,
-                       plan is not None)
+    return SceneFields(cost.astype(np.float32), clear.astype(np.float32), np.array(slots),
+                       plan is not None, routes[0])
 
 
-def team_route(scenario: Scenario, goal: np.ndarray, clear: np.ndarray, weight: np.ndarray,
+def team_route(start: np.ndarray, goal: np.ndarray, clear: np.ndarray, weight: np.ndarray,
                res: float) -> np.ndarray:
-    """``(K, 2)`` the path of least ``weight`` cost from the start centroid to the goal.
+    """``(K, 2)`` the path of least ``weight`` cost from ``start`` (a centroid) to the goal.
 
     It starts at the free cell nearest the start centroid: one corridor for the whole team.
     """
@@ -129,7 +149,7 @@ def team_route(scenario: Scenario, goal: np.ndarray, clear: np.ndarray, weight: 
     cost = np.full((m, m), np.inf)
     weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weight, cost)
     centres = (np.arange(m) + 0.5) * res
-    near = _nearest_cell(np.isfinite(cost), scenario.start_centroid, res)
+    near = _nearest_cell(np.isfinite(cost), start, res)
     if near is None:
         return np.asarray(goal, dtype=np.float64)[None]
     path = np.empty((m * m, 2))
@@ -154,12 +174,12 @@ def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05
     return dist
 
 
-def start_cost(scenario: Scenario, clear: np.ndarray, weight: np.ndarray,
+def start_cost(start: np.ndarray, clear: np.ndarray, weight: np.ndarray,
                res: float) -> np.ndarray:
-    """``(m, m)`` path cost of ``weight`` from the free cell nearest the start centroid."""
+    """``(m, m)`` path cost of ``weight`` from the free cell nearest ``start``."""
     free = clear >= 0.0
     cost = np.full(free.shape, np.inf)
-    near = _nearest_cell(free, scenario.start_centroid, res)
+    near = _nearest_cell(free, start, res)
     if near is not None:
         weighted_dijkstra(free, int(near[0]), int(near[1]), float(res), STEP_TABLE, weight,
                           cost)

@@ -1,0 +1,175 @@
+"""The map-free teacher: the teacher's control law, planned on what the team has sensed.
+
+The map-aware teacher (:mod:`mrnav_ros.sim.teacher`) knows every obstacle; a student that
+sees 2 m of lidar cannot explain its choices (the "imitation gap"). This one plans only on
+:class:`~mrnav_ros.sim.sensed_map.SensedMap`, the obstacle surface that the team's lidar rays
+have hit this episode, so an obstacle that no robot has sensed cannot change its label.
+Unknown space counts as free.
+
+Per step (:meth:`SensedTeacherFields.actions`, the same interface as
+:class:`~mrnav_ros.sim.teacher_fields.TeacherFields`):
+
+1. **Sense** from the current positions (one compiled call for the batch).
+2. **Re-plan only where the new surface matters.** An environment re-plans
+   (:func:`mrnav_ros.sim.teacher_fields.plan_fields` on the sensed clearance, from the team's
+   current centroid) at its first step, and afterwards only when what was sensed since the
+   last plan *cuts* it (:func:`_plan_is_cut`): a cell of the route, or of a robot's descent of
+   its field over ``lookahead + CUT_LOOKAHEAD``, that the plan took as free is no longer
+   free, or a route cell lost more than ``ROUTE_TOLERANCE`` of its clearance below
+   ``clearance_pref`` (the route's cost rose), or a goal place lost its air (then the
+   placement is chosen anew). New surface elsewhere changes nothing the team is about to use,
+   and the safety checks of the control law read the current clearance at every step anyway.
+3. **Act**: :func:`mrnav_ros.sim.teacher.teacher_actions` on the current clearance and the
+   last plan's fields.
+
+``sensing="seen"`` remembers the episode's surface; ``"visible"`` forgets it at every step
+(what the team senses now, the paper's reactive view; it re-plans much more often).
+``mode="own"`` would need one set of fields per robot and is not offered here: its map
+(:class:`SensedMap` ``mode="own"``) is measured by ``mrnav-bench-sim --teacher``.
+
+Cost: ``mrnav-bench-sim --teacher`` prints the label cost per team-step over whole episodes at
+B = 64, every sensing step and re-plan included.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from mrnav_ros.core.scenarios import Scenario
+from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.sim.geodesic import STEP_TABLE
+from mrnav_ros.sim.sensed_map import RAYS, SensedMap
+from mrnav_ros.sim.teacher import TeacherConfig, descend, teacher_actions
+from mrnav_ros.sim.teacher_fields import plan_fields
+
+__all__ = ["CUT_LOOKAHEAD", "ROUTE_TOLERANCE", "SENSING", "SensedTeacherFields"]
+
+SENSING = ("seen", "visible")
+"""What the sensed teacher plans on: the episode's sensed surface, or what is sensed now."""
+ROUTE_TOLERANCE = 0.05
+"""Clearance [m] a route cell may lose to new surface before the route is planned again."""
+CUT_LOOKAHEAD = 0.6
+"""How far [m] beyond the carrot's ``lookahead`` each robot's descent is checked for cuts."""
+MAX_ROUTE = 4096
+"""Longest route stored per environment [cells]."""
+
+
+@nb.njit(cache=True, fastmath=False)
+def _plan_is_cut(b, positions, cost, clear, plan_free, route, route_n, route_clear,
+                 slots, steps, res, lookahead, pref, tol, path):  # pragma: no cover - numba
+    """1: the route or a descent is cut, 2: a goal place lost its air, 0: the plan stands."""
+    n = positions.shape[1]
+    m = clear.shape[1]
+    for k in range(n):
+        i = min(max(int(math.floor(slots[b, k, 0] / res)), 0), m - 1)
+        j = min(max(int(math.floor(slots[b, k, 1] / res)), 0), m - 1)
+        if clear[b, i, j] < 0.02:
+            return 2
+    for s in range(route_n[b]):
+        i, j = route[b, s, 0], route[b, s, 1]
+        c = clear[b, i, j]
+        if (plan_free[b, i, j] and c < 0.0) or (c < pref and c < route_clear[b, s] - tol):
+            return 1
+    for r in range(n):
+        for k in range(n):
+            count, _ = descend(cost[b, k], clear[b], steps, positions[b, r, 0],
+                               positions[b, r, 1], slots[b, k, 0], slots[b, k, 1], res,
+                               lookahead, path)
+            for s in range(count):
+                i = min(max(int(math.floor(path[s, 0] / res)), 0), m - 1)
+                j = min(max(int(math.floor(path[s, 1] / res)), 0), m - 1)
+                if plan_free[b, i, j] and clear[b, i, j] < 0.0:
+                    return 1
+    return 0
+
+
+class SensedTeacherFields:
+    """The teacher's grids for a batch, planned on what each team has sensed."""
+
+    def __init__(self, spec: TeamSpec, n_envs: int, config: TeacherConfig | None = None,
+                 sensing: str = "seen", rays: int = RAYS) -> None:
+        """Fields for ``n_envs`` environments; ``sensing`` one of :data:`SENSING`."""
+        if sensing not in SENSING:
+            raise ValueError(f"SensedTeacherFields: sensing must be one of {SENSING}, got "
+                             f"{sensing!r}")
+        self.spec = spec
+        self.config = config or TeacherConfig()
+        self.sensing = sensing
+        b, n = int(n_envs), spec.n_robots
+        self.map = SensedMap(spec, b, self.config.resolution, rays, memory=sensing == "seen")
+        self.m = self.map.m
+        self.cost = np.full((b, n, self.m, self.m), np.inf, np.float32)
+        self.slots = np.zeros((b, n, 2), np.float64)
+        self.fixed = np.zeros(b, np.bool_)
+        self.goal = np.zeros((b, 2), np.float64)
+        self.plan_free = np.zeros((b, self.m, self.m), np.bool_)
+        self.route = np.zeros((b, MAX_ROUTE, 2), np.int64)
+        self.route_n = np.zeros(b, np.int64)
+        self.route_clear = np.zeros((b, MAX_ROUTE), np.float32)
+        self._planned = np.zeros(b, np.bool_)
+        self._path = np.empty((int(math.ceil((self.config.lookahead + CUT_LOOKAHEAD)
+                                             / self.config.resolution)) + 2, 2))
+        self.replans = np.zeros(b, np.int64)
+        """Plans made per environment since its last :meth:`assign`."""
+        self.computed = 0
+        """Plans made in all (each about 20 ms)."""
+        self.steps = 0
+        """Team-steps labelled."""
+
+    @property
+    def clearance(self) -> np.ndarray:
+        """``(B, m, m)`` the sensed clearance the labels read."""
+        return self.map.clearance
+
+    def assign(self, env: int, scenario: Scenario, goal: np.ndarray | None = None,
+               key: int | None = None, plan: np.ndarray | None = None) -> None:
+        """Start environment ``env`` on ``scenario`` with nothing sensed (``key`` unused).
+
+        A reference plan needs the map, so ``plan`` is refused.
+        """
+        if plan is not None:
+            raise ValueError("SensedTeacherFields: a reference plan needs the map")
+        self.map.assign(int(env), scenario)
+        self.goal[env] = np.asarray(scenario.goal if goal is None else goal, np.float64)
+        self._planned[env] = False
+        self.replans[env] = 0
+
+    def actions(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        """Sense, re-plan where cut, and return the body-frame labels ``(B, N, 2)`` float32."""
+        pos = np.ascontiguousarray(positions, dtype=np.float64)
+        self.map.sense(pos)
+        cfg = self.config
+        for env in range(pos.shape[0]):
+            if not self._planned[env]:
+                self._plan(env, pos[env], place=True)
+                continue
+            cut = _plan_is_cut(env, pos, self.cost, self.map.clearance, self.plan_free,
+                               self.route, self.route_n, self.route_clear, self.slots,
+                               STEP_TABLE, cfg.resolution, cfg.lookahead + CUT_LOOKAHEAD,
+                               cfg.clearance_pref, ROUTE_TOLERANCE, self._path)
+            if cut:
+                self._plan(env, pos[env], place=cut == 2)
+        self.steps += pos.shape[0]
+        return teacher_actions(pos, headings, self.slots, self.cost, self.map.clearance,
+                               self.spec, cfg, self.fixed)
+
+    def _plan(self, env: int, positions: np.ndarray, place: bool) -> None:
+        """Plan environment ``env``'s fields on its sensed clearance, the team at ``positions``."""
+        clear = self.map.clearance[env]
+        fields = plan_fields(clear, self.goal[env], positions.mean(axis=0), self.spec,
+                             self.config, slots=None if place else self.slots[env])
+        self.cost[env] = fields.cost
+        self.slots[env] = fields.slots
+        self.plan_free[env] = clear >= 0.0
+        route = fields.route
+        res = self.config.resolution
+        cells = np.clip(np.floor(route / res).astype(np.int64), 0, self.m - 1)[:MAX_ROUTE]
+        self.route[env, :len(cells)] = cells
+        self.route_n[env] = len(cells)
+        self.route_clear[env, :len(cells)] = clear[cells[:, 0], cells[:, 1]]
+        self._planned[env] = True
+        self.replans[env] += 1
+        self.computed += 1
