@@ -4,6 +4,7 @@ mrnav_team_monitor:
   ros__parameters:
     scenario: narrow_passageway   # must be the simulator's scenario
     team_config: ""               # "" = config/team.yaml
+    team: [robot1, robot2, robot3] # the simulator's team, in order (team spec n_robots of them)
     result_dir: out/sim_demo
     result_name: ""               # file stem of the result; "" = the scenario's name
     time_limit: 128.0             # [s simulated] = 256 steps of 0.5 s (the episode horizon)

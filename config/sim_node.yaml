@@ -6,7 +6,7 @@ mrnav_sim:
   ros__parameters:
     scenario: narrow_passageway   # a name in config/scenarios/ or a path to a scenario YAML
     team_config: ""               # "" = config/team.yaml
-    team: [robot1, robot2, robot3]
+    team: [robot1, robot2, robot3] # 2 to 6 names; team_config's n_robots must match
     seed: 0                       # headings (when the scenario leaves them free) and noise
     real_time_factor: 1.0         # simulated seconds per wall second
     physics_dt: 0.05              # [s] integration step (the rates below are multiples of it)

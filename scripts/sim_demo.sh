@@ -4,7 +4,7 @@
 #
 #   bash scripts/sim_demo.sh [--scenario NAME|PATH] [--model PATH] [--rtf X] [--out DIR]
 #                            [--wall-timeout S] [--domain ID] [--guide] [--seed S]
-#                            [--free-running]
+#                            [--free-running] [--robots N] [--connectivity pairwise|mst]
 
 # Defaults: narrow_passageway, models/mrnav_policy.onnx, real-time factor 3, out/sim_demo,
 # 300 s, seed 0. The headings are the batched evaluator's for --seed (mrnav-eval --scenes NAME
@@ -12,6 +12,10 @@
 # for every robot's command, so a slow or loaded machine cannot change the outcome; the
 # real-time factor is a cap); --free-running lets time run at the real-time factor instead. --guide also starts the guide-point node (map = the scenario) and points the policy
 # nodes at its /team/guide instead of /team/goal (not the paper's learned method alone).
+# --robots N (2-6, default 3) runs a team robot1..robotN: the named scenes' starts for N
+# (config/scenarios: team_starts), a team spec of N robots written to <out>/team.yaml and
+# given to every node (team_config, team); --connectivity picks its rule (default: pairwise,
+# the paper's, for N <= 3; mst, the connected communication graph, for N >= 4).
 # Prints progress; on success prints the paths of the result JSON and trajectory PNG. The
 # last line puts the episode's outcome, efficiency and connectivity beside the batched
 # evaluator's on the same scene and headings and over heading seeds 0-19.
@@ -35,6 +39,8 @@ domain=""
 guide=0
 seed="0"
 lockstep="true"
+robots="3"
+connectivity=""
 
 usage() { sed -n '2,/^[^#]/{/^#/p}' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 say() { printf '[demo] %s\n' "$*"; }
@@ -50,6 +56,8 @@ while [[ $# -gt 0 ]]; do
         --guide) guide=1; shift ;;
         --seed) seed="${2:?--seed needs a value}"; shift 2 ;;
         --free-running) lockstep="false"; shift ;;
+        --robots) robots="${2:?--robots needs a value}"; shift 2 ;;
+        --connectivity) connectivity="${2:?--connectivity needs a value}"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) say "unknown argument: $1"; usage >&2; exit 2 ;;
     esac
@@ -93,10 +101,30 @@ export ROS_LOG_DIR="${ROS_LOG_DIR:-$out/logs/ros}"
 mkdir -p "$ROS_LOG_DIR"
 export PYTHONUNBUFFERED=1
 if [[ ! "$seed" =~ ^[0-9]+$ ]]; then say "--seed must be a non-negative integer: $seed"; exit 2; fi
+if [[ ! "$robots" =~ ^[2-6]$ ]]; then say "--robots must be a team size from 2 to 6: $robots"; exit 2; fi
+if [[ -z "$connectivity" ]]; then
+    if (( robots <= 3 )); then connectivity="pairwise"; else connectivity="mst"; fi
+fi
+if [[ "$connectivity" != pairwise && "$connectivity" != mst ]]; then
+    say "--connectivity must be pairwise or mst: $connectivity"; exit 2
+fi
+# The team: robot1..robotN, and config/team.yaml with N robots and the rule.
+team_names=()
+for i in $(seq 1 "$robots"); do team_names+=("robot$i"); done
+team_list="[$(IFS=,; echo "${team_names[*]}")]"
+team_config="$out/team.yaml"
+if ! "$PY" -c 'import sys, yaml
+from mrnav_ros.core.spec import TeamSpec
+spec = TeamSpec.load(n_robots=int(sys.argv[1]), connectivity=sys.argv[2])
+print(yaml.safe_dump({"team": spec.to_dict()}, sort_keys=False), end="")' \
+        "$robots" "$connectivity" >"$team_config"; then
+    say "cannot write the team spec $team_config"; exit 2
+fi
+team_params=(-p "team_config:=$team_config" -p "team:=$team_list")
 # The scene with the evaluator's headings for this seed (a file the simulator and monitor load).
 scene_file="$out/scenario.yaml"
 if ! "$PY" -m mrnav_ros.evaluation.demo_summary scenario --scenario "$scenario" --seed "$seed" \
-        --out "$scene_file"; then
+        --team-config "$team_config" --out "$scene_file"; then
     say "cannot load the scenario $scenario"
     exit 2
 fi
@@ -134,16 +162,17 @@ start() {
     names+=("$name")
 }
 
-say "scenario $scenario (headings of seed $seed), model $model, real-time factor $rtf" \
+say "scenario $scenario (headings of seed $seed), team of $robots ($connectivity" \
+    "connectivity), model $model, real-time factor $rtf" \
     "($([[ $lockstep == true ]] && echo 'lockstep' || echo 'free running')), ROS_DOMAIN_ID=$domain"
 say "logs in $out/logs/"
 start sim mrnav_ros.nodes.sim_node --ros-args --params-file config/sim_node.yaml \
     -p "scenario:=$scene_file" -p "real_time_factor:=$rtf" -p wait_for_monitor:=true \
-    -p "seed:=$seed" -p "lockstep:=$lockstep" -p start_on_tick:=true
+    -p "seed:=$seed" -p "lockstep:=$lockstep" -p start_on_tick:=true "${team_params[@]}"
 goal_topic="/team/goal"
 if [[ $guide -eq 1 ]]; then
     start guide mrnav_ros.nodes.guide_node --ros-args --params-file config/guide_node.yaml \
-        -p "map:=$scenario" -p use_sim_time:=true
+        -p "map:=$scenario" -p use_sim_time:=true "${team_params[@]}"
     goal_topic="/team/guide"
     say "guide points on $goal_topic (mrnav_guide, map $scenario)"
 fi
@@ -152,22 +181,22 @@ fi
 # it never expires there (mrnav_ros.evaluation.loop.LOCKSTEP_POLICY_PARAMS, the same rule).
 lockstep_params=()
 [[ $lockstep == true ]] && lockstep_params=(-p goal_timeout:=0.0)
-for i in 1 2 3; do
-    start "robot$i" mrnav_ros.nodes.policy_node --ros-args -r "__ns:=/robot$i" \
-        --params-file config/policy_node.yaml -p "robot_name:=robot$i" \
+for name in "${team_names[@]}"; do
+    start "$name" mrnav_ros.nodes.policy_node --ros-args -r "__ns:=/$name" \
+        --params-file config/policy_node.yaml -p "robot_name:=$name" \
         -p "model_path:=$model" -p use_sim_time:=true -p "goal_topic:=$goal_topic" \
-        -p "tick_sync:=$lockstep" "${lockstep_params[@]}"
+        -p "tick_sync:=$lockstep" "${lockstep_params[@]}" "${team_params[@]}"
 done
 result_name="$(basename "${scenario%.yaml}")"
 # The monitor's progress lines (stdout) go to the terminal, its ROS log to its log file.
 "$PY" -m mrnav_ros.nodes.team_monitor --ros-args --params-file config/monitor.yaml \
     -p "scenario:=$scene_file" -p "result_dir:=$out" -p "result_name:=$result_name" \
-    -p use_sim_time:=true \
+    -p use_sim_time:=true "${team_params[@]}" \
     -p "wall_timeout:=$wall_timeout" 2>"$out/logs/monitor.log" &
 monitor=$!
 pids+=("$monitor")
 names+=("monitor")
-say "started sim, robot1..3$([[ $guide -eq 1 ]] && echo ', guide') and the monitor; waiting for the episode to end"
+say "started sim, robot1..$robots$([[ $guide -eq 1 ]] && echo ', guide') and the monitor; waiting for the episode to end"
 
 rc=""
 t0=$SECONDS
@@ -224,7 +253,7 @@ case "$rc" in
 esac
 if [[ -f "$json" && ( "$rc" == 0 || "$rc" == 1 ) ]]; then
     "$PY" -m mrnav_ros.evaluation.demo_summary summary --scenario "$scenario" --result "$json" \
-        --model "$model" --seed "$seed" 2>"$out/logs/summary.log" \
+        --model "$model" --seed "$seed" --team-config "$team_config" 2>"$out/logs/summary.log" \
         || say "no comparison with the batched evaluator (see $out/logs/summary.log)"
 fi
 exit "$rc"

@@ -41,13 +41,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     sm.add_argument("--model", required=True, type=Path)
     sm.add_argument("--seed", type=int, default=0)
     sm.add_argument("--draws", type=int, default=20)
+    for p in (sc, sm):
+        p.add_argument("--team-config", type=Path, default=None,
+                       help="team spec YAML (default config/team.yaml): N, connectivity rule")
     args = parser.parse_args(argv)
 
     from mrnav_ros.core.spec import TeamSpec
     from mrnav_ros.evaluation.evaluate import prepare_scenes
 
-    spec = TeamSpec.load()
     try:
+        spec = TeamSpec.load(args.team_config)
         if args.command == "scenario":
             from mrnav_ros.core.scenarios import save_scenario
 

@@ -46,6 +46,12 @@ monitor's. A collision ends the world's episode (see above); so does the team's 
 entering the goal zone (``eps_g``, checked every ``physics_dt``): the world then freezes the
 team where it stands, as the robots' own goal latch stops them there, and the status reports
 ``goal_reached``. The published goal is the scenario's.
+
+Team size: ``team`` lists the robots (2 to 6 names) and ``team_config`` the team spec, whose
+``n_robots`` must be their number (a spec's connectivity rule sets the world's R_f); a named
+scenario then starts the team on its starts for that N (``team_starts`` in the scene file).
+``scripts/sim_demo.sh --robots N`` writes such a spec and gives it, with robot1..robotN, to
+every node.
 """
 
 from __future__ import annotations

@@ -16,6 +16,10 @@ and metrics), publishes the team centroid on ``/team/centroid`` and, every
 ``result_name`` defaults to the scenario's name), prints both paths and exits: 0 on success,
 10 on a collision, 11 on timeout, 12 when no ground truth arrived within ``wall_timeout``
 wall seconds (2: cannot start).
+
+Team size: ``team`` lists the simulator's robots in ground-truth order and must hold the team
+spec's ``n_robots`` names (``team_config`` sets N and the connectivity rule, by which the
+violation and the connectivity metric are measured); the result JSON records both.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from mrnav_ros.core.metrics import EpisodeAccumulator, EpisodeStatus, centroid
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
-from mrnav_ros.nodes.parameters import declare_parameters
+from mrnav_ros.nodes.parameters import declare_parameters, team_names
 from mrnav_ros.nodes.qos import COMMAND_QOS, LATCHED_QOS
 from mrnav_ros.nodes.watchdog import stamp_seconds
 from mrnav_ros.resources import ResourceNotFound
@@ -168,6 +172,7 @@ class TeamMonitor(Node):
         defaults = {
             "scenario": "narrow_passageway",
             "team_config": "",
+            "team": ["robot1", "robot2", "robot3"],
             "result_dir": "out/sim_demo",
             "result_name": "",
             "time_limit": 128.0,
@@ -181,6 +186,7 @@ class TeamMonitor(Node):
         try:
             p = declare_parameters(self, defaults)
             self.spec = TeamSpec.load(p["team_config"] or None)
+            self.team = team_names(p["team"], self.spec)
             self.scenario = load_scenario(p["scenario"], self.spec)
         except (ConfigError, ResourceNotFound, ScenarioError, StartupError) as exc:
             self.destroy_node()
@@ -210,8 +216,9 @@ class TeamMonitor(Node):
     def _on_truth(self, msg: PoseArray) -> None:
         t = stamp_seconds(msg)
         if len(msg.poses) != self.spec.n_robots:
-            self.get_logger().error(f"ground truth has {len(msg.poses)} poses, team has "
-                                    f"{self.spec.n_robots}", throttle_duration_sec=5.0)
+            self.get_logger().error(f"ground truth has {len(msg.poses)} poses, the team "
+                                    f"{self.team} has {self.spec.n_robots}",
+                                    throttle_duration_sec=5.0)
             return
         positions = np.array([[q.position.x, q.position.y] for q in msg.poses])
         self._latest = positions
@@ -257,6 +264,8 @@ class TeamMonitor(Node):
             return
         result = self.tracker.result(self.scenario)
         result["wall_time"] = time.monotonic() - self._started_wall
+        result["team"] = list(self.team)
+        result["connectivity_rule"] = self.spec.connectivity
         self.result_dir.mkdir(parents=True, exist_ok=True)
         json_path = self.result_dir / f"{self.result_name}.json"
         png_path = self.result_dir / f"{self.result_name}.png"
