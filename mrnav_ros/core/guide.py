@@ -196,6 +196,8 @@ class GuideField:
         gi, gj = np.clip(np.floor(self.goal / self.res).astype(int), 0, m - 1)
         self.goal_cell = (int(gi), int(gj))
         free = np.array(free, dtype=bool)
+        self.goal_clear = bool(free[self.goal_cell])
+        """Whether the goal's cell is free on the map (the field counts it free regardless)."""
         free[self.goal_cell] = True
         self.free = free
         """The clearance grid's free cells (and the goal's)."""

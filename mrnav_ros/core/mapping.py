@@ -48,11 +48,13 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.occupancy import UNKNOWN_CHOICES, OccupancyMap, free_from_map
+from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
-__all__ = ["MapperConfig", "ScanMapper", "beam_directions", "beam_samples", "classify_ranges",
-           "disc_cells"]
+__all__ = ["MappedGuide", "MapperConfig", "ScanMapper", "beam_directions", "beam_samples",
+           "classify_ranges", "disc_cells"]
 
 OCCUPIED_PERCENT = 65
 """Occupancy [%] at or above which a cell is an obstacle for the planner (map_server's
@@ -318,87 +320,104 @@ class ScanMapper:
         return float(self.observed.mean())
 
 
-def benchmark(scene: str = "groove", scans: int = 30, beams: int = 720, rate: float = 10.0,
-              seed: int = 0) -> dict[str, float]:
-    """Time :meth:`ScanMapper.integrate` on a team's A2-shaped scans; a dict of the figures.
+class MappedGuide:
+    """Guide points on a map that the scans keep changing (the guide node's and evaluator's).
 
-    Every robot of ``scene``'s team scans ``scans`` times from points along the straight line
-    to the goal (``beams`` beams, 12 m, teammates as discs, rendered by
-    :func:`core.scan.emulate_rplidar_scan`); the scans are rendered before the clock starts.
-    Also times :meth:`ScanMapper.free_cells` and the guide field built on them.
+    Holds the guide field of the mapper's current free cells towards the goal and decides
+    when to re-plan (:meth:`refresh`): the cost-to-go is rebuilt (about 10 ms) when
+
+    - there is no field yet, or the goal moved (:meth:`set_goal`);
+    - a cell of the current route (the grid path from the centroid to the goal at the last
+      plan, or the path from where the centroid is now) turned blocked: the route runs into
+      a wall that a scan has just shown;
+    - cells turned free, at most every ``replan_period`` seconds: a shorter route may have
+      opened (rare with unknown cells free; how exploration goes with them occupied).
+
+    Changes elsewhere leave the route as short as it was (blocking cells off the route only
+    lengthens other paths), so they wait. :attr:`replans` counts the rebuilds.
     """
-    import time
 
-    from mrnav_ros.core.geometry import ObstacleSet
-    from mrnav_ros.core.guide import GuideConfig, GuideField
-    from mrnav_ros.core.scan import emulate_rplidar_scan
-    from mrnav_ros.core.scenarios import load_scenario
+    def __init__(self, mapper: ScanMapper, guide: GuideConfig | None = None,
+                 replan_period: float = 2.0) -> None:
+        """Plan on ``mapper``'s map with ``guide`` (a ``core.guide.GuideConfig``)."""
+        self.mapper = mapper
+        self.guide = guide or GuideConfig()
+        if not (math.isfinite(replan_period) and replan_period >= 0):
+            raise ConfigError(f"replan_period must be a finite number >= 0, got "
+                              f"{replan_period!r}")
+        self.replan_period = float(replan_period)
+        self.goal: np.ndarray | None = None
+        self.field: Any = None
+        """The current ``core.guide.GuideField`` (None before the first plan)."""
+        self.free: np.ndarray | None = None
+        """The planner's free cells the field was built on."""
+        self.route: np.ndarray = np.zeros((0, 2))
+        """Cell centres of the grid route from the centroid at the last plan to the goal."""
+        self.replans = 0
+        self._blocked: np.ndarray | None = None
+        self._planned_at = -math.inf
 
-    spec = TeamSpec.load()
-    sc = load_scenario(scene, spec)
-    obstacles = ObstacleSet.from_polygons(sc.obstacles, spec)
-    rng = np.random.default_rng(seed)
-    headings = rng.uniform(-math.pi, math.pi, spec.n_robots)
-    n = spec.n_robots
-    work = []
-    for k in range(scans):
-        pos = sc.starts + (k / max(scans - 1, 1)) * 0.5 * (sc.goal - sc.start_centroid)
-        for i in range(n):
-            others = [j for j in range(n) if j != i]
-            circles = np.column_stack([pos[others], np.full(n - 1, spec.radius)])
-            f = emulate_rplidar_scan(pos[i], float(headings[i]), obstacles, circles=circles,
-                                     n=beams)
-            dirs = beam_directions(headings[i], beams, f["angle_min"], f["angle_increment"])
-            work.append((pos[i], dirs, f["ranges"], f["range_min"], f["range_max"], pos))
-    mapper = ScanMapper(spec)
-    times = []
-    for args in work:
-        start = time.perf_counter()
-        mapper.integrate(*args)
-        times.append(time.perf_counter() - start)
-    guide = GuideConfig()
-    start = time.perf_counter()
-    free = mapper.free_cells(guide.resolution, guide.margin)
-    t_free = time.perf_counter() - start
-    start = time.perf_counter()
-    GuideField(sc, spec, guide, free=free)
-    t_field = time.perf_counter() - start
-    per_scan = float(np.median(times))
-    return {"scan_ms_median": 1e3 * per_scan, "scan_ms_p99": 1e3 * float(np.quantile(times, 0.99)),
-            "team_cycle_ms": 1e3 * per_scan * n, "period_ms": 1e3 / rate,
-            "period_fraction": per_scan * n * rate, "free_cells_ms": 1e3 * t_free,
-            "field_ms": 1e3 * t_field, "sensed_fraction": mapper.sensed_fraction()}
+    def set_goal(self, goal: Any) -> None:
+        """Head for ``goal (2,)``; the next :meth:`refresh` re-plans if it moved."""
+        g = np.asarray(goal, dtype=np.float64).reshape(2)
+        if self.goal is None or not np.allclose(g, self.goal, atol=1e-9):
+            self.goal = g.copy()
+            self.field = None
 
+    def _blocked_now(self) -> np.ndarray:
+        """The mapper's cells that block the planner (occupied, or unknown when they count)."""
+        blocked = self.mapper.occupied_cells()
+        if self.mapper.config.unknown == "occupied":
+            blocked = blocked | ~self.mapper.observed
+        return blocked
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m mrnav_ros.core.mapping``: print the mapper's update cost."""
-    import argparse
+    def _cut(self, free: np.ndarray, points: np.ndarray) -> bool:
+        """Whether any of ``points (K, 2)`` (not the goal's cell) lies in a blocked cell."""
+        if points.size == 0:
+            return False
+        m = free.shape[0]
+        idx = np.clip(np.floor(points / self.guide.resolution).astype(int), 0, m - 1)
+        ok = free[idx[:, 0], idx[:, 1]]
+        goal_cell = np.clip(np.floor(self.goal / self.guide.resolution).astype(int), 0, m - 1)
+        ok |= (idx == goal_cell).all(axis=1)
+        return not bool(ok.all())
 
-    parser = argparse.ArgumentParser(
-        prog="python -m mrnav_ros.core.mapping",
-        description="Cost of the scan mapper's update: a team's RPLIDAR-A2-shaped scans "
-        "folded into the log-odds grid, against the scan period.")
-    parser.add_argument("--scene", default="groove", help="named scene or scenario file")
-    parser.add_argument("--scans", type=int, default=30, help="scans per robot (default 30)")
-    parser.add_argument("--beams", type=int, default=720, help="beams per scan (default 720)")
-    parser.add_argument("--rate", type=float, default=10.0, help="scan rate [Hz]")
-    args = parser.parse_args(argv)
-    if args.scans < 1 or args.beams < 2 or not args.rate > 0:
-        parser.error("--scans must be >= 1, --beams >= 2 and --rate > 0")
-    r = benchmark(args.scene, args.scans, args.beams, args.rate)
-    n = TeamSpec.load().n_robots
-    print(f"scan mapper, {args.scene}: {n} robots x {args.beams} beams at {args.rate:g} Hz, "
-          f"{args.scans} scans each")
-    print(f"  one scan: median {r['scan_ms_median']:.2f} ms, p99 {r['scan_ms_p99']:.2f} ms")
-    print(f"  the team's scans per period: {r['team_cycle_ms']:.1f} ms of {r['period_ms']:.0f} "
-          f"ms ({100 * r['period_fraction']:.0f} % of one core)")
-    print(f"  planner's free cells {r['free_cells_ms']:.1f} ms, guide field "
-          f"{r['field_ms']:.1f} ms (on a change near the route); sensed "
-          f"{100 * r['sensed_fraction']:.0f} % of the arena")
-    return 0
+    def refresh(self, centroid: Any, now: float) -> bool:
+        """Re-plan for the team at ``centroid`` at time ``now`` [s] if the map asks.
 
+        Returns whether it re-planned.
+        """
+        if self.goal is None:
+            return False
+        c = np.asarray(centroid, dtype=np.float64).reshape(2)
+        blocked = self._blocked_now()
+        replan = self.field is None
+        if not replan and not np.array_equal(blocked, self._blocked):
+            free = self.mapper.free_cells(self.guide.resolution, self.guide.margin)
+            opened = bool((free & ~self.free).any())
+            self.free = free
+            here = self.field.path_from(c, length=math.inf) \
+                if self.field.reaches(c) else np.zeros((0, 2))
+            replan = self._cut(free, self.route) or self._cut(free, here) \
+                or (opened and now - self._planned_at >= self.replan_period)
+        self._blocked = blocked
+        if not replan:
+            return False
+        if self.free is None or self.field is None:
+            self.free = self.mapper.free_cells(self.guide.resolution, self.guide.margin)
+        n = self.mapper.spec.n_robots
+        here = Scenario("sensed", (), np.repeat(c[None], n, axis=0), self.goal)
+        self.field = GuideField(here, self.mapper.spec, self.guide, free=self.free)
+        self.route = self.field.path_from(c, length=math.inf) if self.field.reachable \
+            else np.zeros((0, 2))
+        self._planned_at = float(now)
+        self.replans += 1
+        return True
 
-if __name__ == "__main__":  # pragma: no cover
-    import sys
-
-    sys.exit(main())
+    def guide_point(self, centroid: Any) -> np.ndarray:
+        """The guide point for ``centroid`` on the current field (the goal before a plan)."""
+        if self.field is None:
+            if self.goal is None:
+                raise RuntimeError("MappedGuide.guide_point: no goal set")
+            return self.goal.copy()
+        return self.field.guide_point(centroid)

@@ -22,6 +22,9 @@ for a batch; the actions then have shape ``(N, 2)`` or ``(B, N, 2)``.
   knows the map (:mod:`mrnav_ros.core.guide`; the paper's remedy for dead ends, not its
   learned method): every step it replaces each robot's goal observation by the team's guide
   point, computed from ``state``.
+- :class:`SensedGuidedController` is the same with no map: the guide points are planned on
+  the map that the team's own dense scans build (:mod:`mrnav_ros.core.mapping`), as the
+  guide node does with ``map_source: scans``.
 - :class:`ApfController` is the paper's rule-based comparison with global environment
   knowledge: it reads the obstacle polygons of the scenario at ``reset`` and the team's
   positions, headings and goal from ``state`` at every step (not the lidar), as in Sec. IV-C.
@@ -38,6 +41,7 @@ torch is imported only inside :class:`TorchPolicyController` (and so
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -47,6 +51,7 @@ import numpy as np
 from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
 from mrnav_ros.core.escape import EscapeConfig, StallEscape, resolve_escape
 from mrnav_ros.core.guide import GuideConfig, GuidePlanner, with_goal
+from mrnav_ros.core.mapping import MappedGuide, MapperConfig, beam_directions
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.safety import SafetyFilter, resolve_safety
 from mrnav_ros.core.scenarios import Scenario
@@ -59,6 +64,8 @@ __all__ = [
     "TorchPolicyController",
     "GuidedController",
     "OnnxController",
+    "SensedGuidedController",
+    "SensedScans",
     "TeacherController",
     "TeamController",
     "TeamState",
@@ -337,6 +344,110 @@ class GuidedController(_ReaimedController):
         guide = self.planner.guide_points(positions)
         self.last_guide = guide[0] if self._single else guide
         return guide
+
+
+
+@dataclasses.dataclass(frozen=True)
+class SensedScans:
+    """The scans the sensed guide points map from: the sim node's RPLIDAR-A2 emulation.
+
+    Each robot's scan at every control step, rendered as ``nodes.sim_node`` renders it
+    (``scan_count`` beams over the full circle from ``-pi``, ``range_min`` to ``range_max``,
+    the teammates as discs), with the sim node's Gaussian range noise and beam dropout.
+    """
+
+    count: int = 720
+    """Beams per scan (the sim node's ``scan_count``)."""
+    range_min: float = 0.15
+    """[m] (the A2 driver's)."""
+    range_max: float = 12.0
+    """[m] (the A2's)."""
+    noise_std: float = 0.0
+    """[m] Gaussian noise on every return (the sim node's ``scan_noise_std``)."""
+    dropout: float = 0.0
+    """Fraction of returns replaced by +inf (the sim node's ``scan_dropout``)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (for results files)."""
+        return dataclasses.asdict(self)
+
+
+class SensedGuidedController(_ReaimedController):
+    """Guide points planned on the map the team's own scans build (no prior map).
+
+    The guide node's ``map_source: scans`` for a batch of teams: every step each robot's
+    dense scan (:class:`SensedScans`, rendered and folded in by the numba twins in
+    :mod:`mrnav_ros.sim.mapping_kernels` of :class:`core.mapping.ScanMapper`) updates its
+    team's log-odds grid, and :class:`core.mapping.MappedGuide` re-plans when the map changes
+    the route. :meth:`episode_info` reports how much of the arena each team has sensed.
+    """
+
+    def __init__(self, inner: _RowPolicyController, spec: TeamSpec,
+                 config: GuideConfig | None = None, mapper: MapperConfig | None = None,
+                 scans: SensedScans | None = None, seed: int = 0,
+                 replan_period: float = 2.0) -> None:
+        super().__init__(inner, spec)
+        self.config = config or GuideConfig()
+        self.mapper_config = mapper or MapperConfig()
+        self.scans = scans or SensedScans()
+        self.seed = int(seed)
+        self.replan_period = float(replan_period)
+        self.guides: list[MappedGuide] = []
+        self.last_guide: np.ndarray | None = None
+        self._headings: np.ndarray | None = None
+
+    def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
+        """As the wrapped controller, aimed at the guide points of the sensed maps."""
+        if state is not None:
+            head = np.asarray(state.headings, dtype=np.float64)
+            self._headings = head[None] if self._single else head
+        return super().act(observations, state)
+
+    def _start(self, scenarios: list[Any]) -> None:
+        from mrnav_ros.core.geometry import ObstacleSet
+        from mrnav_ros.sim.mapping_kernels import batch_mappers, pack_segments
+
+        mappers, self._logodds, self._observed = batch_mappers(
+            self.spec, self.mapper_config, len(scenarios))
+        self.guides = [MappedGuide(m, self.config, self.replan_period) for m in mappers]
+        for g, sc in zip(self.guides, scenarios):
+            g.set_goal(sc.goal)
+        self._segments, self._seg_start = pack_segments(
+            [ObstacleSet.from_polygons(sc.obstacles, self.spec).segments for sc in scenarios])
+        self._rng = np.random.default_rng(self.seed)
+        self._dirs: np.ndarray | None = None
+        self._step = 0
+
+    def _targets(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        from mrnav_ros.sim.mapping_kernels import dense_scans, integrate_scans, scan_faults
+
+        pos = np.asarray(positions, dtype=np.float64)
+        sc = self.scans
+        if self._dirs is None:  # headings are fixed for an episode
+            assert self._headings is not None
+            inc = 2.0 * math.pi / (sc.count - 1)
+            self._dirs = np.stack([np.stack([beam_directions(h, sc.count, -math.pi, inc)
+                                             for h in team]) for team in self._headings])
+        ranges = dense_scans(pos, self._dirs, self._segments, self._seg_start,
+                             self.spec.radius, sc.range_min, sc.range_max)
+        ranges = scan_faults(ranges, sc.noise_std, sc.dropout, sc.range_min, sc.range_max,
+                             self._rng)
+        integrate_scans(self._logodds, self._observed, pos, self._dirs, ranges, sc.range_min,
+                        sc.range_max, self.mapper_config, self.spec.radius)
+        now = self._step * self.spec.dt
+        self._step += 1
+        out = np.empty((len(self.guides), 2))
+        for b, (g, c) in enumerate(zip(self.guides, pos.mean(axis=1))):
+            g.set_goal(goals[b])
+            g.refresh(c, now)
+            out[b] = g.guide_point(c)
+        self.last_guide = out[0] if self._single else out
+        return out
+
+    def episode_info(self, index: int) -> dict[str, Any]:
+        """What environment ``index``'s episode sensed and how often it re-planned."""
+        g = self.guides[index]
+        return {"sensed_fraction": g.mapper.sensed_fraction(), "replans": g.replans}
 
 
 class ApfController:

@@ -30,6 +30,10 @@ Protocol (the same for every method and model, so their numbers compare):
   map (``core.guide``, ``--guide-lookahead``, ``--guide-margin``,
   ``--guide-no-line-of-sight``) instead of the goal; the
   goal test and the metrics still use the goal. Off by default: the paper's method alone.
+  ``--guide-points sensed``: the planner has no map but the one the team's own dense scans
+  build (``core.mapping``; ``--guide-scan-noise``, ``--guide-scan-dropout``,
+  ``--guide-unknown``); every episode records the ``sensed_fraction`` of the arena its map
+  observed and its ``replans``.
 - Actions are deterministic: the learned policy's Gaussian mean (no sampling), the APF's
   field (its optional noise schema is seeded with ``--seed``).
 - Metrics: ``core.metrics.summarize`` per scene set (success rate over all episodes;
@@ -62,6 +66,7 @@ from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
 from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
 from mrnav_ros.core.guide import GuideConfig
+from mrnav_ros.core.mapping import MapperConfig
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import Scenario, load_scenario, named_scenarios
 from mrnav_ros.core.spec import TeamSpec
@@ -71,6 +76,8 @@ from mrnav_ros.evaluation.controllers import (
     CheckpointController,
     GuidedController,
     OnnxController,
+    SensedGuidedController,
+    SensedScans,
     TeacherController,
     TeamController,
     TeamState,
@@ -175,9 +182,11 @@ def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenari
             paths[i].append(out.terminal_positions[i])
             if out.done[i]:
                 traj = np.asarray(paths[i], dtype=np.float64)
+                info = getattr(controller, "episode_info", None)
                 results[i] = EpisodeResult(scenarios[i].name, scenes[i][0], records[i], traj,
                                            float(out.episode_return[i]),
-                                           scenarios[i].goal.copy())
+                                           scenarios[i].goal.copy(),
+                                           extra=None if info is None else info(i))
         obs = out.obs
     return [r for r in results if r is not None]
 
@@ -239,10 +248,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--curves", nargs="+", default=[], metavar="[NAME=]CSV",
                         help="trainer progress.csv files to plot (same NAME: one band)")
     parser.add_argument("--no-figures", action="store_true", help="skip all figures")
-    parser.add_argument("--guide-points", action="store_true",
-                        help="learned policies head for guide points from a grid planner that "
-                        "knows the map (mrnav_ros.core.guide; the paper's remedy for dead "
-                        "ends, not its learned method) instead of the goal")
+    parser.add_argument("--guide-points", nargs="?", const="map", default=None,
+                        choices=("map", "sensed"),
+                        help="learned policies head for guide points from a grid planner "
+                        "(mrnav_ros.core.guide; the paper's remedy for dead ends, not its "
+                        "learned method) instead of the goal: on the map ('map', the default "
+                        "of the bare flag) or on the map the team's own 720-beam 12 m scans "
+                        "build ('sensed', mrnav_ros.core.mapping, as the guide node's "
+                        "map_source: scans)")
+    parser.add_argument("--guide-scan-noise", type=float, default=0.0, metavar="M",
+                        help="with --guide-points sensed: Gaussian noise on the scans' returns "
+                        "[m] (the sim node's scan_noise_std; default 0)")
+    parser.add_argument("--guide-scan-dropout", type=float, default=0.0, metavar="P",
+                        help="with --guide-points sensed: fraction of returns dropped to +inf "
+                        "(the sim node's scan_dropout; default 0)")
+    parser.add_argument("--guide-unknown", choices=("free", "occupied"), default="free",
+                        help="with --guide-points sensed: how never-seen cells count "
+                        "(default free: optimistic planning)")
     parser.add_argument("--guide-lookahead", type=float, default=GuideConfig.lookahead,
                         metavar="M", help="path length to the guide point [m] "
                         "(default %(default)s)")
@@ -321,12 +343,25 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin,
                          line_of_sight=not args.guide_no_line_of_sight)
              if args.guide_points else None)
+    sensed = args.guide_points == "sensed"
+    if not sensed and (args.guide_scan_noise or args.guide_scan_dropout
+                       or args.guide_unknown != "free"):
+        raise ValueError("--guide-scan-noise, --guide-scan-dropout and --guide-unknown need "
+                         "--guide-points sensed")
+    if not (args.guide_scan_noise >= 0 and 0 <= args.guide_scan_dropout <= 1):
+        raise ValueError(f"--guide-scan-noise must be >= 0 and --guide-scan-dropout in [0, 1], "
+                         f"got {args.guide_scan_noise}, {args.guide_scan_dropout}")
+    scans = SensedScans(noise_std=args.guide_scan_noise, dropout=args.guide_scan_dropout)
+    mapper = MapperConfig(unknown=args.guide_unknown)
+    guide_info = None if guide is None else {
+        **guide.to_dict(), "source": args.guide_points,
+        **({"scans": scans.to_dict(), "mapper": mapper.to_dict()} if sensed else {})}
 
     def info(ctrls: list[Any]) -> dict[str, Any]:
         filters = [None if c.safety is None else c.safety.to_dict() for c in ctrls]
         escapes = [None if c.escape is None else c.escape.to_dict() for c in ctrls]
         return {"safety_filter": filters[0] if all(f == filters[0] for f in filters)
-                else filters, "guide_points": None if guide is None else guide.to_dict(),
+                else filters, "guide_points": guide_info,
                 "stall_escape": escapes[0] if all(e == escapes[0] for e in escapes)
                 else escapes}
 
@@ -334,6 +369,8 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
         if guide is None:
             return with_escape(ctrl, spec)
         ctrl.escape = None  # guide points replace the escape
+        if sensed:
+            return SensedGuidedController(ctrl, spec, guide, mapper, scans, seed=args.seed)
         return GuidedController(ctrl, spec, guide)
 
     for k, paths in enumerate(args.policy):

@@ -66,6 +66,9 @@ class EpisodeResult:
     """``(2,)`` the scene's goal."""
     seed: int | None = None
     """The ``--seed`` that drew the headings, where one run holds several (mrnav-eval-loop)."""
+    extra: dict[str, Any] | None = None
+    """What the controller reports of the episode (sensed guide points: ``sensed_fraction``
+    of the arena and ``replans``)."""
 
     def to_dict(self, spec: TeamSpec) -> dict[str, Any]:
         """JSON-ready summary of the episode (no trajectory)."""
@@ -81,6 +84,7 @@ class EpisodeResult:
             "centroid_speed": speed, "directness": directness,
             "trapped": is_trapped(self.trajectory, self.goal),
             **({} if self.seed is None else {"seed": self.seed}),
+            **(self.extra or {}),
         }
 
 

@@ -23,21 +23,43 @@ nav_msgs/OccupancyGrid from map_server or slam_toolbox (transient-local): cells 
 (``occupied``, the default, or ``free``), and the map is inflated by R + ``margin``
 (:mod:`mrnav_ros.core.occupancy`). It must be in ``world_frame``. Until a map arrives no guide
 point is published. A goal in another frame than ``world_frame`` is refused.
+
+With ``map_source: scans`` the node maps the site itself from the team's own scans: it
+subscribes to every member's ``sensor_msgs/LaserScan`` (``scan_topic_format``) and folds each
+scan, at the member's mocap pose and the lidar mount (``lidar_mount_yaw``), into a log-odds
+grid (:class:`mrnav_ros.core.mapping.ScanMapper`; teammates are cleared, not mapped). It plans
+on that grid inflated by R + ``margin`` (never-seen cells count as ``sensed_unknown``, free by
+default) and re-plans when the map changes the route (:class:`core.mapping.MappedGuide`, the
+one rule ``mrnav-eval --guide-points sensed`` uses). With ``map_topic`` set too, the map from
+that topic is the prior that the scans update (scans wait for it). A scan from a robot with no
+fresh pose is skipped; one whose beam count disagrees with its header is refused
+(:func:`mrnav_ros.nodes.watchdog.scan_problem`, the policy node's check).
+
+Whatever the source, the node publishes its belief for RViz (``config/mrnav.rviz``): the route
+as ``nav_msgs/Path`` on ``path_topic`` and, with scans, the map as ``nav_msgs/OccupancyGrid``
+on ``sensed_map_topic`` (transient-local), both in ``world_frame`` every ``map_period``
+seconds; and its state as ``diagnostic_msgs/DiagnosticArray`` on ``status_topic`` every tick:
+why no guide point is published, a goal in an occupied cell or no route (the guide point is
+then the goal itself), scans skipped or refused and why.
 """
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import math
 import sys
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped
-from nav_msgs.msg import OccupancyGrid
+from nav_msgs.msg import OccupancyGrid, Path
 from rclpy.node import Node
+from sensor_msgs.msg import LaserScan
 
 from mrnav_ros.core.guide import GuideConfig, GuideField
+from mrnav_ros.core.mapping import MappedGuide, MapperConfig, ScanMapper, beam_directions
 from mrnav_ros.core.occupancy import UNKNOWN_CHOICES, OccupancyMap, free_from_map
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
@@ -45,16 +67,32 @@ from mrnav_ros.nodes.lifecycle import StartupError, run_node
 from mrnav_ros.nodes.parameters import (
     TEAM_PARAMETERS,
     declare_parameters,
+    member_topics,
     pose_topics,
     team_names,
 )
-from mrnav_ros.nodes.qos import GOAL_QOS, LATCHED_QOS, SENSOR_QOS, subscribe_goal
-from mrnav_ros.nodes.watchdog import InputWatchdog, Throttle, goal_point, take_pose
+from mrnav_ros.nodes.qos import (
+    GOAL_QOS,
+    LATCHED_QOS,
+    SENSOR_QOS,
+    STATUS_QOS,
+    subscribe_goal,
+)
+from mrnav_ros.nodes.watchdog import (
+    InputWatchdog,
+    Throttle,
+    goal_point,
+    planar_pose,
+    scan_problem,
+)
 from mrnav_ros.resources import ResourceNotFound
 
 __all__ = ["GuideNode", "main"]
 
 NODE_NAME = "mrnav_guide"
+MAP_SOURCES = ("map", "scans")
+"""Where the map comes from: ``map`` (the scenario file ``map``, or ``map_topic``) or
+``scans`` (the team's own scans, on ``map_topic``'s map when that is set)."""
 
 
 class GuideNode(Node):
@@ -79,6 +117,18 @@ class GuideNode(Node):
             "resolution": GuideConfig.resolution,
             "line_of_sight": GuideConfig.line_of_sight,
             "warn_period": 2.0,
+            "map_source": "map",
+            "scan_topic_format": "/{name}/scan",
+            "lidar_mount_yaw": 0.0,
+            "sensed_unknown": MapperConfig.unknown,
+            "map_resolution": MapperConfig.resolution,
+            "no_return_range": MapperConfig.no_return_range,
+            "mate_tolerance": MapperConfig.mate_tolerance,
+            "replan_period": 2.0,
+            "sensed_map_topic": "/team/sensed_map",
+            "path_topic": "/team/guide_path",
+            "map_period": 1.0,
+            "status_topic": "/team/guide_status",
         }
         try:
             p = declare_parameters(self, defaults)
@@ -103,6 +153,28 @@ class GuideNode(Node):
                                    f"finite, got {rate!r}, {timeout!r}, {p['goal_timeout']!r}")
             self.team = team_names(p["team"], self.spec)
             topics = pose_topics(p["pose_topic_format"], self.team)
+            if p["map_source"] not in MAP_SOURCES:
+                raise StartupError(f"map_source must be one of {MAP_SOURCES}, got "
+                                   f"{p['map_source']!r}")
+            self.sensing = p["map_source"] == "scans"
+            scan_topics = member_topics(p["scan_topic_format"], self.team, "scan_topic_format",
+                                        "/{name}/scan") if self.sensing else {}
+            self.mapper_config = MapperConfig(
+                resolution=p["map_resolution"], no_return_range=p["no_return_range"],
+                mate_tolerance=p["mate_tolerance"], unknown=p["sensed_unknown"])
+            self.mount_yaw = float(p["lidar_mount_yaw"])
+            self.map_period = float(p["map_period"])
+            if not (math.isfinite(self.mount_yaw) and math.isfinite(self.map_period)
+                    and self.map_period > 0):
+                raise StartupError(f"lidar_mount_yaw must be finite and map_period positive, "
+                                   f"got {self.mount_yaw!r}, {self.map_period!r}")
+            if self.sensing and not self.map_topic:
+                self.map = None  # no scenario file: the scans are the map
+            self.mapper = ScanMapper(self.spec, self.mapper_config) \
+                if self.sensing and not self.map_topic else None
+            """The scan mapper (None: not mapping, or waiting for the prior on map_topic)."""
+            self.mapped = MappedGuide(self.mapper, self.config, float(p["replan_period"])) \
+                if self.mapper is not None else None
         except (ConfigError, ResourceNotFound, ScenarioError, StartupError) as exc:
             self.destroy_node()
             raise StartupError(str(exc)) from None
@@ -110,7 +182,18 @@ class GuideNode(Node):
         timeouts = {"pose " + name: timeout for name in self.team}
         timeouts["goal"] = float(p["goal_timeout"])
         self.watchdog = InputWatchdog(timeouts)
+        self._timeout = timeout
         self._positions: dict[str, np.ndarray] = {}
+        self._yaws: dict[str, float] = {}
+        self.scans_integrated = 0
+        self.scans_skipped = 0
+        """Scans from a member whose pose was missing, stale or invalid at the scan."""
+        self.scans_refused = 0
+        """Scans refused by the policy node's check (beam count against the header, ...)."""
+        self.scan_problem = ""
+        """Why the last skipped or refused scan was not used."""
+        self.state = "starting"
+        """What the last tick did (the status message)."""
         self._goal: np.ndarray | None = None
         self.field: GuideField | None = None
         self.map_free: np.ndarray | None = None
@@ -119,6 +202,13 @@ class GuideNode(Node):
         self.published = 0
         self._warn = Throttle(float(p["warn_period"]))
         self.guide_pub = self.create_publisher(PointStamped, p["guide_topic"], GOAL_QOS)
+        self.path_pub = self.create_publisher(Path, p["path_topic"], LATCHED_QOS)
+        self.status_pub = self.create_publisher(DiagnosticArray, p["status_topic"], STATUS_QOS)
+        self.map_pub = self.create_publisher(OccupancyGrid, p["sensed_map_topic"], LATCHED_QOS) \
+            if self.sensing else None
+        for name, topic in scan_topics.items():
+            self.create_subscription(LaserScan, topic,
+                                     lambda msg, name=name: self._on_scan(name, msg), SENSOR_QOS)
         subscribe_goal(self, PointStamped, p["goal_topic"], self._on_goal)
         for name, topic in topics.items():
             self.create_subscription(PoseStamped, topic,
@@ -126,9 +216,15 @@ class GuideNode(Node):
         if self.map_topic:
             self.create_subscription(OccupancyGrid, self.map_topic, self._on_map, LATCHED_QOS)
         self.create_timer(1.0 / rate, self.tick)
+        self.create_timer(self.map_period, self.publish_belief)
         source = (f"occupancy map on {self.map_topic} (unknown cells {self.map_unknown})"
                   if self.map_topic else
+                  "" if self.map is None else
                   f"map {self.map.name} ({len(self.map.obstacles)} obstacles)")
+        if self.sensing:
+            source = (f"the team's scans on {', '.join(scan_topics.values())}, mapped "
+                      f"{'on the ' + source if source else 'from nothing'} (unknown cells "
+                      f"{self.mapper_config.unknown})")
         self.get_logger().info(
             f"guide points on {p['guide_topic']} from {p['goal_topic']}: {source}, lookahead "
             f"{self.config.lookahead:g} m, margin {self.config.margin:g} m, {rate:g} Hz")
@@ -137,9 +233,48 @@ class GuideNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_pose(self, name: str, msg: PoseStamped) -> None:
-        pose = take_pose(self.watchdog, "pose " + name, self._now(), msg)
-        if pose is not None:
-            self._positions[name] = np.array(pose[:2])
+        pos, q = msg.pose.position, msg.pose.orientation
+        pose = planar_pose(pos.x, pos.y, q.x, q.y, q.z, q.w)
+        if isinstance(pose, str):
+            self.watchdog.mark("pose " + name, self._now(), False, pose)
+            return
+        self.watchdog.mark("pose " + name, self._now())
+        self._positions[name] = np.array(pose[:2])
+        self._yaws[name] = float(pose[2])
+
+    def _fresh_pose(self, name: str, now: float) -> str:
+        """Why member ``name``'s pose cannot place a scan now ("" if it can)."""
+        for problem in self.watchdog.problems(now):
+            if problem.name == "pose " + name:
+                return problem.describe()
+        return ""
+
+    def _on_scan(self, name: str, msg: LaserScan) -> None:
+        """Fold member ``name``'s scan into the map at its current mocap pose."""
+        now = self._now()
+        ranges = np.asarray(msg.ranges, dtype=np.float64)
+        problem = scan_problem(ranges, msg.angle_min, msg.angle_increment, True,
+                               msg.angle_max, msg.range_min, msg.range_max)
+        if problem:
+            self.scans_refused += 1
+            self.scan_problem = f"scan of {name} refused: {problem}"
+            if self._warn.ready(now):
+                self.get_logger().warning(self.scan_problem)
+            return
+        why = self._fresh_pose(name, now)
+        if why or self.mapper is None:
+            self.scans_skipped += 1
+            self.scan_problem = (f"scan of {name} skipped: {why}" if why else
+                                 f"scan of {name} skipped: no prior map on {self.map_topic} "
+                                 f"yet")
+            return
+        mates = np.stack([self._positions[n] for n in self.team
+                          if not self._fresh_pose(n, now)])
+        dirs = beam_directions(self._yaws[name], ranges.size, msg.angle_min,
+                               msg.angle_increment, self.mount_yaw)
+        self.mapper.integrate(self._positions[name], dirs, ranges, float(msg.range_min),
+                              float(msg.range_max), mates)
+        self.scans_integrated += 1
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         """Take a map_server / slam_toolbox map (inflated by R + margin) as the free cells."""
@@ -162,6 +297,12 @@ class GuideNode(Node):
         except ConfigError as exc:
             self.get_logger().error(f"map on {self.map_topic} refused: {exc}")
             return
+        if self.sensing:  # the prior the scans update; mapping starts (again) on it
+            self.mapper = ScanMapper(self.spec, self.mapper_config, prior=occ)
+            self.mapped = MappedGuide(self.mapper, self.config,
+                                      self.mapped.replan_period if self.mapped else 2.0)
+            if self._goal is not None:
+                self.mapped.set_goal(self._goal)
         self.get_logger().info(f"map {info.width} x {info.height} at {info.resolution:g} m: "
                                f"{int(self.map_free.sum())} free guide cells")
         if self._goal is not None:
@@ -169,6 +310,10 @@ class GuideNode(Node):
 
     def _build(self, goal: np.ndarray) -> None:
         """(Re)build the guide field towards ``goal`` on the current map."""
+        if self.sensing:
+            if self.mapped is not None:
+                self.mapped.set_goal(goal)  # planned at the next tick, from the centroid
+            return
         if self.map is not None:
             self.field = GuideField(dataclasses.replace(self.map, goal=goal), self.spec,
                                     self.config)
@@ -193,17 +338,30 @@ class GuideNode(Node):
         """Publish the guide point for the current centroid, if every input is usable."""
         now = self._now()
         problems = self.watchdog.problems(now)
+        if self.sensing and self.mapped is not None and not problems:
+            centroid = np.stack([self._positions[name] for name in self.team]).mean(axis=0)
+            if self.mapped.refresh(centroid, now):
+                self.publish_path()
+            self.field = self.mapped.field
         if problems or self.field is None:
+            why = "; ".join(pr.describe() for pr in problems) if problems \
+                else f"no map received on {self.map_topic}"
+            self.state = "no guide point: " + why
             if self._warn.ready(now) and (problems or self.map_topic):
-                why = "; ".join(pr.describe() for pr in problems) if problems \
-                    else f"no map received on {self.map_topic}"
-                self.get_logger().warning("no guide point: " + why)
+                self.get_logger().warning(self.state)
+            self.publish_status()
             return
         positions = np.stack([self._positions[name] for name in self.team])
         centroid = positions.mean(axis=0)
-        if not self.field.reaches(centroid) and self._warn.ready(now):
-            self.get_logger().warning("the team's cell does not connect to the goal on the map: "
-                                      "guiding straight to the goal")
+        if not self.field.reaches(centroid):
+            blocked = not self.field.goal_clear
+            self.state = ("the goal lies in an occupied cell" if blocked else
+                          "no route from the team's cell to the goal on the map") + \
+                ": guiding straight to the goal"
+            if self._warn.ready(now):
+                self.get_logger().warning(self.state)
+        else:
+            self.state = "guiding"
         guide = self.field.guide_point(centroid)
         msg = PointStamped()
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -212,7 +370,75 @@ class GuideNode(Node):
         self.guide_pub.publish(msg)
         self.last_guide = guide
         self.published += 1
+        self.publish_status()
 
+    def route(self) -> np.ndarray:
+        """The current route ``(K, 2)`` from the team's centroid to the goal (empty: none)."""
+        if self.field is None or any(n not in self._positions for n in self.team):
+            return np.zeros((0, 2))
+        centroid = np.stack([self._positions[n] for n in self.team]).mean(axis=0)
+        if not self.field.reaches(centroid):
+            return np.zeros((0, 2))
+        return self.field.path_from(centroid, length=math.inf)
+
+    def publish_path(self) -> None:
+        """Publish the route as a nav_msgs/Path in ``world_frame``."""
+        msg = Path()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.frame
+        for x, y in self.route():
+            pose = PoseStamped()
+            pose.header = msg.header
+            pose.pose.position.x, pose.pose.position.y = float(x), float(y)
+            pose.pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        self.path_pub.publish(msg)
+
+    def occupancy_grid(self) -> OccupancyGrid | None:
+        """The sensed map as a nav_msgs/OccupancyGrid in ``world_frame`` (None: no map)."""
+        if self.mapper is None:
+            return None
+        occ = self.mapper.occupancy_map(self.frame)
+        msg = OccupancyGrid()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = self.frame
+        msg.info.map_load_time = msg.header.stamp
+        msg.info.resolution = float(occ.resolution)
+        msg.info.height, msg.info.width = (int(v) for v in occ.data.shape)
+        msg.info.origin.position.x, msg.info.origin.position.y = occ.origin[:2]
+        msg.info.origin.orientation.w = 1.0
+        msg.data = array.array("b", occ.data.astype(np.int8).tobytes())
+        return msg
+
+    def publish_belief(self) -> None:
+        """Every ``map_period``: the sensed map (with scans) and the route, for RViz."""
+        grid = self.occupancy_grid()
+        if grid is not None and self.map_pub is not None:
+            self.map_pub.publish(grid)
+        self.publish_path()
+
+    def publish_status(self) -> None:
+        """Publish the node's state and its mapping counters as a DiagnosticArray."""
+        status = DiagnosticStatus()
+        status.level = DiagnosticStatus.OK if self.state == "guiding" else DiagnosticStatus.WARN
+        status.name = f"{self.get_fully_qualified_name()}: guide"
+        status.message = self.state
+        values = {"published": str(self.published)}
+        if self.sensing:
+            values.update({
+                "scans_integrated": str(self.scans_integrated),
+                "scans_skipped": str(self.scans_skipped),
+                "scans_refused": str(self.scans_refused),
+                "last_scan_problem": self.scan_problem or "none",
+                "replans": str(0 if self.mapped is None else self.mapped.replans),
+                "sensed_fraction": "0" if self.mapper is None
+                else f"{self.mapper.sensed_fraction():.3f}",
+            })
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self.status_pub.publish(msg)
 
 def main(args: list[str] | None = None) -> int:
     """Console entry point (``mrnav-guide-node``)."""

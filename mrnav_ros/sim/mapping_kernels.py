@@ -28,8 +28,9 @@ import numpy as np
 
 from mrnav_ros.core.mapping import MapperConfig, ScanMapper
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.sim.sensor_faults import drop_beams
 
-__all__ = ["batch_mappers", "dense_scans", "integrate_scans", "pack_segments"]
+__all__ = ["batch_mappers", "dense_scans", "integrate_scans", "pack_segments", "scan_faults"]
 
 _INF = math.inf
 
@@ -244,3 +245,22 @@ def batch_mappers(spec: TeamSpec, config: MapperConfig, count: int) -> tuple[
         mp.logodds = logodds[k]
         mp.observed = observed[k]
     return mappers, logodds, observed
+
+
+def scan_faults(ranges: np.ndarray, noise_std: float, dropout: float, range_min: float,
+                range_max: float, rng: np.random.Generator) -> np.ndarray:
+    """The sim node's scan faults on rendered ``ranges``: a new array.
+
+    Gaussian noise of ``noise_std`` on every return, clipped to ``[range_min, range_max]``
+    (no-return readings stay +inf; the sim node's ``scan_noise_std``), then each beam
+    replaced by +inf with probability ``dropout`` (:func:`sim.sensor_faults.drop_beams`, the
+    sim node's ``scan_dropout``).
+    """
+    out = np.array(ranges, dtype=np.float64)
+    if noise_std > 0:
+        finite = np.isfinite(out)
+        out[finite] = np.clip(out[finite] + rng.normal(0.0, noise_std, int(finite.sum())),
+                              range_min, range_max)
+    if dropout > 0:
+        out = drop_beams(out, float(dropout), rng)
+    return out
