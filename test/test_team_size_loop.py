@@ -94,3 +94,27 @@ def test_demo_reaches_goal_with_trained_policy_for_other_team_sizes(tmp_path: Pa
     assert proc.returncode == 0, proc.stdout + proc.stderr + demo_log(out)
     result = json.loads((out / "block.json").read_text())
     assert result["success"] and len(result["team"]) == robots
+
+
+def test_robot_script_runs_a_member_of_a_larger_team(tmp_path: Path) -> None:
+    from ros_testing import domain_lease, ros_env
+
+    spec = TeamSpec.load(n_robots=5)
+    model = write_linear_policy(tmp_path, spec, name="zero5")
+    with domain_lease() as domain:
+        env = dict(ros_env(domain), MRNAV_NO_VENV="1", MRNAV_PY=sys.executable,
+                   TMPDIR=str(tmp_path))
+        proc = subprocess.Popen(["bash", str(REPO / "scripts" / "robot.sh"), "4", "--robots",
+                                 "5", "-p", f"model_path:={model}"], cwd=tmp_path, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:  # started and waiting for its inputs: the goal
+            proc.terminate()
+            out, _ = proc.communicate(timeout=20)
+    assert "team=[robot1,robot2,robot3,robot4,robot5]" in out, out
+    assert "waiting for inputs" in out and "cannot start" not in out, out
+    assert TeamSpec.load(tmp_path / "mrnav_ros_team_5.yaml") == spec
+    bad = subprocess.run(["bash", str(REPO / "scripts" / "robot.sh"), "1", "--robots", "9"],
+                         env=env, capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "from 2 to 6" in bad.stderr
