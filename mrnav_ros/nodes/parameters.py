@@ -24,6 +24,7 @@ __all__ = [
     "pose_topics",
     "positive",
     "team_names",
+    "text_of_boolean",
 ]
 
 TEAM_PARAMETERS: dict[str, Any] = {
@@ -42,7 +43,10 @@ def declare_parameters(node: Any, defaults: dict[str, Any],
     Declared with dynamic typing so that ``-p rate:=4`` (an integer) sets a float parameter;
     a value of the wrong kind (a string for a number, ...) raises :class:`StartupError`.
     String parameters named in ``text_numbers`` also take a number (``-p safety_filter:=0.05``
-    arrives as a double) and get its text.
+    arrives as a double) and get its text. Every string parameter takes a boolean as ``"on"``
+    or ``"off"``: ROS reads a bare ``on``, ``off``, ``yes``, ``no``, ``true`` or ``false`` on
+    the command line or in a parameters file as YAML does, as a boolean, so
+    ``-p stall_escape:=off`` arrives as ``False`` (see :func:`text_of_boolean`).
     """
     from rcl_interfaces.msg import ParameterDescriptor
 
@@ -60,6 +64,7 @@ def declare_parameters(node: Any, defaults: dict[str, Any],
         elif kind is bool:
             ok = isinstance(value, bool)
         elif kind is str:
+            value = text_of_boolean(value)
             if name in text_numbers and isinstance(value, (int, float)) \
                     and not isinstance(value, bool):
                 value = repr(value)
@@ -72,6 +77,19 @@ def declare_parameters(node: Any, defaults: dict[str, Any],
                                f"got {value!r}")
         out[name] = value
     return out
+
+
+def text_of_boolean(value: Any) -> Any:
+    """A boolean as the text of the on/off choices (``"on"``, ``"off"``); other values as given.
+
+    The string parameters whose documented values include ``on`` and ``off``
+    (``stall_escape``, ``safety_filter``) get what the user typed back. YAML also reads
+    ``yes``/``true`` as True and ``no``/``false`` as False; those come back as ``"on"`` and
+    ``"off"`` too, the one spelling the choices are documented with.
+    """
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return value
 
 
 def positive(p: dict[str, Any], name: str) -> float:
