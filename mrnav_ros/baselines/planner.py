@@ -13,7 +13,8 @@ The plan of one scene (:func:`plan_team`):
 1. Each robot's shortest grid path from its start to every cell: :func:`core.guide.cost_to_go`
    over the 16-neighbourhood of :class:`core.clearance.ClearanceGrid` (cell centres at least
    R + ``margin`` from obstacles and the border).
-2. Goal placements: :func:`core.formations.goal_formations` (N-gon and line, 12 rotations)
+2. Goal placements: :func:`core.formations.goal_formations` (N-gon, line and for N >= 4 two
+   files, 12 rotations)
    for every side in ``sides``, keeping those whose discs stand clear. Each placement and each
    assignment of robots to its places is ranked by its longest grid path, then by the sum.
 3. For the best ``candidates`` of them, each robot's grid path is shortened by string pulling
@@ -25,7 +26,10 @@ The plan of one scene (:func:`plan_team`):
    step (the swept test of :func:`core.collision.swept_robots_collide`) and no robot touches an
    obstacle (:func:`core.collision.swept_circle_hits_obstacles`). Where robots meet, they wait
    at their starts: every combination of delays of 0..``max_delay`` steps with at least one
-   robot not waiting, the shortest longest wait first, and the first that works is kept.
+   robot not waiting, the shortest longest wait first, and the first that works is kept. Where
+   there are more than 4096 combinations (N >= 4) one robot waits at a time, and last the
+   delays of prioritized planning (each robot, shortest track first, waits the fewest steps
+   that keep it clear of those before it; up to ``max_delay * (N - 1)``).
 5. The plan chosen is the one whose centroid first comes within ``eps_g - tolerance`` of the
    goal, among those whose mean connectivity violation
    (:func:`core.metrics.connectivity_violation`) is at most ``max_violation``, or among all
@@ -221,6 +225,36 @@ def _delay_options(n: int, max_delay: int) -> list[tuple[int, ...]]:
     return sorted(options, key=lambda d: (max(d), sum(d), d))
 
 
+def _prioritized_delays(tracks: list[np.ndarray], spec: TeamSpec, cfg: PlannerConfig
+                        ) -> tuple[int, ...] | None:
+    """Start delays by prioritized planning, for teams too large to try every combination.
+
+    The robots go in the order of their track lengths (the shortest, usually the one nearest
+    its place, first); each waits the fewest steps, up to ``max_delay * (N - 1)``, at which its
+    track keeps 2R + ``clearance`` from every robot placed before it over every step (swept).
+    None: some robot finds no such delay.
+    """
+    order = sorted(range(len(tracks)), key=lambda i: (len(tracks[i]), i))
+    delays = [0] * len(tracks)
+    placed: list[int] = []
+    radius = spec.radius + cfg.clearance / 2.0
+    for i in order:
+        for d in range(cfg.max_delay * (len(tracks) - 1) + 1):
+            ok = True
+            for j in placed:
+                pair = _assemble([tracks[j], tracks[i]], (delays[j], d))
+                if swept_robots_collide(pair[:-1], pair[1:], radius).any():
+                    ok = False
+                    break
+            if ok:
+                delays[i] = d
+                break
+        else:
+            return None
+        placed.append(i)
+    return tuple(delays)
+
+
 def _score(positions: np.ndarray, goal: np.ndarray, spec: TeamSpec, cfg: PlannerConfig
            ) -> tuple[int, float] | None:
     """(steps to the goal zone, violation sum); None: two robots meet, or it never arrives.
@@ -235,7 +269,7 @@ def _score(positions: np.ndarray, goal: np.ndarray, spec: TeamSpec, cfg: Planner
     if not inside.size:
         return None
     steps = int(inside[0]) + 1
-    violation = float(connectivity_violation(positions[1:steps + 1], spec.comm_range).sum())
+    violation = float(connectivity_violation(positions[1:steps + 1], spec).sum())
     return steps, violation
 
 
@@ -296,7 +330,12 @@ def plan_team(scenario: Scenario, spec: TeamSpec, config: PlannerConfig | None =
             if any(swept_circle_hits_obstacles(t[:-1], t[1:], spec.radius + _FLOAT32_SLACK,
                                                obstacles).any() for t in tracks):
                 continue
-            for delays in delay_options:
+            options = delay_options
+            if (cfg.max_delay + 1) ** n > _MAX_DELAY_OPTIONS:  # N >= 4: also prioritized
+                options = [*delay_options, _prioritized_delays(tracks, spec, cfg)]
+            for delays in options:
+                if delays is None:
+                    continue
                 positions = _assemble(tracks, delays)
                 score = _score(positions, goal, spec, cfg)
                 if score is None:
