@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.random_scenes import RandomSceneParams, random_scenario
 from mrnav_ros.core.scenarios import load_scenario, named_scenarios
 from mrnav_ros.core.spec import ConfigError, TeamSpec
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-gallery")
 def main(argv: Sequence[str] | None = None) -> int:
     """Render the gallery; return the exit status."""
     from mrnav_ros.core.figures import render_scene

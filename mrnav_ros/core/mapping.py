@@ -335,13 +335,22 @@ class MappedGuide:
 
     Changes elsewhere leave the route as short as it was (blocking cells off the route only
     lengthens other paths), so they wait. :attr:`replans` counts the rebuilds.
+
+    Where the team's cell does not connect to the goal with the guide's ``margin``, the plan
+    is made again with ``fallback_margin`` (default 0: the route may pass as close as R plus
+    the map's rounding). A sensed map is a little more conservative than the true one (an
+    obstacle may lie anywhere in a map cell holding a return, so the inflation adds half a
+    cell's diagonal), and that can close a passage the true map leaves open by a hair.
     """
 
     def __init__(self, mapper: ScanMapper, guide: GuideConfig | None = None,
-                 replan_period: float = 2.0) -> None:
+                 replan_period: float = 2.0, fallback_margin: float | None = 0.0) -> None:
         """Plan on ``mapper``'s map with ``guide`` (a ``core.guide.GuideConfig``)."""
         self.mapper = mapper
         self.guide = guide or GuideConfig()
+        self.fallback_margin = fallback_margin
+        self.margin = self.guide.margin
+        """The margin of the current plan (the guide's, or the fallback)."""
         if not (math.isfinite(replan_period) and replan_period >= 0):
             raise ConfigError(f"replan_period must be a finite number >= 0, got "
                               f"{replan_period!r}")
@@ -393,7 +402,7 @@ class MappedGuide:
         blocked = self._blocked_now()
         replan = self.field is None
         if not replan and not np.array_equal(blocked, self._blocked):
-            free = self.mapper.free_cells(self.guide.resolution, self.guide.margin)
+            free = self.mapper.free_cells(self.guide.resolution, self.margin)
             opened = bool((free & ~self.free).any())
             self.free = free
             here = self.field.path_from(c, length=math.inf) \
@@ -403,11 +412,17 @@ class MappedGuide:
         self._blocked = blocked
         if not replan:
             return False
-        if self.free is None or self.field is None:
-            self.free = self.mapper.free_cells(self.guide.resolution, self.guide.margin)
         n = self.mapper.spec.n_robots
         here = Scenario("sensed", (), np.repeat(c[None], n, axis=0), self.goal)
-        self.field = GuideField(here, self.mapper.spec, self.guide, free=self.free)
+        margins = [self.guide.margin]
+        if self.fallback_margin is not None and self.fallback_margin < self.guide.margin:
+            margins.append(float(self.fallback_margin))
+        for margin in margins:
+            self.margin = margin
+            self.free = self.mapper.free_cells(self.guide.resolution, margin)
+            self.field = GuideField(here, self.mapper.spec, self.guide, free=self.free)
+            if self.field.reachable:
+                break
         self.route = self.field.path_from(c, length=math.inf) if self.field.reachable \
             else np.zeros((0, 2))
         self._planned_at = float(now)

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.clearance import ClearanceGrid
 from mrnav_ros.core.guide import STRETCH, cost_to_go
 from mrnav_ros.core.scenarios import Scenario
@@ -229,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-bound")
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mrnav-bound``; 0 on success, 2 on bad input (with a message on stderr)."""
     args = build_parser().parse_args(argv)

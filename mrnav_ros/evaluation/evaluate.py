@@ -64,6 +64,7 @@ import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
+from mrnav_ros.console import console_main
 from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
 from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.mapping import MapperConfig
@@ -426,6 +427,7 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     return groups
 
 
+@console_main("mrnav-eval")
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mrnav-eval``; returns the process exit status."""
     args = build_parser().parse_args(argv)

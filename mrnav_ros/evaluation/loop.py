@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.console import console_main, one_line
 from mrnav_ros.core.metrics import EpisodeRecord, EpisodeStatus
 from mrnav_ros.core.scenarios import Scenario, save_scenario
 from mrnav_ros.core.spec import TeamSpec
@@ -354,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-eval-loop")
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mrnav-eval-loop``; returns the process exit status (130 when interrupted)."""
     args = build_parser().parse_args(argv)
@@ -375,7 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          safety_filter=args.safety_filter, stall_escape=args.stall_escape,
                          episode_timeout=args.episode_timeout, team_config=args.team_config)
     except (ValueError, OSError) as exc:  # ConfigError and ScenarioError are ValueErrors
-        print(f"mrnav-eval-loop: {exc}", file=sys.stderr)
+        print(f"mrnav-eval-loop: {one_line(exc)}", file=sys.stderr)
         return 2
     command = "mrnav-eval-loop " + " ".join(sys.argv[1:] if argv is None else list(argv))
     # SIGTERM ends the run as Ctrl-C does: the running episode's nodes are stopped. SIGINT

@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.console import console_main, one_line
+
 TARGET_MS = 1.0
 """Target median processing time per tick [ms] (resampling + observation + inference)."""
 
@@ -267,6 +269,7 @@ def bench_latency(model: Path, scan_count: int, samples: int, rate: float) -> di
         log.close()
 
 
+@console_main("mrnav-bench-node")
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: print the tables; exit 1 if the median is over the target."""
     from mrnav_ros.resources import ResourceNotFound, model_path
@@ -290,7 +293,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 model = model_path(args.model or "mrnav_policy.onnx")
             except ResourceNotFound as exc:
-                print(f"{exc}\nno model: pass --model PATH or --untrained", file=sys.stderr)
+                print(f"mrnav-bench-node: error: {one_line(exc)}; pass --model PATH or "
+                      f"--untrained", file=sys.stderr)
                 return 2
         print(f"model {model}, {args.scan_count}-beam scans, {args.ticks} ticks, "
               f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}")

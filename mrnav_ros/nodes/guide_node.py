@@ -58,6 +58,7 @@ from nav_msgs.msg import OccupancyGrid, Path
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.guide import GuideConfig, GuideField
 from mrnav_ros.core.mapping import MappedGuide, MapperConfig, ScanMapper, beam_directions
 from mrnav_ros.core.occupancy import UNKNOWN_CHOICES, OccupancyMap, free_from_map
@@ -440,6 +441,7 @@ class GuideNode(Node):
         msg.status = [status]
         self.status_pub.publish(msg)
 
+@console_main("mrnav-guide-node")
 def main(args: list[str] | None = None) -> int:
     """Console entry point (``mrnav-guide-node``)."""
     return run_node(NODE_NAME, GuideNode, args)

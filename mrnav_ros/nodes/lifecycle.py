@@ -94,7 +94,7 @@ def run_node(name: str, make_node: Callable[[], NodeT], args: list[str] | None =
         try:
             node = make_node()
         except StartupError as exc:
-            print(f"{name}: cannot start: {exc}", file=sys.stderr)
+            print(f"{name}: cannot start: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
         try:
             signum = spin_until_signal(node, None if on_stop is None else lambda: on_stop(node),

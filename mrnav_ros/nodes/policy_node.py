@@ -57,6 +57,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.escape import EscapeConfigError, StallEscape, parse_escape_choice
 from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
@@ -509,6 +510,7 @@ class PolicyNode(Node):
                   file=sys.stderr)
 
 
+@console_main("mrnav-policy-node")
 def main(args: list[str] | None = None) -> int:
     """Console entry point; returns 2 when the node cannot start."""
     return run_node(NODE_NAME, PolicyNode, args, on_stop=PolicyNode.stop)

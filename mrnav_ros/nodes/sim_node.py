@@ -77,6 +77,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import MarkerArray
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.scan import emulate_rplidar_scan
 from mrnav_ros.core.scenarios import ScenarioError, load_scenario
@@ -583,6 +584,7 @@ class SimNode(Node):
         return msg
 
 
+@console_main("mrnav-sim-node")
 def main(args: list[str] | None = None) -> int:
     """Console entry point; runs until SIGINT/SIGTERM (exit code 2 if it cannot start)."""
     return run_node(NODE_NAME, SimNode, args)

@@ -30,6 +30,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mrnav_ros.console import console_main
+
 __all__ = ["main"]
 
 TEAM = ("robot1", "robot2", "robot3")
@@ -42,6 +44,7 @@ def _start(name: str, args: list[str], logs: Path) -> subprocess.Popen:
                             stderr=subprocess.STDOUT, start_new_session=True)
 
 
+@console_main("mrnav-bench-soak")
 def main(argv: list[str] | None = None) -> int:
     """Run the soak and print its table; 0 when every process lived to the end."""
     parser = argparse.ArgumentParser(prog="mrnav-bench-soak", description=__doc__.split("\n")[0])
@@ -63,10 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import LaserScan
 
+    from mrnav_ros.core.scenarios import load_scenario
+    from mrnav_ros.core.spec import TeamSpec
     from mrnav_ros.nodes import qos
     from mrnav_ros.nodes.benchmark import proc_usage
     from mrnav_ros.resources import config_path
 
+    load_scenario(args.scenario, TeamSpec.load())  # a bad scene: one line, before any process
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     logs = args.logs or Path(tempfile.mkdtemp(prefix="mrnav-soak-"))
     logs.mkdir(parents=True, exist_ok=True)

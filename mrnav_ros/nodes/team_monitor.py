@@ -37,6 +37,7 @@ from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.metrics import EpisodeAccumulator, EpisodeStatus, centroid
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
@@ -289,6 +290,7 @@ class TeamMonitor(Node):
         print(f"[monitor] figure: {png_path}", flush=True)
 
 
+@console_main("mrnav-team-monitor")
 def main(args: list[str] | None = None) -> int:
     """Console entry point; the exit code says how the episode ended (see EXIT_CODES)."""
     return run_node(

@@ -35,6 +35,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mrnav_ros.console import console_main
+
 __all__ = ["main"]
 
 DEFAULT_BATCHES = (1, 64, 512, 4096)
@@ -139,6 +141,7 @@ def _teacher_bench(spec: object, batches: Sequence[int], seconds: float) -> None
               f"({1e3 * per:.3f} ms per batch)")
 
 
+@console_main("mrnav-bench-sim")
 def main(argv: Sequence[str] | None = None) -> int:
     """Print the benchmark table; returns 0."""
     args = _parser().parse_args(argv)

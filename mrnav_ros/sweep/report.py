@@ -34,6 +34,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.spec import ConfigError
 from mrnav_ros.sweep.grid import Budget, Grid
 from mrnav_ros.sweep.trial import (
@@ -233,6 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-sweep-report")
 def main(argv: list[str] | None = None) -> int:
     """Run ``mrnav-sweep-report``; returns the exit status (2 on a bad sweep directory)."""
     args = build_parser().parse_args(argv)

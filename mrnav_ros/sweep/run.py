@@ -42,6 +42,7 @@ from typing import Any
 
 import yaml
 
+from mrnav_ros.console import console_main, one_line
 from mrnav_ros.core.spec import ConfigError
 from mrnav_ros.sweep.grid import Grid, console_script, train_option_flags
 
@@ -196,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-sweep")
 def main(argv: list[str] | None = None) -> int:
     """Run ``mrnav-sweep``; returns the exit status (2 on a configuration error)."""
     args = build_parser().parse_args(argv)
@@ -218,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
                                   f"{sweep_dir} or another --sweep-dir")
             grid.check_train_options(train_option_flags())
     except (ConfigError, FileNotFoundError, RuntimeError) as exc:
-        print(f"mrnav-sweep: error: {exc}", file=sys.stderr)
+        print(f"mrnav-sweep: error: {one_line(exc)}", file=sys.stderr)
         return 2
     trials = grid.trials()
     if args.dry_run:

@@ -19,6 +19,8 @@ import time
 from collections import defaultdict
 from collections.abc import Sequence
 
+from mrnav_ros.console import console_main
+
 GROUPS: dict[str, tuple[str, ...]] = {
     "matrix products": ("aten::mm", "aten::addmm", "aten::bmm", "aten::matmul", "aten::linear"),
     "window gather (forward)": ("aten::index",),
@@ -49,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-bench-learn")
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark and print its figures."""
     args = build_parser().parse_args(argv)

@@ -24,6 +24,7 @@ from typing import Any
 
 import yaml
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.train.checkpoints import CHECKPOINT_NAME
 from mrnav_ros.train.config import MODES, PPOConfig, config_field_docs
@@ -60,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@console_main("mrnav-train")
 def main(argv: list[str] | None = None, make_world: WorldFactory | None = None) -> int:
     """Run ``mrnav-train``; returns the exit status (2 on a configuration error)."""
     argv = list(sys.argv[1:] if argv is None else argv)

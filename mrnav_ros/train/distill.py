@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.observation import obs_slices
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.evaluation.controllers import TorchPolicyController
@@ -353,6 +354,7 @@ def export_student(checkpoint: str | Path, onnx_path: str | Path) -> Path:
     return export_checkpoint(checkpoint, onnx_path)
 
 
+@console_main("mrnav-distill")
 def main(argv: list[str] | None = None) -> int:
     """Console script ``mrnav-distill``: a DAgger run (see the module docstring)."""
     import argparse

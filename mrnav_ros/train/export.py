@@ -34,6 +34,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from mrnav_ros.console import console_main
 from mrnav_ros.core.escape import EscapeConfig, parse_escape_choice
 from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter
@@ -236,6 +237,7 @@ def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy
     return policy, sidecar
 
 
+@console_main("mrnav-export")
 def main(argv: list[str] | None = None) -> int:
     """Console script ``mrnav-export CHECKPOINT_OR_RUN_DIR [--out PATH]``."""
     parser = argparse.ArgumentParser(prog="mrnav-export", description=__doc__.split("\n")[0])
