@@ -436,3 +436,89 @@ class MappedGuide:
                 raise RuntimeError("MappedGuide.guide_point: no goal set")
             return self.goal.copy()
         return self.field.guide_point(centroid)
+
+
+def benchmark(scene: str = "groove", scans: int = 30, beams: int = 720, rate: float = 10.0,
+              seed: int = 0) -> dict[str, float]:
+    """Time :meth:`ScanMapper.integrate` on a team's A2-shaped scans; a dict of the figures.
+
+    Every robot of ``scene``'s team scans ``scans`` times from points along the straight line
+    to the goal (``beams`` beams, 12 m, teammates as discs, rendered by
+    :func:`core.scan.emulate_rplidar_scan`); the scans are rendered before the clock starts.
+    Also times :meth:`ScanMapper.free_cells` and the guide field built on them.
+    """
+    import time
+
+    from mrnav_ros.core.geometry import ObstacleSet
+    from mrnav_ros.core.guide import GuideConfig, GuideField
+    from mrnav_ros.core.scan import emulate_rplidar_scan
+    from mrnav_ros.core.scenarios import load_scenario
+
+    spec = TeamSpec.load()
+    sc = load_scenario(scene, spec)
+    obstacles = ObstacleSet.from_polygons(sc.obstacles, spec)
+    rng = np.random.default_rng(seed)
+    headings = rng.uniform(-math.pi, math.pi, spec.n_robots)
+    n = spec.n_robots
+    work = []
+    for k in range(scans):
+        pos = sc.starts + (k / max(scans - 1, 1)) * 0.5 * (sc.goal - sc.start_centroid)
+        for i in range(n):
+            others = [j for j in range(n) if j != i]
+            circles = np.column_stack([pos[others], np.full(n - 1, spec.radius)])
+            f = emulate_rplidar_scan(pos[i], float(headings[i]), obstacles, circles=circles,
+                                     n=beams)
+            dirs = beam_directions(headings[i], beams, f["angle_min"], f["angle_increment"])
+            work.append((pos[i], dirs, f["ranges"], f["range_min"], f["range_max"], pos))
+    mapper = ScanMapper(spec)
+    times = []
+    for args in work:
+        start = time.perf_counter()
+        mapper.integrate(*args)
+        times.append(time.perf_counter() - start)
+    guide = GuideConfig()
+    start = time.perf_counter()
+    free = mapper.free_cells(guide.resolution, guide.margin)
+    t_free = time.perf_counter() - start
+    start = time.perf_counter()
+    GuideField(sc, spec, guide, free=free)
+    t_field = time.perf_counter() - start
+    per_scan = float(np.median(times))
+    return {"scan_ms_median": 1e3 * per_scan, "scan_ms_p99": 1e3 * float(np.quantile(times, 0.99)),
+            "team_cycle_ms": 1e3 * per_scan * n, "period_ms": 1e3 / rate,
+            "period_fraction": per_scan * n * rate, "free_cells_ms": 1e3 * t_free,
+            "field_ms": 1e3 * t_field, "sensed_fraction": mapper.sensed_fraction()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mrnav_ros.core.mapping``: print the mapper's update cost."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m mrnav_ros.core.mapping",
+        description="Cost of the scan mapper's update: a team's RPLIDAR-A2-shaped scans "
+        "folded into the log-odds grid, against the scan period.")
+    parser.add_argument("--scene", default="groove", help="named scene or scenario file")
+    parser.add_argument("--scans", type=int, default=30, help="scans per robot (default 30)")
+    parser.add_argument("--beams", type=int, default=720, help="beams per scan (default 720)")
+    parser.add_argument("--rate", type=float, default=10.0, help="scan rate [Hz]")
+    args = parser.parse_args(argv)
+    if args.scans < 1 or args.beams < 2 or not args.rate > 0:
+        parser.error("--scans must be >= 1, --beams >= 2 and --rate > 0")
+    r = benchmark(args.scene, args.scans, args.beams, args.rate)
+    n = TeamSpec.load().n_robots
+    print(f"scan mapper, {args.scene}: {n} robots x {args.beams} beams at {args.rate:g} Hz, "
+          f"{args.scans} scans each")
+    print(f"  one scan: median {r['scan_ms_median']:.2f} ms, p99 {r['scan_ms_p99']:.2f} ms")
+    print(f"  the team's scans per period: {r['team_cycle_ms']:.1f} ms of {r['period_ms']:.0f} "
+          f"ms ({100 * r['period_fraction']:.0f} % of one core)")
+    print(f"  planner's free cells {r['free_cells_ms']:.1f} ms, guide field "
+          f"{r['field_ms']:.1f} ms (on a change near the route); sensed "
+          f"{100 * r['sensed_fraction']:.0f} % of the arena")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.exit(main())
