@@ -72,7 +72,8 @@ from mrnav_ros.evaluation.results import (
 from mrnav_ros.resources import config_path
 
 __all__ = ["LOCKSTEP_POLICY_PARAMS", "LoopConfig", "LoopError", "await_end_status",
-           "build_parser", "loop_episode_result", "main", "parse_params", "policy_node_params",
+           "batched_guide", "build_parser", "guide_node_params", "loop_episode_result", "main",
+           "parse_params", "policy_node_params",
            "run_loop_episode", "scene_plan"]
 
 MONITOR_EXIT_CODES = {0: "SUCCESS", 10: "COLLISION", 11: "TIMEOUT"}
@@ -107,6 +108,12 @@ class LoopConfig:
     """Wall seconds one episode may take before it is abandoned."""
     team_config: str = ""
     """Team spec YAML ("" = config/team.yaml)."""
+    guide: str = ""
+    """Run the guide node too and point the policy nodes at its guide points: ``map`` (the
+    scenario as its map) or ``scans`` (``map_source: scans``, mapping from the simulated
+    scans); "" = no guide node."""
+    guide_params: tuple[tuple[str, str], ...] = ()
+    """Extra ``-p key:=value`` for the guide node."""
 
 
 LOCKSTEP_POLICY_PARAMS = (("goal_timeout", 0.0),)
@@ -123,7 +130,15 @@ def policy_node_params(cfg: LoopConfig, name: str) -> list[tuple[str, Any]]:
     return [("robot_name", name), ("model_path", cfg.model.resolve()), ("use_sim_time", True),
             ("safety_filter", cfg.safety_filter), ("stall_escape", cfg.stall_escape),
             ("tick_sync", cfg.lockstep), *(LOCKSTEP_POLICY_PARAMS if cfg.lockstep else ()),
-            ("team_config", cfg.team_config), *cfg.policy_params]
+            ("team_config", cfg.team_config),
+            *((("goal_topic", "/team/guide"),) if cfg.guide else ()), *cfg.policy_params]
+
+
+def guide_node_params(cfg: LoopConfig, scenario_file: Path) -> list[tuple[str, Any]]:
+    """The ``-p`` parameters of the guide node of a ``--guide`` run (later ones win)."""
+    return [("use_sim_time", True), ("team_config", cfg.team_config),
+            ("map_source", "scans" if cfg.guide == "scans" else "map"),
+            ("map", scenario_file), *cfg.guide_params]
 
 
 def parse_params(items: Sequence[str], flag: str) -> tuple[tuple[str, str], ...]:
@@ -260,6 +275,10 @@ def run_loop_episode(scenario_file: Path, cfg: LoopConfig, spec: TeamSpec, seed:
             nodes.start("sim", [py, "-m", "mrnav_ros.nodes.sim_node", "--ros-args",
                                 "--params-file", str(config_path("sim_node.yaml")),
                                 *_ros_args(sim)])
+            if cfg.guide:
+                nodes.start("guide", [py, "-m", "mrnav_ros.nodes.guide_node", "--ros-args",
+                                      "--params-file", str(config_path("guide_node.yaml")),
+                                      *_ros_args(guide_node_params(cfg, scenario_file))])
             for name in team:
                 nodes.start(name, [py, "-m", "mrnav_ros.nodes.policy_node", "--ros-args",
                                    "-r", f"__ns:=/{name}", "--params-file",
@@ -314,6 +333,23 @@ def loop_episode_result(run: dict[str, Any], scenario: Scenario, seed: int,
 # --------------------------------------------------------------------------- CLI
 
 
+def batched_guide(ctrl: Any, cfg: LoopConfig, spec: TeamSpec, seed: int) -> Any:
+    """The batched evaluator's twin of a ``--guide`` run's guide node, around ``ctrl``."""
+    from mrnav_ros.evaluation.controllers import (
+        GuidedController,
+        SensedGuidedController,
+        SensedScans,
+    )
+
+    ctrl.escape = None  # guide points replace the escape, as in mrnav-eval
+    if cfg.guide != "scans":
+        return GuidedController(ctrl, spec)
+    sim = dict(cfg.sim_params)
+    scans = SensedScans(noise_std=float(sim.get("scan_noise_std", 0.0)),
+                        dropout=float(sim.get("scan_dropout", 0.0)))
+    return SensedGuidedController(ctrl, spec, scans=scans, seed=seed)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``mrnav-eval-loop`` argument parser."""
     parser = argparse.ArgumentParser(
@@ -350,6 +386,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wall seconds per episode before it is abandoned (default 300)")
     parser.add_argument("--team-config", default="", help="team spec YAML "
                         "(default config/team.yaml)")
+    parser.add_argument("--guide", choices=("map", "scans"), default=None,
+                        help="also run the guide-point node and point the policy nodes at its "
+                        "guide points: 'map' (the scenario is its map) or 'scans' (map_source: "
+                        "scans, mapping from the simulated scans); the batched comparison "
+                        "then uses --guide-points map or sensed (with the --sim-param "
+                        "scan_noise_std and scan_dropout)")
+    parser.add_argument("--guide-param", nargs="+", action="extend", default=[],
+                        metavar="KEY=VALUE", help="guide node parameters")
     parser.add_argument("--no-compare", action="store_true",
                         help="skip the batched evaluator on the same scenes and headings")
     return parser
@@ -375,7 +419,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                          sim_params=parse_params(args.sim_param, "--sim-param"),
                          policy_params=parse_params(args.policy_param, "--policy-param"),
                          safety_filter=args.safety_filter, stall_escape=args.stall_escape,
-                         episode_timeout=args.episode_timeout, team_config=args.team_config)
+                         episode_timeout=args.episode_timeout, team_config=args.team_config,
+                         guide=args.guide or "",
+                         guide_params=parse_params(args.guide_param, "--guide-param"))
     except (ValueError, OSError) as exc:  # ConfigError and ScenarioError are ValueErrors
         print(f"mrnav-eval-loop: {one_line(exc)}", file=sys.stderr)
         return 2
@@ -427,7 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not episodes:
         return code
     done_keys = {(e.scene, e.seed) for e in episodes}
-    options = {"safety_filter": cfg.safety_filter, "stall_escape": cfg.stall_escape}
+    options = {"safety_filter": cfg.safety_filter, "stall_escape": cfg.stall_escape,
+               **({"guide": cfg.guide} if cfg.guide else {})}
     methods = [MethodResult("loop", "onnx-loop", [ModelResult(cfg.model.stem, str(cfg.model),
                                                               episodes)], dict(options))]
     agreement = None
@@ -436,9 +483,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from mrnav_ros.core.safety import parse_safety_choice
         from mrnav_ros.evaluation.controllers import OnnxController, with_escape
 
-        ctrl = with_escape(OnnxController(cfg.model, spec,
-                                          safety=parse_safety_choice(cfg.safety_filter),
-                                          escape=parse_escape_choice(cfg.stall_escape)), spec)
+        ctrl = OnnxController(cfg.model, spec, safety=parse_safety_choice(cfg.safety_filter),
+                              escape=parse_escape_choice(cfg.stall_escape))
+        if cfg.guide:
+            ctrl = batched_guide(ctrl, cfg, spec, args.seed)
+        else:
+            ctrl = with_escape(ctrl, spec)
         batched: list[EpisodeResult] = []
         for seed, scenes in plan:
             for e in run_episodes(ctrl, scenes, spec, cfg.horizon, seed):
