@@ -1,6 +1,6 @@
-# Parameters of the guide-point node (mrnav_ros.nodes.guide_node): a planner with the map turns
-# the team goal into guide points for the policy nodes (start those with
-# -p goal_topic:=/team/guide). Not part of the paper's learned method; see docs/evaluation.md,
+# Parameters of the guide-point node (mrnav_ros.nodes.guide_node): a planner with the map (or
+# the one it makes from the team's scans) turns the team goal into guide points for the policy
+# nodes (start those with -p goal_topic:=/team/guide). Not part of the paper's learned method; see docs/evaluation.md,
 # "Guide points".
 mrnav_guide:
   ros__parameters:
@@ -23,3 +23,19 @@ mrnav_guide:
     resolution: 0.1               # [m] grid cell
     line_of_sight: true           # farthest point of the stretch seen in a straight line
     warn_period: 2.0              # [s] between repeated warnings
+    map_source: map               # map: the scenario `map` (or `map_topic`) | scans: map the
+                                  #   site from the team's own scans (with `map_topic` set,
+                                  #   its map is the prior the scans update)
+    scan_topic_format: /{name}/scan   # with scans: every member's sensor_msgs/LaserScan
+    lidar_mount_yaw: 0.0          # [rad] laser frame -> base_link (as the policy node's)
+    sensed_unknown: free          # with scans: never-seen cells count as free | occupied
+    map_resolution: 0.05          # [m] cell of the sensed map
+    no_return_range: 2.0          # [m] a beam with no return (+inf) clears this far
+    mate_tolerance: 0.1           # [m] returns within R + this of a member are the member
+    replan_period: 2.0            # [s] at most this often a re-plan for cells that opened
+    sensed_map_topic: /team/sensed_map  # with scans: nav_msgs/OccupancyGrid (transient-local)
+    path_topic: /team/guide_path  # the route, nav_msgs/Path (transient-local)
+    map_period: 1.0               # [s] between map and route messages
+    status_topic: /team/guide_status  # diagnostic_msgs/DiagnosticArray, every tick
+    markers_topic: /team/guide_markers  # robots, their scans' returns, the guide point
+                                  #   (visualization_msgs/MarkerArray in world_frame)

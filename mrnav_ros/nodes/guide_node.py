@@ -38,9 +38,11 @@ fresh pose is skipped; one whose beam count disagrees with its header is refused
 Whatever the source, the node publishes its belief for RViz (``config/mrnav.rviz``): the route
 as ``nav_msgs/Path`` on ``path_topic`` and, with scans, the map as ``nav_msgs/OccupancyGrid``
 on ``sensed_map_topic`` (transient-local), both in ``world_frame`` every ``map_period``
-seconds; and its state as ``diagnostic_msgs/DiagnosticArray`` on ``status_topic`` every tick:
-why no guide point is published, a goal in an occupied cell or no route (the guide point is
-then the goal itself), scans skipped or refused and why.
+seconds, with markers of the robots, their last scans' returns and the guide point on
+``markers_topic`` (world frame: RViz needs no tf); and its state as
+``diagnostic_msgs/DiagnosticArray`` on ``status_topic`` every tick: why no guide point is
+published, a goal in an occupied cell or no route (the guide point is then the goal itself),
+scans skipped or refused and why.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
+from visualization_msgs.msg import Marker, MarkerArray
 
 from mrnav_ros.console import console_main
 from mrnav_ros.core.guide import GuideConfig, GuideField
@@ -130,6 +133,7 @@ class GuideNode(Node):
             "path_topic": "/team/guide_path",
             "map_period": 1.0,
             "status_topic": "/team/guide_status",
+            "markers_topic": "/team/guide_markers",
         }
         try:
             p = declare_parameters(self, defaults)
@@ -207,6 +211,9 @@ class GuideNode(Node):
         self.status_pub = self.create_publisher(DiagnosticArray, p["status_topic"], STATUS_QOS)
         self.map_pub = self.create_publisher(OccupancyGrid, p["sensed_map_topic"], LATCHED_QOS) \
             if self.sensing else None
+        self.markers_pub = self.create_publisher(MarkerArray, p["markers_topic"], LATCHED_QOS)
+        self._returns: dict[str, np.ndarray] = {}
+        """Each member's last mapped scan's returns in the world frame (for RViz)."""
         for name, topic in scan_topics.items():
             self.create_subscription(LaserScan, topic,
                                      lambda msg, name=name: self._on_scan(name, msg), SENSOR_QOS)
@@ -276,6 +283,8 @@ class GuideNode(Node):
         self.mapper.integrate(self._positions[name], dirs, ranges, float(msg.range_min),
                               float(msg.range_max), mates)
         self.scans_integrated += 1
+        hit = (ranges >= msg.range_min) & (ranges <= msg.range_max)
+        self._returns[name] = self._positions[name] + ranges[hit, None] * dirs[hit]
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         """Take a map_server / slam_toolbox map (inflated by R + margin) as the free cells."""
@@ -417,6 +426,46 @@ class GuideNode(Node):
         if grid is not None and self.map_pub is not None:
             self.map_pub.publish(grid)
         self.publish_path()
+        self.markers_pub.publish(self.markers())
+
+    def markers(self) -> MarkerArray:
+        """What the node believes of the team, in ``world_frame`` (RViz needs no tf for it).
+
+        The robots as discs of radius R at their mocap poses, the returns of each one's last
+        mapped scan, and the guide point.
+        """
+        out = MarkerArray()
+        stamp = self.get_clock().now().to_msg()
+
+        def marker(ns: str, k: int, kind: int, rgba: tuple[float, ...]) -> Marker:
+            m = Marker()
+            m.header.stamp, m.header.frame_id = stamp, self.frame
+            m.ns, m.id, m.type, m.action = ns, k, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.color.r, m.color.g, m.color.b, m.color.a = rgba
+            return m
+
+        for k, name in enumerate(self.team):
+            if name in self._positions:
+                m = marker("robots", k, Marker.CYLINDER, (0.2, 0.4, 0.9, 0.6))
+                m.pose.position.x, m.pose.position.y = (float(v) for v in self._positions[name])
+                m.scale.x = m.scale.y = 2.0 * self.spec.radius
+                m.scale.z = 0.1
+                out.markers.append(m)
+            if name in self._returns:
+                m = marker("scans", k, Marker.POINTS, (0.9, 0.2, 0.2, 1.0))
+                m.scale.x = m.scale.y = 0.04
+                for x, y in self._returns[name]:
+                    p = type(m.pose.position)()
+                    p.x, p.y = float(x), float(y)
+                    m.points.append(p)
+                out.markers.append(m)
+        if self.last_guide is not None:
+            m = marker("guide", 0, Marker.SPHERE, (0.1, 0.8, 0.2, 1.0))
+            m.pose.position.x, m.pose.position.y = (float(v) for v in self.last_guide)
+            m.scale.x = m.scale.y = m.scale.z = 0.25
+            out.markers.append(m)
+        return out
 
     def publish_status(self) -> None:
         """Publish the node's state and its mapping counters as a DiagnosticArray."""
