@@ -19,7 +19,7 @@ def _files(*patterns: str) -> list[str]:
 _DATA = [
     ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
     (f"share/{PACKAGE}", ["package.xml"]),
-    (f"share/{PACKAGE}/config", _files("config/*.yaml")),
+    (f"share/{PACKAGE}/config", _files("config/*.yaml", "config/*.rviz")),
     (f"share/{PACKAGE}/config/scenarios", _files("config/scenarios/*.yaml")),
     (f"share/{PACKAGE}/models", _files("models/*.onnx", "models/*.json", "models/*.md")),
 ]

@@ -192,3 +192,24 @@ def test_a_prior_map_on_the_topic_is_updated_by_the_scans(ctx: Any) -> None:
         assert rig.node.field is not None and not rig.node.field.free[62, 50]
     finally:
         rig.close()
+
+
+def test_the_rviz_layout_shows_what_the_guide_node_publishes() -> None:
+    from pathlib import Path
+
+    import yaml
+
+    layout = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "mrnav.rviz")
+                            .read_text())
+    manager = layout["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == "world"
+    topics = {d["Topic"]["Value"]: d for d in manager["Displays"] if "Topic" in d}
+    defaults = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" /
+                               "guide_node.yaml").read_text())["mrnav_guide"]["ros__parameters"]
+    for key in ("sensed_map_topic", "path_topic", "guide_topic", "markers_topic"):
+        assert defaults[key] in topics, key
+        # latched publishers: RViz must ask for transient-local to get the last message
+        assert topics[defaults[key]]["Topic"]["Durability Policy"] == "Transient Local"
+    for name in TEAM:
+        assert f"/vrpn_mocap/{name}/pose" in topics and f"/{name}/scan" in topics
+    assert topics["/team/sensed_map"]["Class"] == "rviz_default_plugins/Map"
