@@ -365,6 +365,8 @@ class MappedGuide:
         self.replans = 0
         self._blocked: np.ndarray | None = None
         self._planned_at = -math.inf
+        self._opened = False
+        """Cells opened since the last plan (a re-plan is due once the period has passed)."""
 
     def set_goal(self, goal: Any) -> None:
         """Head for ``goal (2,)``; the next :meth:`refresh` re-plans if it moved."""
@@ -403,12 +405,12 @@ class MappedGuide:
         replan = self.field is None
         if not replan and not np.array_equal(blocked, self._blocked):
             free = self.mapper.free_cells(self.guide.resolution, self.margin)
-            opened = bool((free & ~self.free).any())
+            self._opened |= bool((free & ~self.free).any())
             self.free = free
             here = self.field.path_from(c, length=math.inf) \
                 if self.field.reaches(c) else np.zeros((0, 2))
-            replan = self._cut(free, self.route) or self._cut(free, here) \
-                or (opened and now - self._planned_at >= self.replan_period)
+            replan = self._cut(free, self.route) or self._cut(free, here)
+        replan |= self._opened and now - self._planned_at >= self.replan_period
         self._blocked = blocked
         if not replan:
             return False
@@ -426,6 +428,7 @@ class MappedGuide:
         self.route = self.field.path_from(c, length=math.inf) if self.field.reachable \
             else np.zeros((0, 2))
         self._planned_at = float(now)
+        self._opened = False
         self.replans += 1
         return True
 
