@@ -65,9 +65,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0,
                    help="numba threads (default: numba's default, all cores)")
     p.add_argument("--teacher", action="store_true",
-                   help="only time the distillation teacher (mrnav_ros.sim.teacher): its "
-                   "fields per scene and its labels per team-step on random100 (target: "
-                   "<= 100 us per team-step)")
+                   help="only time the distillation teachers on random100: the map-aware "
+                   "one's fields per scene and labels per team-step (target: <= 100 us per "
+                   "team-step), and the sensed one's labels per team-step over whole "
+                   "episodes, every re-plan included (target: <= 1 ms)")
     p.add_argument("--cold", action="store_true",
                    help="measure the compile time with an empty numba cache (subprocess)")
     p.add_argument("--team", default=None, help="team spec YAML (default config/team.yaml)")
@@ -139,6 +140,49 @@ def _teacher_bench(spec: object, batches: Sequence[int], seconds: float) -> None
         print(f"teacher B={b:>5}: fields {1e3 * per_scene:7.1f} ms per scene (at reset, cached "
               f"per scene); labels {1e6 * per / b:7.2f} us per team-step "
               f"({1e3 * per:.3f} ms per batch)")
+    for b in batches:
+        _sensed_teacher_bench(spec, b, suite)
+
+
+def _sensed_teacher_bench(spec: object, b: int, suite: Sequence[object],
+                          steps: int = 384) -> None:
+    """Print the sensed teacher's label cost per team-step over whole episodes.
+
+    B environments of ``random100`` (random order) step ``steps`` times under the teacher's
+    own labels, with automatic resets; every call of the teacher is timed (sensing, every
+    re-plan including each episode's first, and the labels), and the total is divided by the
+    team-steps labelled.
+    """
+    from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
+    from mrnav_ros.sim.world import BatchedWorld, SceneSource
+
+    world = BatchedWorld(spec, b, scenes=SceneSource.from_scenarios(list(suite), order="random"),
+                         seed=0, backend="fused")
+    world.reset(seed=0)
+    teacher = SensedTeacherFields(spec, b)
+    for e in range(b):
+        teacher.assign(e, world.scenario(e), np.asarray(world.goal[e], np.float64))
+    teacher.actions(world.positions, world.headings)  # compile or load
+    for e in range(b):
+        teacher.assign(e, world.scenario(e), np.asarray(world.goal[e], np.float64))
+    spent, episodes, wins = 0.0, 0, 0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        labels = teacher.actions(world.positions, world.headings)
+        spent += time.perf_counter() - t0
+        out = world.step(labels)
+        done = np.flatnonzero(out.done)
+        episodes += len(done)
+        wins += int((out.status[done] == 1).sum())
+        t0 = time.perf_counter()
+        for e in done:
+            teacher.assign(int(e), world.scenario(int(e)), np.asarray(world.goal[e], np.float64))
+        spent += time.perf_counter() - t0
+    per = spent / (b * steps)
+    print(f"sensed teacher B={b:>5}: labels {1e3 * per:6.3f} ms per team-step over "
+          f"{b * steps} team-steps, {episodes} episodes ({wins} reached the goal), "
+          f"{teacher.computed / max(episodes, 1):.1f} plans per episode "
+          f"(target: <= 1 ms per team-step)")
 
 
 @console_main("mrnav-bench-sim")

@@ -33,6 +33,7 @@ B = 64, every sensing step and re-plan included.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numba as nb
@@ -45,16 +46,73 @@ from mrnav_ros.sim.sensed_map import RAYS, SensedMap
 from mrnav_ros.sim.teacher import TeacherConfig, descend, teacher_actions
 from mrnav_ros.sim.teacher_fields import plan_fields
 
-__all__ = ["CUT_LOOKAHEAD", "ROUTE_TOLERANCE", "SENSING", "SensedTeacherFields"]
+__all__ = ["COARSEN", "CUT_LOOKAHEAD", "ROUTE_TOLERANCE", "SENSING", "SensedTeacherFields",
+           "coarsened", "refined"]
 
 SENSING = ("seen", "visible")
 """What the sensed teacher plans on: the episode's sensed surface, or what is sensed now."""
-ROUTE_TOLERANCE = 0.05
+ROUTE_TOLERANCE = 0.25
 """Clearance [m] a route cell may lose to new surface before the route is planned again."""
 CUT_LOOKAHEAD = 0.6
 """How far [m] beyond the carrot's ``lookahead`` each robot's descent is checked for cuts."""
 MAX_ROUTE = 4096
 """Longest route stored per environment [cells]."""
+PLAN_GAP = 4
+"""Steps an environment keeps a plan before a cut may replace it (a plan cut by new surface
+at every step would otherwise cost a plan per step)."""
+COARSEN = 1
+"""The plans' cell is this many teacher cells wide (0.2 m): a plan's five Dijkstra passes
+cost a quarter. A coarse cell is free where any of its fine cells is (its clearance is their
+greatest), so every gap the fine grid passes stays open; the fields are interpolated back
+onto the fine grid, and the control law's safety checks read the fine clearance."""
+
+
+def coarsened(clear: np.ndarray, k: int) -> np.ndarray:
+    """``(m / k, m / k)`` the greatest of each ``k x k`` block of ``clear (m, m)``."""
+    if k == 1:
+        return clear
+    m = clear.shape[0]
+    mc = -(-m // k)
+    pad = np.full((mc * k, mc * k), -np.inf, np.float32)
+    pad[:m, :m] = clear
+    return pad.reshape(mc, k, mc, k).max(axis=(1, 3))
+
+
+def refined(cost: np.ndarray, k: int) -> np.ndarray:
+    """``(N, m, m)`` fields ``cost (N, m / k, m / k)`` read bilinearly at the fine centres.
+
+    Where a coarse neighbour is not finite the nearest coarse cell's value is taken.
+    """
+    if k == 1:
+        return cost
+    out = np.empty((cost.shape[0], cost.shape[1] * k, cost.shape[2] * k), np.float32)
+    _refine(np.ascontiguousarray(cost, np.float32), k, out)
+    return out
+
+
+@nb.njit(cache=True, fastmath=False)
+def _refine(cost, k, out):  # pragma: no cover - numba
+    mc = cost.shape[1]
+    for n in range(cost.shape[0]):
+        for p in range(out.shape[1]):
+            u = (p + 0.5) / k - 0.5
+            i0 = min(max(int(math.floor(u)), 0), mc - 2)
+            fu = min(max(u - i0, 0.0), 1.0)
+            ni = min(max(int(math.floor(u + 0.5)), 0), mc - 1)
+            for q in range(out.shape[2]):
+                v = (q + 0.5) / k - 0.5
+                j0 = min(max(int(math.floor(v)), 0), mc - 2)
+                fv = min(max(v - j0, 0.0), 1.0)
+                a = cost[n, i0, j0]
+                b = cost[n, i0 + 1, j0]
+                c = cost[n, i0, j0 + 1]
+                d = cost[n, i0 + 1, j0 + 1]
+                if math.isfinite(a) and math.isfinite(b) and math.isfinite(c) \
+                        and math.isfinite(d):
+                    out[n, p, q] = ((1 - fu) * (1 - fv) * a + fu * (1 - fv) * b
+                                    + (1 - fu) * fv * c + fu * fv * d)
+                else:
+                    out[n, p, q] = cost[n, ni, min(max(int(math.floor(v + 0.5)), 0), mc - 1)]
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -70,8 +128,7 @@ def _plan_is_cut(b, positions, cost, clear, plan_free, route, route_n, route_cle
             return 2
     for s in range(route_n[b]):
         i, j = route[b, s, 0], route[b, s, 1]
-        c = clear[b, i, j]
-        if (plan_free[b, i, j] and c < 0.0) or (c < pref and c < route_clear[b, s] - tol):
+        if plan_free[b, i, j] and clear[b, i, j] < 0.0:
             return 1
     for r in range(n):
         for k in range(n):
@@ -82,7 +139,7 @@ def _plan_is_cut(b, positions, cost, clear, plan_free, route, route_n, route_cle
                 i = min(max(int(math.floor(path[s, 0] / res)), 0), m - 1)
                 j = min(max(int(math.floor(path[s, 1] / res)), 0), m - 1)
                 if plan_free[b, i, j] and clear[b, i, j] < 0.0:
-                    return 1
+                    return 4
     return 0
 
 
@@ -90,14 +147,24 @@ class SensedTeacherFields:
     """The teacher's grids for a batch, planned on what each team has sensed."""
 
     def __init__(self, spec: TeamSpec, n_envs: int, config: TeacherConfig | None = None,
-                 sensing: str = "seen", rays: int = RAYS) -> None:
-        """Fields for ``n_envs`` environments; ``sensing`` one of :data:`SENSING`."""
+                 sensing: str = "seen", rays: int = RAYS, coarsen: int = COARSEN) -> None:
+        """Fields for ``n_envs`` environments; ``sensing`` one of :data:`SENSING`.
+
+        ``coarsen``: the plans' grid cell is this many of the teacher's cells (see
+        :data:`COARSEN`; 1 plans on the teacher's own grid).
+        """
         if sensing not in SENSING:
             raise ValueError(f"SensedTeacherFields: sensing must be one of {SENSING}, got "
                              f"{sensing!r}")
         self.spec = spec
         self.config = config or TeacherConfig()
         self.sensing = sensing
+        if not (isinstance(coarsen, int) and coarsen >= 1):
+            raise ValueError(f"SensedTeacherFields: coarsen must be an int >= 1, got "
+                             f"{coarsen!r}")
+        self.coarsen = coarsen
+        self._plan_config = dataclasses.replace(
+            self.config, resolution=self.config.resolution * coarsen)
         b, n = int(n_envs), spec.n_robots
         self.map = SensedMap(spec, b, self.config.resolution, rays, memory=sensing == "seen")
         self.m = self.map.m
@@ -110,6 +177,7 @@ class SensedTeacherFields:
         self.route_n = np.zeros(b, np.int64)
         self.route_clear = np.zeros((b, MAX_ROUTE), np.float32)
         self._planned = np.zeros(b, np.bool_)
+        self._plan_age = np.zeros(b, np.int64)
         self._path = np.empty((int(math.ceil((self.config.lookahead + CUT_LOOKAHEAD)
                                              / self.config.resolution)) + 2, 2))
         self.replans = np.zeros(b, np.int64)
@@ -142,9 +210,12 @@ class SensedTeacherFields:
         pos = np.ascontiguousarray(positions, dtype=np.float64)
         self.map.sense(pos)
         cfg = self.config
+        self._plan_age += 1
         for env in range(pos.shape[0]):
             if not self._planned[env]:
                 self._plan(env, pos[env], place=True)
+                continue
+            if self._plan_age[env] < PLAN_GAP:
                 continue
             cut = _plan_is_cut(env, pos, self.cost, self.map.clearance, self.plan_free,
                                self.route, self.route_n, self.route_clear, self.slots,
@@ -159,9 +230,10 @@ class SensedTeacherFields:
     def _plan(self, env: int, positions: np.ndarray, place: bool) -> None:
         """Plan environment ``env``'s fields on its sensed clearance, the team at ``positions``."""
         clear = self.map.clearance[env]
-        fields = plan_fields(clear, self.goal[env], positions.mean(axis=0), self.spec,
-                             self.config, slots=None if place else self.slots[env])
-        self.cost[env] = fields.cost
+        fields = plan_fields(coarsened(clear, self.coarsen), self.goal[env],
+                             positions.mean(axis=0), self.spec, self._plan_config,
+                             slots=None if place else self.slots[env])
+        self.cost[env] = refined(fields.cost, self.coarsen)[:, :self.m, :self.m]
         self.slots[env] = fields.slots
         self.plan_free[env] = clear >= 0.0
         route = fields.route
@@ -171,5 +243,6 @@ class SensedTeacherFields:
         self.route_n[env] = len(cells)
         self.route_clear[env, :len(cells)] = clear[cells[:, 0], cells[:, 1]]
         self._planned[env] = True
+        self._plan_age[env] = 0
         self.replans[env] += 1
         self.computed += 1

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numba as nb
 import numpy as np
 
 from mrnav_ros.core.collision import point_polygon_distance
@@ -122,7 +123,7 @@ def plan_fields(clear: np.ndarray, goal: np.ndarray, start: np.ndarray, spec: Te
     for route in routes:
         if id(route) not in by_route:
             by_route[id(route)] = weight if cfg.route_weight <= 0 else weight * (
-                1.0 + cfg.route_weight * np.clip(polyline_distance(centres, route)
+                1.0 + cfg.route_weight * np.clip(polyline_distance(centres, route, 0.5 * res)
                                                  - cfg.route_width, 0.0, cfg.route_cap))
     weights = [by_route[id(route)] for route in routes]
     cost = np.full((len(slots), m, m), np.inf)
@@ -165,13 +166,23 @@ def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05
     for a, b in zip(route[:-1], route[1:]):
         k = max(1, int(math.ceil(np.hypot(*(b - a)) / step)))
         pts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
-    dense = np.vstack(pts)
-    x, y = np.meshgrid(centres, centres, indexing="ij")
-    dist = np.full(x.shape, np.inf)
-    for chunk in np.array_split(dense, max(1, len(dense) // 64)):
-        dist = np.minimum(dist, np.hypot(x[..., None] - chunk[:, 0],
-                                         y[..., None] - chunk[:, 1]).min(axis=-1))
+    dense = np.ascontiguousarray(np.vstack(pts))
+    dist = np.full((len(centres), len(centres)), np.inf)
+    _nearest_point_distance(np.asarray(centres, np.float64), dense, dist)
     return dist
+
+
+@nb.njit(cache=True, fastmath=False)
+def _nearest_point_distance(centres, points, dist):  # pragma: no cover - numba
+    """``dist[i, j]`` = least distance from (centres[i], centres[j]) to any of ``points``."""
+    for i in range(centres.shape[0]):
+        for j in range(centres.shape[0]):
+            best = dist[i, j]
+            for k in range(points.shape[0]):
+                d = math.hypot(centres[i] - points[k, 0], centres[j] - points[k, 1])
+                if d < best:
+                    best = d
+            dist[i, j] = best
 
 
 def start_cost(start: np.ndarray, clear: np.ndarray, weight: np.ndarray,

@@ -200,15 +200,23 @@ class RobotEncoder(nn.Module):
         dist = torch.sqrt((goal * goal).sum(dim=-1, keepdim=True))
         return torch.cat([goal * self.goal_scale, torch.log1p(dist)], dim=-1)
 
-    def team_goal(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, obs_dim) -> (B, 2)``: the goal seen from the team centroid, o_g - sum(o_m)/N."""
+    def team_goal(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, obs_dim) -> (B, 2)``: the goal seen from the team centroid, o_g - sum(o_m)/N.
+
+        ``mask (B, n_mates)``: 1 for a teammate that exists, 0 for padding (a team smaller
+        than the layout's); N is then the count of ones plus one.
+        """
         goal = x[:, self.layout.goal]
         if self.layout.n_mates == 0:
             return goal
         rel = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)
-        return goal - rel.sum(dim=1) / (self.layout.n_mates + 1)
+        if mask is None:
+            return goal - rel.sum(dim=1) / (self.layout.n_mates + 1)
+        m = mask.unsqueeze(-1)
+        return goal - (rel * m).sum(dim=1) / (m.sum(dim=1) + 1.0)
 
-    def goal_frame(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def goal_frame(self, x: torch.Tensor, mask: torch.Tensor | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(cos, sin)`` ``(B, 1)`` each of the angle from body +x to the team's goal.
 
         With the goal frame off (``frame="body"``), or where the team goal is the zero vector,
@@ -217,7 +225,7 @@ class RobotEncoder(nn.Module):
         if self.frame == "body":
             ones = x.new_ones(x.shape[0], 1)
             return ones, x.new_zeros(x.shape[0], 1)
-        tg = self.team_goal(x)
+        tg = self.team_goal(x, mask)
         norm = torch.sqrt((tg * tg).sum(dim=-1, keepdim=True))
         safe = norm > 1e-6
         denom = torch.where(safe, norm, torch.ones_like(norm))
@@ -256,19 +264,24 @@ class RobotEncoder(nn.Module):
         turned = (1.0 - frac) * torch.gather(scan, 1, lo_i) + frac * torch.gather(scan, 1, hi_i)
         return torch.cat([rot, turned], dim=-1)  # the layout is [vel, goal, mates | lidar]
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Features ``(..., FEATURES)`` of observations ``(..., obs_dim)``."""
-        return self.encode(obs)[0]
+        return self.encode(obs, mask)[0]
 
-    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def encode(self, obs: torch.Tensor, mask: torch.Tensor | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Features ``(..., FEATURES)`` and the goal frame ``(cos, sin)`` ``(..., 1)`` each.
 
         With ``frame="goal"`` the features describe the observation turned into the goal frame
         (:meth:`to_goal_frame`); the caller turns vectors it derives back by ``(cos, sin)``.
+        ``mask (..., n_mates)``: which teammate slots hold a teammate (None: all of them);
+        the teammates' mean runs over those only.
         """
         lead = obs.shape[:-1]
         x = obs.reshape(-1, self.layout.obs_dim) if obs.dim() != 2 else obs
-        cos, sin = self.goal_frame(x)
+        if mask is not None:
+            mask = mask.reshape(-1, self.layout.n_mates).to(x.dtype)
+        cos, sin = self.goal_frame(x, mask)
         if self.frame == "goal":
             x = self.to_goal_frame(x, cos, sin)
         relu = torch.relu
@@ -280,11 +293,16 @@ class RobotEncoder(nn.Module):
         # Teammates: one shared FC+ReLU per relative position, averaged (order-insensitive).
         if self.layout.n_mates > 0:
             mates = x[:, self.layout.mates].reshape(-1, self.layout.n_mates, 2)
-            mates = relu(self.mate_fc(mates * self.mate_scale)).mean(dim=1)
+            mates = relu(self.mate_fc(mates * self.mate_scale))
+            if mask is None:
+                mates = mates.mean(dim=1)
+            else:
+                m = mask.unsqueeze(-1)
+                mates = (mates * m).sum(dim=1) / m.sum(dim=1).clamp_min(1.0)
         else:
             mates = x.new_zeros(x.shape[0], MATE_FC)
         goal = x[:, self.layout.goal]
-        team_goal = self.team_goal(x)
+        team_goal = self.team_goal(x, mask)
         goal_feat = torch.cat([self._goal_features(goal), self._goal_features(team_goal)],
                               dim=-1)
         vel = x[:, self.layout.vel] * self.vel_scale
@@ -313,17 +331,105 @@ class RobotPolicy(nn.Module):
         self.register_buffer("perp", torch.tensor([-1.0, 1.0]), persistent=False)
         self.log_std = nn.Parameter(torch.full((2,), math.log(init_std * spec.v_max)))
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+    recurrent = False
+    """Whether the policy carries a hidden state (see :class:`RecurrentRobotPolicy`)."""
+    hidden_size = 0
+
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Deterministic action = Gaussian mean ``(..., 2)`` [m/s, body frame] (unclipped).
 
         In the goal frame the head's output is turned back into the body frame by ``R(phi)``.
+        ``mask``: which teammate slots hold a teammate (:meth:`RobotEncoder.encode`).
         """
-        features, cos, sin = self.encoder.encode(obs)
-        out = self.v_max * self.mean_head(features)
+        features, cos, sin = self.encoder.encode(obs, mask)
+        return self.turn_back(self.v_max * self.mean_head(features), cos, sin)
+
+    def turn_back(self, out: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor
+                  ) -> torch.Tensor:
+        """The head's goal-frame output ``(..., 2)`` in the body frame, ``R(phi) out``."""
         if self.encoder.frame == "body":
             return out
         # R(phi) a = cos a + sin (-a_y, a_x); the form keeps the ONNX output shape (batch, 2).
         return cos * out + sin * out.index_select(-1, self.swap) * self.perp
+
+
+HIDDEN = 128
+"""Size of the recurrent policy's hidden state h."""
+
+
+class RecurrentRobotPolicy(RobotPolicy):
+    """The robot-level policy with memory: pi(a_t | o_t, h_{t-1}), h_t = GRU(features_t, h_{t-1}).
+
+    The paper's encoder (:class:`RobotEncoder`, unchanged, same observation) feeds a GRU cell
+    (Cho et al. 2014) of ``hidden`` units; the mean head reads the encoder's features and the
+    new state together, so the reactive path stays one linear layer from the output and the
+    memory adds to it. The state is the robot's own: each robot carries its ``h``, which starts
+    at zero at the beginning of every episode (:meth:`initial_state`) and is the caller's to
+    keep between steps, as in sb3-contrib's ``predict(obs, state, episode_start)``.
+    """
+
+    recurrent = True
+
+    def __init__(self, spec: TeamSpec, init_std: float = 0.2, frame: str = "goal",
+                 hidden: int = HIDDEN) -> None:
+        """Build the network; ``hidden`` is the size of h (the rest as :class:`RobotPolicy`)."""
+        super().__init__(spec, init_std=init_std, frame=frame)
+        if not (isinstance(hidden, int) and hidden >= 1):
+            raise ValueError(f"hidden must be an int >= 1, got {hidden!r}")
+        self.hidden_size = hidden
+        self.gru = nn.GRUCell(FEATURES, hidden)
+        self.mean_head = layer_init(nn.Linear(FEATURES + hidden, 2), std=0.01)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        """The state at the start of an episode: zeros ``(batch, hidden)``."""
+        return torch.zeros(batch, self.hidden_size, device=self.v_max.device)
+
+    def step(self, obs: torch.Tensor, h: torch.Tensor, mask: torch.Tensor | None = None
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step: ``(mean (B, 2), h' (B, hidden))`` from ``obs (B, obs_dim)``, ``h (B, hidden)``."""
+        features, cos, sin = self.encoder.encode(obs, mask)
+        h_next = self.gru(features, h)
+        out = self.v_max * self.mean_head(torch.cat([features, h_next], dim=-1))
+        return self.turn_back(out, cos, sin), h_next
+
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None,
+                h: torch.Tensor | None = None) -> torch.Tensor:
+        """The mean of one step from ``h`` (zeros when None): an episode's first step."""
+        x = obs.reshape(-1, obs.shape[-1])
+        state = self.initial_state(x.shape[0]) if h is None else h.reshape(x.shape[0], -1)
+        mean, _ = self.step(x, state, mask)
+        return mean.reshape(*obs.shape[:-1], 2)
+
+    def unroll(self, obs: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor,
+               mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Means ``(T, B, 2)`` and the last state of sequences ``obs (T, B, obs_dim)``.
+
+        ``h0 (B, hidden)`` is the state before the first step; ``starts (T, B)`` marks the
+        steps that begin an episode, where the state is zeroed before the step (CleanRL's
+        recurrent PPO). The encoder runs on all ``T * B`` rows at once, the GRU step by step.
+        """
+        t_len, b = obs.shape[:2]
+        features, cos, sin = self.encoder.encode(
+            obs.reshape(t_len * b, -1), None if mask is None else mask.reshape(t_len * b, -1))
+        features = features.reshape(t_len, b, -1)
+        keep = (~starts.bool()).to(features.dtype).unsqueeze(-1)
+        h = h0
+        states = []
+        for t in range(t_len):
+            h = self.gru(features[t], h * keep[t])
+            states.append(h)
+        hs = torch.stack(states)
+        out = self.v_max * self.mean_head(torch.cat([features, hs], dim=-1))
+        mean = self.turn_back(out.reshape(t_len * b, 2), cos, sin).reshape(t_len, b, 2)
+        return mean, h
+
+
+def make_policy(spec: TeamSpec, init_std: float = 0.2, frame: str = "goal",
+                hidden: int = 0) -> RobotPolicy:
+    """A :class:`RobotPolicy` (``hidden`` 0) or a :class:`RecurrentRobotPolicy` of ``hidden``."""
+    if hidden:
+        return RecurrentRobotPolicy(spec, init_std=init_std, frame=frame, hidden=hidden)
+    return RobotPolicy(spec, init_std=init_std, frame=frame)
 
 
 class TeamValue(nn.Module):
