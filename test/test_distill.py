@@ -31,14 +31,14 @@ def test_aggregation_keeps_every_labelled_state(tmp_path) -> None:
     trainer = DistillTrainer(DistillConfig(**TINY), SPEC, tmp_path / "run")
     trainer.train()
     rows = TINY["iterations"] * TINY["num_steps"] * TINY["num_envs"] * SPEC.n_robots
-    assert trainer.obs_rows.shape == (rows, SPEC.obs_dim)
-    assert trainer.label_rows.shape == (rows, 2)
-    assert np.isfinite(trainer.label_rows).all()
-    assert (np.linalg.norm(trainer.label_rows, axis=1) <= SPEC.v_max + 1e-5).all()
+    assert trainer.data.obs.shape == (rows, SPEC.obs_dim)
+    assert trainer.data.labels.shape == (rows, 2)
+    assert np.isfinite(trainer.data.labels).all()
+    assert (np.linalg.norm(trainer.data.labels, axis=1) <= SPEC.v_max + 1e-5).all()
     # What was saved for a resume is the same data set.
     with np.load(tmp_path / "run" / DATA_NAME) as data:
-        np.testing.assert_array_equal(data["obs"], trainer.obs_rows)
-        np.testing.assert_array_equal(data["labels"], trainer.label_rows)
+        np.testing.assert_array_equal(data["obs"], trainer.data.obs)
+        np.testing.assert_array_equal(data["labels"], trainer.data.labels)
 
 
 def test_labels_are_the_teachers_for_the_states_visited(tmp_path) -> None:
@@ -47,17 +47,17 @@ def test_labels_are_the_teachers_for_the_states_visited(tmp_path) -> None:
     expected = trainer.teacher.actions(trainer.world.positions, trainer.world.headings)
     trainer.rollout()
     n = TINY["num_envs"] * SPEC.n_robots
-    np.testing.assert_array_equal(trainer.obs_rows[:n], first_obs.reshape(n, -1))
-    np.testing.assert_array_equal(trainer.label_rows[:n], expected.reshape(n, 2))
+    np.testing.assert_array_equal(trainer.data.obs[:n], first_obs.reshape(n, -1))
+    np.testing.assert_array_equal(trainer.data.labels[:n], expected.reshape(n, 2))
 
 
 def test_data_set_is_capped_oldest_first(tmp_path) -> None:
     trainer = DistillTrainer(DistillConfig(**{**TINY, "max_rows": 50}), SPEC, tmp_path / "r")
     trainer.rollout()
-    newest = trainer.obs_rows[-10:].copy()
+    newest = trainer.data.obs[-10:].copy()
     trainer.rollout()
-    assert len(trainer.obs_rows) == 50
-    assert not np.array_equal(trainer.obs_rows[-10:], newest)
+    assert len(trainer.data.obs) == 50
+    assert not np.array_equal(trainer.data.obs[-10:], newest)
 
 
 def test_resume_continues_the_run_with_its_data(tmp_path) -> None:
@@ -66,7 +66,7 @@ def test_resume_continues_the_run_with_its_data(tmp_path) -> None:
     before = load_checkpoint(run / CHECKPOINT_NAME)
     resumed = DistillTrainer.resume(run, iterations=3)
     assert resumed.iteration == before["iteration"] == 2
-    assert len(resumed.obs_rows) == 2 * TINY["num_steps"] * TINY["num_envs"] * SPEC.n_robots
+    assert len(resumed.data.obs) == 2 * TINY["num_steps"] * TINY["num_envs"] * SPEC.n_robots
     for key, value in before["policy"].items():
         torch.testing.assert_close(resumed.policy.state_dict()[key], value)
     resumed.train()
@@ -121,7 +121,8 @@ def test_vel_reliance_sees_a_student_that_copies_its_last_command() -> None:
     policy = RobotPolicy(SPEC, frame="body")
     rng = np.random.default_rng(0)
     obs = torch.as_tensor(rng.normal(0, 0.3, (256, SPEC.obs_dim)), dtype=torch.float32)
-    full, zeroed = vel_reliance(policy, obs, policy(obs).detach(), SPEC)
+    batch = {"obs": obs.numpy(), "labels": policy(obs).detach().numpy()}
+    full, zeroed = vel_reliance(policy, batch, SPEC)
     assert full == pytest.approx(0.0, abs=1e-12)
     # A student that copies o_v is perfect with it and no better than zero without it.
     vel = obs_slices(SPEC).vel
@@ -130,14 +131,74 @@ def test_vel_reliance_sees_a_student_that_copies_its_last_command() -> None:
     def copier(x: torch.Tensor) -> torch.Tensor:
         return x[:, vel]
 
-    full, zeroed = vel_reliance(copier, obs, labels, SPEC)
+    full, zeroed = vel_reliance(copier, {"obs": obs.numpy(), "labels": labels.numpy()}, SPEC)
     assert full == 0.0
     assert zeroed == pytest.approx(torch.mean(labels ** 2).item())
 
 
+RECURRENT = {**TINY, "num_steps": 6, "hidden": 8, "sequence": 3}
+
+
+def test_sequence_data_keeps_every_labelled_step(tmp_path) -> None:
+    """A recurrent student's rollouts are kept whole: every step, in order, with its start."""
+    trainer = DistillTrainer(DistillConfig(**RECURRENT), SPEC, tmp_path / "r")
+    first_obs = trainer.obs.copy()
+    trainer.rollout()
+    data = trainer.data
+    e, n, t, el = RECURRENT["num_envs"], SPEC.n_robots, RECURRENT["num_steps"], 3
+    assert data.obs.shape == (t // el * e * n, el, SPEC.obs_dim)
+    assert data.steps == t * e * n
+    # Sequence 0 is robot 0 of env 0 over steps 0-2, starting its episode with h = 0.
+    np.testing.assert_array_equal(data.obs[0, 0], first_obs[0, 0])
+    np.testing.assert_array_equal(data.obs[1, 0], first_obs[0, 1])
+    assert data.starts[:e * n, 0].all()
+    np.testing.assert_array_equal(data.h0[:e * n], 0.0)
+    # The second chunk continues each robot's sequence with the state the rollout held.
+    assert np.abs(data.h0[e * n:]).max() > 0
+    trainer.rollout()
+    assert data.steps == 2 * t * e * n
+
+
+def test_sequence_loss_unrolls_from_the_stored_state() -> None:
+    """student_loss on sequences equals a step-by-step run with the resets applied."""
+    from mrnav_ros.train.distill import student_loss
+    from mrnav_ros.train.networks import RecurrentRobotPolicy
+
+    policy = RecurrentRobotPolicy(SPEC, hidden=8)
+    rng = np.random.default_rng(1)
+    obs = rng.normal(0, 0.5, (4, 5, SPEC.obs_dim)).astype(np.float32)
+    labels = rng.normal(0, 0.3, (4, 5, 2)).astype(np.float32)
+    starts = np.zeros((4, 5), bool)
+    starts[2, 1] = True
+    h0 = rng.normal(0, 0.3, (5, 8)).astype(np.float32)
+    loss = student_loss(policy, {"obs": obs, "labels": labels, "starts": starts, "h0": h0})
+    h = torch.as_tensor(h0)
+    errors = []
+    with torch.no_grad():
+        for t in range(4):
+            h = h * torch.as_tensor(~starts[t], dtype=torch.float32)[:, None]
+            mean, h = policy.step(torch.as_tensor(obs[t]), h)
+            errors.append((mean - torch.as_tensor(labels[t])) ** 2)
+    assert loss.item() == pytest.approx(torch.stack(errors).mean().item(), rel=1e-5)
+
+
+def test_recurrent_student_trains_resumes_and_exports(tmp_path) -> None:
+    from mrnav_ros.runtime.policy import OnnxPolicy
+
+    run = tmp_path / "run"
+    DistillTrainer(DistillConfig(**RECURRENT), SPEC, run).train()
+    resumed = DistillTrainer.resume(run, iterations=3)
+    assert resumed.policy.recurrent and resumed.data.steps == 2 * 6 * 3 * SPEC.n_robots
+    resumed.train()
+    out = export_student(run / CHECKPOINT_NAME, tmp_path / "rec.onnx")
+    policy = OnnxPolicy.load(out, SPEC, safety="off")
+    assert policy.recurrent and policy.hidden_size == 8
+
+
 def test_config_rejects_meaningless_values() -> None:
     for bad in ({"num_envs": 0}, {"beta0": 1.5}, {"vel_dropout": -0.1},
-                {"policy_frame": "world"}, {"learning_rate": float("nan")}):
+                {"policy_frame": "world"}, {"learning_rate": float("nan")},
+                {"teacher_sensing": "lidar"}, {"hidden": 4, "num_steps": 5, "sequence": 2}):
         with pytest.raises(ConfigError, match="DistillConfig"):
             DistillConfig(**bad)
     with pytest.raises(ConfigError, match="unknown"):

@@ -61,7 +61,8 @@ def test_parity_with_torch(exported):
     obs = random_obs(64)
     with torch.no_grad():
         ref = policy(torch.as_tensor(obs)).numpy()
-    raw = loaded._session.run(["action"], {"obs": obs})[0]
+    raw = loaded._session.run(["action"], {"obs": obs,
+                                           "mate_mask": np.ones((64, 2), np.float32)})[0]
     assert np.abs(raw - ref).max() <= 1e-5 * max(1.0, np.abs(ref).max())
     assert (np.linalg.norm(ref, axis=1) > SPEC.v_max).mean() > 0.2  # clipping is exercised
     act = loaded.act(obs)
@@ -163,7 +164,7 @@ def test_mismatched_spec_is_refused_with_what_differs(exported):
         OnnxPolicy.load(path, SPEC.replace(n_beams=24))
     with pytest.raises(ModelError, match=r"v_max: model=0.7, robot=1.0.*radius"):
         OnnxPolicy.load(path, SPEC.replace(v_max=1.0, radius=0.3))
-    with pytest.raises(ModelError, match="n_robots"):
+    with pytest.raises(ModelError, match="trained for teams of 3 to 3 robots, this team has 4"):
         OnnxPolicy.load(path, SPEC.replace(n_robots=4))
     # Fields that only shaped training are reported, not refused.
     loaded = OnnxPolicy.load(path, SPEC.replace(dt=0.25, w_c=2.0))
@@ -180,7 +181,7 @@ def test_onnx_input_width_must_match_obs_dim(tmp_path):
     side["team_spec"] = SPEC.to_dict()
     side["obs"] = observation_description(SPEC)
     sidecar_path(path).write_text(json.dumps(side))
-    with pytest.raises(ModelError, match=r"ONNX input shape \['batch', 32\], expected"):
+    with pytest.raises(ModelError, match=r"ONNX input 'obs' shape \['batch', 32\], expected"):
         OnnxPolicy.load(path, SPEC)
     side["obs"]["obs_dim"] = 32
     sidecar_path(path).write_text(json.dumps(side))

@@ -162,29 +162,6 @@ def _wall_scene() -> Scenario:
                     np.array([8.5, 5.0]))
 
 
-@pytest.mark.parametrize("memory", [True, False])
-def test_sensed_obstacles_are_the_parts_within_lidar_range(memory: bool) -> None:
-    from mrnav_ros.evaluation.seen_teacher import SensedObstacles
-
-    sc = _wall_scene()
-    sensed = SensedObstacles(sc, SPEC.lidar_range, memory)
-    first = sensed.update(sc.starts)
-    assert first is not None and first.obstacles == ()  # the wall is 4 m away: nothing seen
-    assert sensed.update(sc.starts) is None  # unchanged: no new fields
-    near = sc.starts + [3.0, 0.0]  # the lead robots 1 m from the wall
-    seen = sensed.update(near)
-    assert seen is not None and len(seen.obstacles) == 1
-    part = seen.obstacles[0]
-    reach = np.hypot(*(part[:, None, :] - near[None]).transpose(2, 0, 1)).min(axis=1)
-    assert reach.max() <= SPEC.lidar_range + 1e-3  # every vertex within range of a robot
-    assert 0.5 < np.ptp(part[:, 1]) < 6.0  # a stretch of the wall, not all of it
-    away = sensed.update(sc.starts)  # back where it started
-    if memory:
-        assert away is None  # what was seen stays
-    else:
-        assert away is not None and away.obstacles == ()
-
-
 def test_sensed_teacher_reaches_the_goal_round_a_wall_it_discovers() -> None:
     from mrnav_ros.evaluation.evaluate import run_episodes
     from mrnav_ros.evaluation.seen_teacher import SensedTeacherController

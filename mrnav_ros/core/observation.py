@@ -34,6 +34,7 @@ __all__ = [
     "observation_description",
     "observe_robot",
     "observe_team",
+    "pad_teammates",
     "team_obs_dim",
     "teammate_indices",
     "world_to_body",
@@ -359,3 +360,32 @@ def clip_action(a: Any, v_max: float) -> np.ndarray:
     norm = np.hypot(a64[..., 0] / big, a64[..., 1] / big) * big
     scale = np.where(norm > v_max, v_max / np.maximum(norm, 1e-300), 1.0)
     return (a64 * scale[..., None]).astype(dtype)
+
+
+def pad_teammates(obs: np.ndarray, spec: TeamSpec, n_mates: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Observations of ``spec``'s team in the layout of a team with ``n_mates`` teammates.
+
+    ``obs (..., spec.obs_dim)`` -> ``(obs (..., 4 + 2 * n_mates + n_beams), mask (...,
+    n_mates))``: the teammate block is followed by zero slots up to ``n_mates`` and ``mask``
+    is 1 for the slots that hold a teammate, 0 for the padding. A model built for teams of up
+    to ``n_mates + 1`` robots reads every smaller team this way (its teammate layer is
+    averaged over the slots the mask keeps). ``ValueError`` when the team has more teammates
+    than ``n_mates``.
+    """
+    x = np.asarray(obs, dtype=np.float32)
+    have = spec.n_robots - 1
+    if x.shape[-1] != spec.obs_dim:
+        raise ValueError(f"pad_teammates: observations must end in {spec.obs_dim}, got "
+                         f"{x.shape}")
+    if have > n_mates:
+        raise ValueError(f"pad_teammates: a team of {spec.n_robots} does not fit "
+                         f"{n_mates} teammate slots")
+    mask = np.zeros(x.shape[:-1] + (n_mates,), np.float32)
+    mask[..., :have] = 1.0
+    if have == n_mates:
+        return x, mask
+    lay = obs_slices(spec)
+    pad = np.zeros(x.shape[:-1] + (2 * (n_mates - have),), np.float32)
+    out = np.concatenate([x[..., :lay["mates"].stop], pad, x[..., lay["lidar"]]], axis=-1)
+    return out, mask

@@ -178,7 +178,8 @@ class TorchPolicyController(_RowPolicyController):
     """An in-memory torch ``RobotPolicy`` (the trainers' validation; torch is imported here).
 
     The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's,
-    then passed through ``safety`` when it is given.
+    then passed through ``safety`` when it is given. A recurrent policy
+    (``RecurrentRobotPolicy``) keeps one state per robot row, zeroed by :meth:`reset`.
     """
 
     def __init__(self, policy: Any, spec: TeamSpec, name: str = "policy",
@@ -191,10 +192,21 @@ class TorchPolicyController(_RowPolicyController):
         self.policy = policy
         self.safety = safety
         self.name = name
+        self._state: Any = None
+
+    def reset(self, scenarios: Any) -> None:
+        """New episodes: a recurrent policy's states start at zero."""
+        self._state = None
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
+        x = self._torch.as_tensor(rows, dtype=self._torch.float32)
         with self._torch.no_grad():
-            mean = self.policy(self._torch.as_tensor(rows, dtype=self._torch.float32))
+            if getattr(self.policy, "recurrent", False):
+                if self._state is None or self._state.shape[0] != x.shape[0]:
+                    self._state = self.policy.initial_state(x.shape[0])
+                mean, self._state = self.policy.step(x, self._state)
+            else:
+                mean = self.policy(x)
         action = clip_action(mean.cpu().numpy(), self.spec.v_max)
         if self.safety is not None:
             action = self.safety.apply(action, rows, self.spec)
@@ -220,7 +232,7 @@ class CheckpointController(TorchPolicyController):
             config_safety_filter,
             load_checkpoint,
         )
-        from mrnav_ros.train.networks import RobotPolicy
+        from mrnav_ros.train.networks import make_policy
 
         self.path = Path(path)
         if self.path.is_dir():
@@ -232,7 +244,7 @@ class CheckpointController(TorchPolicyController):
             raise ConfigError(f"{self.path}: checkpoint was trained for another team: "
                               + "; ".join(diff))
         cfg = checkpoint_config(state)
-        policy = RobotPolicy(trained, frame=cfg["policy_frame"])
+        policy = make_policy(trained, frame=cfg["policy_frame"], hidden=int(cfg["hidden"]))
         policy.load_state_dict(state["policy"])
         policy.eval()
         name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME

@@ -24,6 +24,7 @@ the evaluator) run; ``load(..., escape=...)`` overrides it.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -32,22 +33,36 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, resolve_escape
-from mrnav_ros.core.observation import action_description, clip_action, observation_description
+from mrnav_ros.core.observation import (
+    action_description,
+    clip_action,
+    observation_description,
+    pad_teammates,
+)
 from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, resolve_safety
 from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, TeamSpec, spec_differences
 
 SIDECAR_FORMAT = "mrnav_ros.policy"
 """Value of the sidecar's ``format`` key."""
-FORMAT_VERSION = 2
-"""Sidecar format version this loader reads (and ``mrnav-export`` writes). Version 2 added the
-mutual check of model and sidecar (:data:`SIDECAR_DIGEST_KEY`); ``mrnav-export --restamp``
-brings a version-1 model up to date."""
+FORMAT_VERSION = 3
+"""Sidecar format version ``mrnav-export`` writes. Version 2 added the mutual check of model
+and sidecar (:data:`SIDECAR_DIGEST_KEY`; ``mrnav-export --restamp`` brings a version-1 model up
+to date). Version 3 added the teammate mask (one model for a range of team sizes,
+``team_sizes``) and the recurrent state (``state``)."""
+READ_VERSIONS = (2, 3)
+"""Sidecar format versions this loader reads: version-2 models load and act as before."""
 SIDECAR_DIGEST_KEY = "mrnav_sidecar_sha256"
 """ONNX metadata key holding :func:`sidecar_digest` of the model's sidecar."""
 INPUT_NAME = "obs"
 """Name of the ONNX graph's input."""
 OUTPUT_NAME = "action"
 """Name of the ONNX graph's output."""
+MASK_NAME = "mate_mask"
+"""Name of the version-3 graph's teammate-mask input ``(B, max_team - 1)``."""
+STATE_NAME = "h"
+"""Name of a recurrent version-3 graph's state input ``(B, hidden)``."""
+STATE_OUT_NAME = "h_out"
+"""Name of a recurrent version-3 graph's next-state output ``(B, hidden)``."""
 
 
 class ModelError(RuntimeError):
@@ -110,6 +125,14 @@ class OnnxPolicy:
         self.escape = escape
         """The stall escape for the team around this policy (None: off). :meth:`act` does not
         run it: it needs the team's positions, which only the caller has."""
+        self.format_version = 2
+        """The sidecar's format version (3: teammate mask, and a state if recurrent)."""
+        self.max_mates = spec.n_robots - 1
+        """Teammate slots of the model's layout (its largest team less one)."""
+        self.hidden_size = 0
+        """Size of the recurrent state h (0: a reactive model)."""
+        self.state: np.ndarray | None = None
+        """The state :meth:`act` carries, one row per observation row (None: zeros next)."""
 
     @classmethod
     def load(cls, path_onnx: str | Path, spec: TeamSpec,
@@ -135,9 +158,9 @@ class OnnxPolicy:
         if not isinstance(sidecar, dict) or sidecar.get("format") != SIDECAR_FORMAT:
             raise ModelError(f"{side}: not an {SIDECAR_FORMAT} sidecar")
         version = sidecar.get("format_version")
-        if version != FORMAT_VERSION:
+        if version not in READ_VERSIONS:
             raise ModelError(f"{side}: format_version {version!r}, this loader reads "
-                             f"{FORMAT_VERSION}")
+                             f"{list(READ_VERSIONS)}")
         want_sha, got_sha = sidecar.get("onnx_sha256"), file_sha256(path)
         if want_sha != got_sha:
             raise ModelError(f"{path}: sha256 {got_sha} does not match the sidecar's {want_sha} "
@@ -145,17 +168,26 @@ class OnnxPolicy:
         trained = sidecar.get("team_spec")
         if not isinstance(trained, dict):
             raise ModelError(f"{side}: no team_spec")
-        diffs = spec_differences(trained, spec, SPEC_FIELDS_CHECKED)
+        sizes = _team_sizes(sidecar, trained, side) if version >= 3 else None
+        if sizes is not None and not sizes[0] <= spec.n_robots <= sizes[1]:
+            raise ModelError(f"{path}: trained for teams of {sizes[0]} to {sizes[1]} robots, "
+                             f"this team has {spec.n_robots}")
+        layout_spec = spec if sizes is None else dataclasses.replace(spec, n_robots=sizes[1])
+        checked = SPEC_FIELDS_CHECKED if sizes is None else tuple(
+            k for k in SPEC_FIELDS_CHECKED if k != "n_robots")
+        diffs = spec_differences(trained, layout_spec, checked)
         if diffs:
             raise ModelError(f"{path}: trained for a different team spec: " + "; ".join(diffs))
         ignored = spec_differences(
             trained, spec, tuple(k for k in spec.to_dict() if k not in SPEC_FIELDS_CHECKED))
         obs = sidecar.get("obs")
         obs_dim = obs.get("obs_dim") if isinstance(obs, dict) else None
-        if obs_dim != spec.obs_dim:
-            raise ModelError(f"{side}: obs_dim {obs_dim!r}, robot spec gives {spec.obs_dim}")
-        for key, want in (("obs", observation_description(spec)),
-                          ("action", action_description(spec))):
+        if obs_dim != layout_spec.obs_dim:
+            raise ModelError(f"{side}: obs_dim {obs_dim!r}, robot spec gives "
+                             f"{layout_spec.obs_dim}")
+        hidden = _state_size(sidecar, side) if version >= 3 else 0
+        for key, want in (("obs", observation_description(layout_spec)),
+                          ("action", action_description(layout_spec))):
             got = sidecar.get(key)
             got = got if isinstance(got, dict) else {}
             differ = sorted(k for k in set(want) | set(got) if got.get(k) != want.get(k))
@@ -166,20 +198,24 @@ class OnnxPolicy:
                                  f"builds ({detail})")
         session = cls._session_for(path)
         inputs, outputs = session.get_inputs(), session.get_outputs()
-        if len(inputs) != 1 or inputs[0].name != INPUT_NAME or len(outputs) != 1 \
-                or outputs[0].name != OUTPUT_NAME:
-            raise ModelError(f"{path}: expected one input {INPUT_NAME!r} and one output "
-                             f"{OUTPUT_NAME!r}, got {[i.name for i in inputs]} -> "
-                             f"{[o.name for o in outputs]}")
-        shape = inputs[0].shape
-        if len(shape) != 2 or shape[1] != spec.obs_dim:
-            raise ModelError(f"{path}: ONNX input shape {shape}, expected (batch, "
-                             f"{spec.obs_dim})")
-        if inputs[0].type != "tensor(float)":
-            raise ModelError(f"{path}: ONNX input type {inputs[0].type}, expected float32")
-        out_shape = outputs[0].shape
-        if len(out_shape) != 2 or out_shape[1] != 2:
-            raise ModelError(f"{path}: ONNX output shape {out_shape}, expected (batch, 2)")
+        want_in = {INPUT_NAME: layout_spec.obs_dim}
+        want_out = {OUTPUT_NAME: 2}
+        if version >= 3:
+            want_in[MASK_NAME] = layout_spec.n_robots - 1
+        if hidden:
+            want_in[STATE_NAME] = hidden
+            want_out[STATE_OUT_NAME] = hidden
+        for kind, got, want in (("input", inputs, want_in), ("output", outputs, want_out)):
+            if sorted(x.name for x in got) != sorted(want):
+                raise ModelError(f"{path}: expected ONNX {kind}s {sorted(want)}, got "
+                                 f"{sorted(x.name for x in got)}")
+            for x in got:
+                if len(x.shape) != 2 or x.shape[1] != want[x.name]:
+                    raise ModelError(f"{path}: ONNX {kind} {x.name!r} shape {x.shape}, "
+                                     f"expected (batch, {want[x.name]})")
+                if x.type != "tensor(float)":
+                    raise ModelError(f"{path}: ONNX {kind} {x.name!r} type {x.type}, "
+                                     f"expected float32")
         digest = session.get_modelmeta().custom_metadata_map.get(SIDECAR_DIGEST_KEY)
         if digest != sidecar_digest(sidecar):
             raise ModelError(f"{side}: does not match the sidecar {path.name} was exported with "
@@ -193,7 +229,11 @@ class OnnxPolicy:
             escape_chosen = resolve_escape(escape, sidecar.get("stall_escape"))
         except EscapeConfigError as exc:
             raise ModelError(f"{side}: {exc}") from None
-        return cls(session, sidecar, spec, path, ignored, chosen, escape_chosen)
+        policy = cls(session, sidecar, spec, path, ignored, chosen, escape_chosen)
+        policy.format_version = int(version)
+        policy.max_mates = layout_spec.n_robots - 1
+        policy.hidden_size = hidden
+        return policy
 
     @staticmethod
     def _session_for(path: Path) -> Any:
@@ -210,24 +250,102 @@ class OnnxPolicy:
         except Exception as exc:  # onnxruntime raises several unrelated exception types
             raise ModelError(f"{path}: onnxruntime cannot load the model: {exc}") from None
 
+    @property
+    def recurrent(self) -> bool:
+        """Whether the model carries a state between steps."""
+        return self.hidden_size > 0
+
+    def initial_state(self, rows: int = 1) -> np.ndarray:
+        """The state at the start of an episode: zeros ``(rows, hidden)`` (``(rows, 0)``)."""
+        return np.zeros((int(rows), self.hidden_size), np.float32)
+
+    def reset(self, rows: Any = None) -> None:
+        """Start new episodes: zero the carried state (all rows, or the rows ``rows`` selects)."""
+        if rows is None or self.state is None:
+            self.state = None
+        else:
+            self.state[np.asarray(rows)] = 0.0
+
     def act(self, obs: Any) -> np.ndarray:
         """Actions float32 ``(2,)`` or ``(B, 2)`` [m/s, body frame], norm-clipped to v_max.
 
         ``obs`` is one raw SI observation ``(obs_dim,)`` or a batch ``(B, obs_dim)``. Rows whose
         network output is not finite become zero and are flagged in :attr:`last_nonfinite`.
+        A recurrent model reads and advances :attr:`state` (one row per observation row;
+        zeros after :meth:`reset` or when the batch size changes).
+        """
+        x = np.asarray(obs)
+        rows = 1 if x.ndim == 1 else (x.shape[0] if x.ndim == 2 else -1)
+        if self.state is None or self.state.shape[0] != rows:
+            self.state = self.initial_state(max(rows, 0))
+        action, state = self.step(obs, self.state)
+        self.state = state
+        return action
+
+    def step(self, obs: Any, state: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """``(action, next state)`` from ``obs`` and an explicit ``state (B, hidden)``.
+
+        The stateless form of :meth:`act`: the caller keeps the state (the policy node does,
+        so that a tick that publishes zero does not advance it). ``state`` None means zeros;
+        a reactive model's state is ``(B, 0)`` and comes back unchanged.
         """
         x = np.asarray(obs)
         if x.ndim not in (1, 2) or x.shape[-1] != self.obs_dim or x.dtype.kind not in "fiu":
             raise ValueError(f"obs must be numeric of shape ({self.obs_dim},) or "
                              f"(B, {self.obs_dim}), got {x.shape} {x.dtype}")
         batch = np.ascontiguousarray(x.reshape(-1, self.obs_dim), dtype=np.float32)
-        if batch.shape[0] == 0:
+        n = batch.shape[0]
+        h = self.initial_state(n) if state is None else np.ascontiguousarray(state, np.float32)
+        if h.shape != (n, self.hidden_size):
+            raise ValueError(f"state must have shape ({n}, {self.hidden_size}), got {h.shape}")
+        if n == 0:
             self.last_nonfinite = np.zeros(0, dtype=bool)
-            return np.zeros((0, 2), dtype=np.float32)
-        raw = np.asarray(self._session.run([OUTPUT_NAME], {INPUT_NAME: batch})[0],
-                         dtype=np.float32)
+            return np.zeros((0, 2), dtype=np.float32), h
+        feed = {INPUT_NAME: batch}
+        if self.format_version >= 3:
+            feed[INPUT_NAME], feed[MASK_NAME] = pad_teammates(batch, self.spec, self.max_mates)
+        names = [OUTPUT_NAME]
+        if self.recurrent:
+            feed[STATE_NAME] = h
+            names.append(STATE_OUT_NAME)
+        out = self._session.run(names, feed)
+        raw = np.asarray(out[0], dtype=np.float32)
+        if self.recurrent:
+            h_next = np.asarray(out[1], dtype=np.float32)
+            # A state that turned non-finite would poison every later step: start it again.
+            bad = ~np.isfinite(h_next).all(axis=-1)
+            h_next[bad] = 0.0
+        else:
+            h_next = h
         self.last_nonfinite = ~np.isfinite(raw).all(axis=-1)
         action = clip_action(raw, self.v_max).astype(np.float32, copy=False)
         if self.safety is not None:
             action = self.safety.apply(action, batch, self.spec)
-        return action[0] if x.ndim == 1 else action
+        return (action[0] if x.ndim == 1 else action), h_next
+
+
+def _team_sizes(sidecar: dict[str, Any], trained: dict[str, Any], side: Path
+                ) -> tuple[int, int]:
+    """A version-3 sidecar's ``team_sizes`` ``[min, max]``, checked."""
+    sizes = sidecar.get("team_sizes")
+    if not (isinstance(sizes, list) and len(sizes) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in sizes)
+            and 1 <= sizes[0] <= sizes[1]):
+        raise ModelError(f"{side}: team_sizes must be [min, max] robots, got {_short(sizes)}")
+    if trained.get("n_robots") != sizes[1]:
+        raise ModelError(f"{side}: team_sizes {sizes} but team_spec.n_robots "
+                         f"{trained.get('n_robots')!r} (the layout is the largest team's)")
+    return sizes[0], sizes[1]
+
+
+def _state_size(sidecar: dict[str, Any], side: Path) -> int:
+    """A version-3 sidecar's recurrent state size (0: ``state`` null, a reactive model)."""
+    state = sidecar.get("state")
+    if state is None:
+        return 0
+    size = state.get("size") if isinstance(state, dict) else None
+    if not (isinstance(size, int) and not isinstance(size, bool) and size >= 1):
+        raise ModelError(f"{side}: state must be null or {{\"size\": H, ...}}, got "
+                         f"{_short(state)}")
+    return size

@@ -64,9 +64,9 @@ def checkpoint_config(state: dict[str, Any]) -> dict[str, Any]:
     """The PPOConfig dict of a loaded checkpoint.
 
     Fields added since it was written get the value that reproduces its networks
-    (``policy_frame``: ``body``).
+    (``policy_frame``: ``body``; ``hidden``: 0, no memory).
     """
-    return {"policy_frame": "body", **state["config"]}
+    return {"policy_frame": "body", "hidden": 0, **state["config"]}
 
 
 def config_safety_filter(config: dict[str, Any]) -> SafetyFilter | None:

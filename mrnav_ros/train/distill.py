@@ -43,14 +43,15 @@ import numpy as np
 import torch
 
 from mrnav_ros.console import console_main
-from mrnav_ros.core.observation import obs_slices
+from mrnav_ros.core.observation import clip_action, obs_slices
 from mrnav_ros.core.spec import ConfigError, TeamSpec
-from mrnav_ros.evaluation.controllers import TorchPolicyController
 from mrnav_ros.sim.teacher import TeacherConfig
+from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
 from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
 from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
-from mrnav_ros.train.networks import RobotPolicy, TeamValue
+from mrnav_ros.train.networks import RobotPolicy, TeamValue, make_policy
+from mrnav_ros.train.sequences import RowData, SequenceData
 from mrnav_ros.train.validation import NO_SELECTION, selection_key, stored_selection, validate
 
 __all__ = ["DistillConfig", "DistillTrainer", "export_student", "main", "vel_reliance"]
@@ -96,6 +97,15 @@ class DistillConfig:
     torch_threads: int = 2
     policy_frame: str = "goal"
     """The student's input frame (as PPOConfig.policy_frame)."""
+    hidden: int = 0
+    """The student's memory: 0 the paper's reactive RobotPolicy, else a RecurrentRobotPolicy
+    with a hidden state of this size, trained on sequences."""
+    sequence: int = 32
+    """Steps per training sequence of a recurrent student (truncated BPTT); must divide
+    ``num_steps``."""
+    teacher_sensing: str = "map"
+    """What the teacher plans on: the map (``map``) or what the team has sensed this episode
+    (``seen``, :mod:`mrnav_ros.sim.sensed_teacher`)."""
 
     def __post_init__(self) -> None:
         """Reject meaningless values with a message naming the field."""
@@ -105,9 +115,14 @@ class DistillConfig:
                 if value not in ("goal", "body"):
                     raise ConfigError(f"DistillConfig.policy_frame: goal or body, got {value!r}")
                 continue
+            if f.name == "teacher_sensing":
+                if value not in ("map", "seen"):
+                    raise ConfigError(f"DistillConfig.teacher_sensing: map or seen, got "
+                                      f"{value!r}")
+                continue
             if f.type in ("int", int):
                 ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) \
-                    and value >= (0 if f.name in ("seed", "eval_every", "pool_seed") else 1)
+                    and value >= (0 if f.name in ("seed", "eval_every", "pool_seed", "hidden") else 1)
             elif f.type in ("bool", bool):
                 ok = isinstance(value, bool)
             else:
@@ -115,6 +130,9 @@ class DistillConfig:
                     and math.isfinite(value) and value >= 0
             if not ok:
                 raise ConfigError(f"DistillConfig.{f.name}: invalid value {value!r}")
+        if self.hidden and self.num_steps % self.sequence:
+            raise ConfigError(f"DistillConfig.sequence: {self.sequence} does not divide "
+                              f"num_steps {self.num_steps}")
         for name in ("beta0", "beta_decay", "vel_dropout"):
             if getattr(self, name) > 1:
                 raise ConfigError(f"DistillConfig.{name}: must be in [0, 1], got "
@@ -134,20 +152,36 @@ class DistillConfig:
         return cls(**dict(data))
 
 
-def vel_reliance(policy: RobotPolicy, obs: torch.Tensor, labels: torch.Tensor,
+def vel_reliance(policy: RobotPolicy, batch: dict[str, np.ndarray],
                  spec: TeamSpec) -> tuple[float, float]:
-    """``(mse, mse with o_v zeroed)`` of ``policy`` on ``obs`` against ``labels``.
+    """``(mse, mse with o_v zeroed)`` of ``policy`` on a data ``batch`` against its labels.
 
     A student that ignores o_v scores the same both ways; one that copies its last command
     gets much worse without it.
     """
     vel = obs_slices(spec).vel
     with torch.no_grad():
-        full = torch.mean((policy(obs) - labels) ** 2).item()
-        blind = obs.clone()
-        blind[:, vel] = 0.0
-        zeroed = torch.mean((policy(blind) - labels) ** 2).item()
+        full = student_loss(policy, batch).item()
+        blind = dict(batch, obs=batch["obs"].copy())
+        blind["obs"][..., vel] = 0.0
+        zeroed = student_loss(policy, blind).item()
     return full, zeroed
+
+
+def student_loss(policy: RobotPolicy, batch: dict[str, np.ndarray]) -> torch.Tensor:
+    """Mean squared error of the student's means against the labels of ``batch``.
+
+    Rows (``obs (B, D)``) for a reactive student; sequences (``obs (L, S, D)``, ``starts``,
+    ``h0``) unrolled from their stored state for a recurrent one.
+    """
+    obs = torch.as_tensor(batch["obs"])
+    labels = torch.as_tensor(batch["labels"])
+    if getattr(policy, "recurrent", False):
+        mean, _ = policy.unroll(obs, torch.as_tensor(batch["h0"]),
+                                torch.as_tensor(batch["starts"]))
+    else:
+        mean = policy(obs)
+    return torch.mean((mean - labels) ** 2)
 
 
 class DistillTrainer:
@@ -163,22 +197,28 @@ class DistillTrainer:
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.policy = RobotPolicy(spec, frame=cfg.policy_frame)
+        self.policy = make_policy(spec, frame=cfg.policy_frame, hidden=cfg.hidden)
         self.value = TeamValue(spec, centralized=True, frame=cfg.policy_frame)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate)
         self.iteration = 0
         self.elapsed = 0.0
         self.best: tuple[float, float, float] = NO_SELECTION
         self.history: list[dict[str, float]] = []
-        self.obs_rows = np.zeros((0, spec.obs_dim), np.float32)
-        self.label_rows = np.zeros((0, 2), np.float32)
+        self.data: RowData | SequenceData = (
+            SequenceData(spec.obs_dim, cfg.hidden, cfg.sequence, cfg.max_rows) if cfg.hidden
+            else RowData(spec.obs_dim, cfg.max_rows))
         self.world = BatchedWorld(
             spec, cfg.num_envs, scenes=SceneSource.pool(cfg.pool_size, seed=cfg.pool_seed,
                                                         symmetries=cfg.symmetries),
             horizon=cfg.horizon, seed=cfg.seed, backend="fused")
-        self.teacher = TeacherFields(spec, cfg.num_envs, self.teacher_cfg)
+        self.teacher: TeacherFields | SensedTeacherFields = (
+            SensedTeacherFields(spec, cfg.num_envs, self.teacher_cfg)
+            if cfg.teacher_sensing == "seen" else TeacherFields(spec, cfg.num_envs, self.teacher_cfg))
         self.obs = self.world.reset(seed=cfg.seed)
         self._assign(np.arange(cfg.num_envs))
+        # The student's state per robot (recurrent students) and the episode-start flags.
+        self.h = torch.zeros(cfg.num_envs * spec.n_robots, max(cfg.hidden, 1))
+        self.starts = np.ones(cfg.num_envs, np.bool_)
 
     # --- the story: rollout, label, aggregate, fit ------------------------------------------
     def _assign(self, envs: np.ndarray) -> None:
@@ -199,62 +239,78 @@ class DistillTrainer:
         return self.cfg.beta0 * self.cfg.beta_decay ** self.iteration
 
     def rollout(self) -> dict[str, float]:
-        """Steps 1-2: roll out the beta-mixture and return its rows' statistics."""
+        """Steps 1-2: roll out the beta-mixture and return its rows' statistics.
+
+        A recurrent student carries its state through the rollout (and from one rollout to
+        the next), zeroed where an episode starts, whoever acts: its state follows what its
+        robot observes.
+        """
         cfg, spec = self.cfg, self.spec
-        obs_out = np.empty((cfg.num_steps, cfg.num_envs, spec.n_robots, spec.obs_dim),
-                           np.float32)
-        lab_out = np.empty((cfg.num_steps, cfg.num_envs, spec.n_robots, 2), np.float32)
-        student = TorchPolicyController(self.policy, spec, name="student")
+        e_n, n = cfg.num_envs, spec.n_robots
+        obs_out = np.empty((cfg.num_steps, e_n, n, spec.obs_dim), np.float32)
+        lab_out = np.empty((cfg.num_steps, e_n, n, 2), np.float32)
+        starts_out = np.empty((cfg.num_steps, e_n), np.bool_)
+        length = cfg.sequence if cfg.hidden else cfg.num_steps
+        h0_out = np.empty((cfg.num_steps // length, e_n, n, self.h.shape[-1]), np.float32)
         wins = ends = 0
         for t in range(cfg.num_steps):
             labels = self.teacher.actions(self.world.positions, self.world.headings)
-            obs_out[t], lab_out[t] = self.obs, labels
-            mine = student.act(self.obs)
-            teach = self.rng.random(cfg.num_envs) < self.beta
+            obs_out[t], lab_out[t], starts_out[t] = self.obs, labels, self.starts
+            keep = torch.as_tensor(np.repeat(~self.starts, n), dtype=torch.float32)
+            self.h = self.h * keep.unsqueeze(-1)
+            if t % length == 0:
+                h0_out[t // length] = self.h.numpy().reshape(e_n, n, -1)
+            mine = self._student(self.obs)
+            teach = self.rng.random(e_n) < self.beta
             out = self.world.step(np.where(teach[:, None, None], labels, mine))
+            self.starts = out.done.copy()
             if out.done.any():
                 done = np.flatnonzero(out.done)
                 ends += len(done)
                 wins += int((out.status[done] == 1).sum())
                 self._assign(done)
             self.obs = out.obs
-        self._aggregate(obs_out.reshape(-1, spec.obs_dim), lab_out.reshape(-1, 2))
+        self.data.add(obs_out, lab_out, starts_out, h0_out)
         return {"rollout_episodes": float(ends),
                 "rollout_success": wins / ends if ends else float("nan")}
 
-    def _aggregate(self, obs: np.ndarray, labels: np.ndarray) -> None:
-        """Step 3: keep every row (the newest ``max_rows``)."""
-        self.obs_rows = np.concatenate([self.obs_rows, obs])[-self.cfg.max_rows:]
-        self.label_rows = np.concatenate([self.label_rows, labels])[-self.cfg.max_rows:]
+    def _student(self, obs: np.ndarray) -> np.ndarray:
+        """The student's clipped mean actions ``(E, N, 2)``; a recurrent one advances ``h``."""
+        rows = torch.as_tensor(obs.reshape(-1, self.spec.obs_dim))
+        with torch.no_grad():
+            if self.policy.recurrent:
+                mean, self.h = self.policy.step(rows, self.h)
+            else:
+                mean = self.policy(rows)
+        return clip_action(mean.numpy(), self.spec.v_max).reshape(obs.shape[:-1] + (2,))
 
     def fit(self) -> dict[str, float]:
-        """Step 4: MSE on minibatches drawn from the whole data set, o_v dropped out."""
+        """Step 4: MSE on minibatches drawn from the whole data set, o_v dropped out.
+
+        A recurrent student's minibatch is whole sequences (about ``minibatch`` steps),
+        unrolled from their stored states: truncated back-propagation through time.
+        """
         cfg = self.cfg
         lr = cfg.learning_rate if self.iteration < cfg.iterations // 2 \
             else cfg.learning_rate_late
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         vel = obs_slices(self.spec).vel
-        n = len(self.obs_rows)
         losses = []
         self.policy.train()
         for _ in range(cfg.updates):
-            idx = self.rng.integers(0, n, min(cfg.minibatch, n))
-            x = torch.as_tensor(self.obs_rows[idx])
-            y = torch.as_tensor(self.label_rows[idx])
-            drop = torch.as_tensor(self.rng.random(len(idx)) < cfg.vel_dropout)
-            x[drop, vel] = 0.0
-            loss = torch.mean((self.policy(x) - y) ** 2)
+            batch = self.data.sample(self.rng, cfg.minibatch)
+            drop = self.rng.random(batch["obs"].shape[:-1]) < cfg.vel_dropout
+            batch["obs"][drop, vel] = 0.0
+            loss = student_loss(self.policy, batch)
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()
             losses.append(loss.item())
         self.policy.eval()
-        idx = self.rng.integers(0, n, min(8192, n))
-        full, zeroed = vel_reliance(self.policy, torch.as_tensor(self.obs_rows[idx]),
-                                    torch.as_tensor(self.label_rows[idx]), self.spec)
+        full, zeroed = vel_reliance(self.policy, self.data.sample(self.rng, 8192), self.spec)
         return {"loss": float(np.mean(losses)), "mse": full, "mse_without_vel": zeroed,
-                "rows": float(n), "lr": lr}
+                "rows": float(self.data.steps), "lr": lr}
 
     def validate(self) -> dict[str, float]:
         """The student on validation200 (deterministic mean, no safety filter)."""
@@ -297,7 +353,7 @@ class DistillTrainer:
             "format": FORMAT, "format_version": 1, "kind": "distill",
             # A PPO config, so that mrnav-train --init-from and mrnav-eval --checkpoint read it.
             "config": {"mode": "joint", "policy_frame": self.cfg.policy_frame,
-                       "safety_margin": -1.0},
+                       "hidden": self.cfg.hidden, "safety_margin": -1.0},
             "distill": self.cfg.to_dict(), "teacher": self.teacher_cfg.to_dict(),
             "team_spec": self.spec.to_dict(), "command": self.command,
             "iteration": self.iteration, "elapsed": self.elapsed, "best": list(self.best),
@@ -315,7 +371,7 @@ class DistillTrainer:
         os.replace(tmp, path)
         if data:
             tmp_data = self.run_dir / (DATA_NAME + ".tmp.npz")
-            np.savez(tmp_data, obs=self.obs_rows, labels=self.label_rows)
+            self.data.save(tmp_data)
             os.replace(tmp_data, self.run_dir / DATA_NAME)
 
     @classmethod
@@ -342,8 +398,7 @@ class DistillTrainer:
         trainer.rng.bit_generator.state = json.loads(state["numpy_rng"])
         data = run_dir / DATA_NAME
         if data.is_file():
-            with np.load(data) as d:
-                trainer.obs_rows, trainer.label_rows = d["obs"], d["labels"]
+            trainer.data.load(data)
         return trainer
 
 

@@ -42,8 +42,11 @@ from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.runtime.policy import (
     FORMAT_VERSION,
     INPUT_NAME,
+    MASK_NAME,
     OUTPUT_NAME,
     SIDECAR_FORMAT,
+    STATE_NAME,
+    STATE_OUT_NAME,
     sidecar_path,
 )
 from mrnav_ros.train.checkpoints import (
@@ -53,7 +56,7 @@ from mrnav_ros.train.checkpoints import (
     config_safety_filter,
     load_checkpoint,
 )
-from mrnav_ros.train.networks import RobotPolicy
+from mrnav_ros.train.networks import RobotPolicy, make_policy
 from mrnav_ros.train.sidecar import restamp, stamp
 
 OPSET = 17
@@ -61,38 +64,59 @@ OPSET = 17
 
 
 class _DeterministicPolicy(nn.Module):
-    """The exported graph: raw observation -> Gaussian mean [m/s] (unclipped)."""
+    """The exported graph: raw observation and teammate mask -> Gaussian mean [m/s].
+
+    A recurrent policy also takes the state h and returns the next one.
+    """
 
     def __init__(self, policy: RobotPolicy) -> None:
         super().__init__()
         self.policy = policy
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.policy(obs)
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor,
+                h: torch.Tensor | None = None) -> Any:
+        if h is None:
+            return self.policy(obs, mask)
+        return self.policy.step(obs, h, mask)
 
 
 def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
                   training: dict[str, Any], safety: SafetyFilter | None = None,
-                  escape: EscapeConfig | None = None) -> Path:
+                  escape: EscapeConfig | None = None,
+                  team_sizes: tuple[int, int] | None = None) -> Path:
     """Write ``onnx_path`` and its sidecar (each atomically); returns ``onnx_path``.
 
     ``safety``: the lidar safety filter the policy was trained behind (sidecar key
     ``safety_filter``; null when none). ``escape``: the stall escape the model is deployed
     with (``stall_escape``; :mod:`mrnav_ros.core.escape`; null when none). The runtime applies
-    both by default.
+    both by default. ``team_sizes``: the teams the model serves, ``(min, max)`` robots
+    (default: ``spec``'s size only); ``spec`` is the largest team's, whose layout the graph
+    reads (smaller teams are padded and masked, ``core.observation.pad_teammates``).
     """
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
+    sizes = (spec.n_robots, spec.n_robots) if team_sizes is None else tuple(team_sizes)
+    if not 1 <= sizes[0] <= sizes[1] == spec.n_robots:
+        raise ValueError(f"export_policy: team_sizes {sizes} must end at the spec's "
+                         f"{spec.n_robots} robots")
     model = _DeterministicPolicy(policy).eval()
     tmp = onnx_path.with_name(onnx_path.name + ".tmp")
+    hidden = int(getattr(policy, "hidden_size", 0))
+    args: tuple[torch.Tensor, ...] = (torch.zeros(2, spec.obs_dim),
+                                      torch.ones(2, spec.n_robots - 1))
+    inputs, outputs = [INPUT_NAME, MASK_NAME], [OUTPUT_NAME]
+    if hidden:
+        args += (torch.zeros(2, hidden),)
+        inputs.append(STATE_NAME)
+        outputs.append(STATE_OUT_NAME)
     # The legacy TorchScript exporter (dynamo=False) writes opset 17 directly, in under a second;
     # the torch.export-based one took ~8 s here and had to down-convert from a newer opset.
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", UserWarning)
         torch.onnx.export(
-            model, (torch.zeros(2, spec.obs_dim),), str(tmp),
-            input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            model, args, str(tmp), input_names=inputs, output_names=outputs,
+            dynamic_axes={name: {0: "batch"} for name in inputs + outputs},
             opset_version=OPSET, dynamo=False,
         )
     os.replace(tmp, onnx_path)
@@ -103,6 +127,14 @@ def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
         "onnx_opset": OPSET,
         "input": INPUT_NAME,
         "output": OUTPUT_NAME,
+        "inputs": inputs,
+        "outputs": outputs,
+        "team_sizes": list(sizes),
+        "state": None if not hidden else {
+            "size": hidden, "dtype": "float32", "input": STATE_NAME, "output": STATE_OUT_NAME,
+            "initial": "zeros",
+            "reset": "zeros at the start of every episode; the policy node also resets it on "
+                     "a goal change, at start and after a restart (docs/robots.md)"},
         "obs": observation_description(spec),
         "action": action_description(spec),
         "team_spec": spec.to_dict(),
@@ -134,7 +166,8 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     if "distill" in state:  # a mrnav-distill checkpoint: its student, trained without PPO
         return _export_student(state, spec, out, escape)
     cfg = checkpoint_config(state)
-    policy = RobotPolicy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"])
+    policy = make_policy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"],
+                         hidden=int(cfg["hidden"]))
     policy.load_state_dict(state["policy"])
     training = {
         "command": state["command"],
@@ -166,8 +199,8 @@ def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any]) -> EscapeCon
 def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
                     escape: EscapeConfig | None | str) -> Path:
     """Export the student of a ``mrnav-distill`` checkpoint (DAgger: no PPO config, no sigma)."""
-    cfg = state["config"]
-    policy = RobotPolicy(spec, frame=cfg["policy_frame"])
+    cfg = checkpoint_config(state)
+    policy = make_policy(spec, frame=cfg["policy_frame"], hidden=int(cfg["hidden"]))
     policy.load_state_dict(state["policy"])
     training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
                 "teacher": state["teacher"], "iterations": state["iteration"],
@@ -195,6 +228,9 @@ def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy
     path = Path(onnx_path)
     runtime = OnnxPolicy.load(path, spec, safety=None)
     sidecar = runtime.sidecar
+    if runtime.recurrent:
+        raise ValueError(f"{path}: a recurrent model is rebuilt from its checkpoint, not its "
+                         f"ONNX file (give mrnav-train --init-from the checkpoint)")
     training = sidecar.get("training") or {}
     frame = (training.get("config") or {}).get("policy_frame", "body")
     std = training.get("action_std")

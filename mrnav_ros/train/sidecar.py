@@ -25,7 +25,8 @@ from mrnav_ros.runtime.policy import (
 __all__ = ["restamp", "stamp"]
 
 
-def stamp(onnx_path: str | Path, sidecar: dict[str, Any]) -> Path:
+def stamp(onnx_path: str | Path, sidecar: dict[str, Any],
+          version: int = FORMAT_VERSION) -> Path:
     """Make the model and its sidecar vouch for each other, and write both atomically.
 
     The sidecar's digest (:func:`runtime.policy.sidecar_digest`, which leaves out
@@ -36,7 +37,7 @@ def stamp(onnx_path: str | Path, sidecar: dict[str, Any]) -> Path:
     import onnx
 
     onnx_path = Path(onnx_path)
-    sidecar = {**sidecar, "format_version": FORMAT_VERSION}
+    sidecar = {**sidecar, "format_version": int(version)}
     sidecar.pop("onnx_sha256", None)
     model = onnx.load(str(onnx_path))
     kept = [p for p in model.metadata_props if p.key != SIDECAR_DIGEST_KEY]
@@ -71,4 +72,6 @@ def restamp(onnx_path: str | Path) -> Path:
         if sidecar.get(key) != want:
             raise ValueError(f"{onnx_path}: the sidecar's {key} description is not this "
                              f"package's; re-export the model instead")
-    return stamp(onnx_path, sidecar)
+    # A model from before format version 3 has one input and becomes version 2; a version-3
+    # model keeps its version.
+    return stamp(onnx_path, sidecar, 3 if "team_sizes" in sidecar else 2)
