@@ -28,6 +28,8 @@ mrnav_guide:
                                   #   its map is the prior the scans update)
     scan_topic_format: /{name}/scan   # with scans: every member's sensor_msgs/LaserScan
     lidar_mount_yaw: 0.0          # [rad] laser frame -> base_link (as the policy node's)
+    scan_pose_tolerance: 0.05     # [s] a scan is placed at the mocap poses of its stamp; none
+                                  #   this close: the scan is skipped
     sensed_unknown: free          # with scans: never-seen cells count as free | occupied
     map_resolution: 0.05          # [m] cell of the sensed map
     no_return_range: 2.0          # [m] a beam with no return (+inf) clears this far

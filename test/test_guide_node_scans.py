@@ -70,6 +70,10 @@ class ScanRig(GuideRig):
                                angle_increment=f["angle_increment"])
                 msg.angle_max, msg.range_min, msg.range_max = \
                     f["angle_max"], f["range_min"], f["range_max"]
+            from builtin_interfaces.msg import Time
+
+            t = self.harness.t  # the time of the poses just published
+            msg.header.stamp = Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
             self.scan_pubs[name].publish(msg)
             sent += 1
         assert spin_until(self.executor, lambda: self.node.scans_integrated
@@ -149,6 +153,20 @@ def test_bad_scans_are_refused_or_skipped_and_the_node_keeps_guiding(ctx: Any) -
         rig.step()
         rig.node.tick()
         assert rig.node.state == "guiding" and rig.node.published > published
+    finally:
+        rig.close()
+
+
+def test_a_scan_is_placed_at_the_poses_of_its_own_stamp(ctx: Any) -> None:
+    rig = ScanRig(ctx, TEAMMATES, GOAL)
+    try:
+        for _ in range(3):
+            rig.step()
+        rig.scan_all()  # stamped now: poses of this time exist
+        assert rig.node.scans_integrated == 3
+        rig.harness.t += 0.3  # a scan stamped 0.3 s after the last poses (fresh as they are)
+        rig.scan_all()
+        assert rig.node.scans_skipped == 3 and "within 0.05 s" in rig.node.scan_problem
     finally:
         rig.close()
 

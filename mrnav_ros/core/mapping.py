@@ -5,11 +5,10 @@ lidar (an RPLIDAR A2: 720 beams of 12 m at 10 Hz). That is mapping with known po
 half of SLAM. :class:`ScanMapper` keeps a log-odds occupancy grid over the arena and folds in
 one scan at a time (:meth:`ScanMapper.integrate`):
 
-- A beam's cells from the lidar to one cell short of its return are **free**, the cell of
-  the return is **occupied** (the cell-long gap keeps a beam that meets a wall at a glancing
-  angle from freeing the face cells just before its return). The cells a beam crosses are
-  those of the points ``(k + 1/2) res / 2`` metres along it, ``k = 0, 1, ...``, while short
-  of its extent (half-cell steps: no cell a beam crosses by more than a sliver is missed).
+- A beam's cells from the lidar to its return are **free**, the cell of the return is
+  **occupied**. The cells a beam crosses are those of the points ``(k + 1/2) res / 2``
+  metres along it, ``k = 0, 1, ...``, while short of its extent (half-cell steps: no cell a
+  beam crosses by more than a sliver is missed).
   Within one scan each cell counts once, and a cell holding a return counts as occupied even
   where other beams of that scan pass through it; then its log-odds moves by ``hit`` or
   ``miss``, clamped to ``[clamp_min, clamp_max]`` (slam_toolbox's and OctoMap's rule).
@@ -131,18 +130,17 @@ def beam_directions(yaw: float, n: int, angle_min: float, angle_increment: float
 
 
 def classify_ranges(ranges: Any, range_min: float, range_max: float,
-                    no_return_range: float, gap: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                    no_return_range: float) -> tuple[np.ndarray, np.ndarray]:
     """Each beam's free extent [m] and whether it holds a return (REP-117).
 
-    A reading in ``[range_min, range_max]`` is a return at that range, free up to ``gap``
-    short of it; ``+inf`` or one beyond
+    A reading in ``[range_min, range_max]`` is a return at that range; ``+inf`` or one beyond
     ``range_max`` is no return, free up to ``no_return_range``; NaN, ``-inf`` and readings
     below ``range_min`` (zero, negative) are invalid: extent 0, no return.
     """
     r = np.asarray(ranges, dtype=np.float64)
     hit = (r >= range_min) & (r <= range_max)
     none = (r > range_max) & ~np.isnan(r)
-    extent = np.where(hit, r - gap, np.where(none, float(no_return_range), 0.0))
+    extent = np.where(hit, r, np.where(none, float(no_return_range), 0.0))
     return extent, hit
 
 
@@ -255,8 +253,7 @@ class ScanMapper:
             raise ValueError(f"ScanMapper.integrate: origin must be finite, got {o}")
         mates = np.zeros((0, 2)) if team_positions is None else \
             np.asarray(team_positions, dtype=np.float64).reshape(-1, 2)
-        extent, hit = classify_ranges(r, range_min, range_max, cfg.no_return_range,
-                                      cfg.resolution)
+        extent, hit = classify_ranges(r, range_min, range_max, cfg.no_return_range)
         with np.errstate(invalid="ignore"):  # inf * 0 where a reading is no return
             ends = o + r[:, None] * dirs
         if mates.size and hit.any():
@@ -328,10 +325,12 @@ class MappedGuide:
 
     - there is no field yet, or the goal moved (:meth:`set_goal`);
     - a cell of the current route (the grid path from the centroid to the goal at the last
-      plan, or the path from where the centroid is now) turned blocked: the route runs into
-      a wall that a scan has just shown;
-    - cells turned free, at most every ``replan_period`` seconds: a shorter route may have
-      opened (rare with unknown cells free; how exploration goes with them occupied).
+      plan, or the path from where the centroid is now) turned blocked even with no margin
+      (closer than R to a wall that a scan has just shown): at once;
+    - the route came within R + ``margin`` of a newly seen wall, or cells turned free (a
+      shorter route may have opened), at most every ``replan_period`` seconds. As the scans
+      refine a wall near the route, cells on the rim of its inflated band flip; re-planning
+      at each flip made the guide point jump from tick to tick.
 
     Changes elsewhere leave the route as short as it was (blocking cells off the route only
     lengthens other paths), so they wait. :attr:`replans` counts the rebuilds.
@@ -367,6 +366,10 @@ class MappedGuide:
         self._planned_at = -math.inf
         self._opened = False
         """Cells opened since the last plan (a re-plan is due once the period has passed)."""
+        self._near = False
+        """The route came within the margin of a newly seen wall (a re-plan is due too)."""
+        self.reason = ""
+        """Why the last re-plan happened (new goal, a wall on the route, cells opened)."""
 
     def set_goal(self, goal: Any) -> None:
         """Head for ``goal (2,)``; the next :meth:`refresh` re-plans if it moved."""
@@ -409,8 +412,20 @@ class MappedGuide:
             self.free = free
             here = self.field.path_from(c, length=math.inf) \
                 if self.field.reaches(c) else np.zeros((0, 2))
-            replan = self._cut(free, self.route) or self._cut(free, here)
-        replan |= self._opened and now - self._planned_at >= self.replan_period
+            hard = free if self.margin <= 0 else \
+                self.mapper.free_cells(self.guide.resolution, 0.0)
+            replan = self._cut(hard, self.route) or self._cut(hard, here)
+            if replan:
+                self.reason = "a wall on the route"
+            else:
+                self._near |= self._cut(free, self.route) or self._cut(free, here)
+        if not replan and (self._opened or self._near) \
+                and now - self._planned_at >= self.replan_period:
+            replan = True
+            self.reason = "the route within the margin of a wall" if self._near \
+                else "cells opened"
+        elif self.field is None:
+            self.reason = "new goal"
         self._blocked = blocked
         if not replan:
             return False
@@ -428,7 +443,7 @@ class MappedGuide:
         self.route = self.field.path_from(c, length=math.inf) if self.field.reachable \
             else np.zeros((0, 2))
         self._planned_at = float(now)
-        self._opened = False
+        self._opened = self._near = False
         self.replans += 1
         return True
 

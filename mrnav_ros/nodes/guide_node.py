@@ -32,7 +32,9 @@ on that grid inflated by R + ``margin`` (never-seen cells count as ``sensed_unkn
 default) and re-plans when the map changes the route (:class:`core.mapping.MappedGuide`, the
 one rule ``mrnav-eval --guide-points sensed`` uses). With ``map_topic`` set too, the map from
 that topic is the prior that the scans update (scans wait for it). A scan from a robot with no
-fresh pose is skipped; one whose beam count disagrees with its header is refused
+fresh pose, or none within ``scan_pose_tolerance`` of the scan's header stamp (each scan is
+placed at the poses of its own time, from the members' recent mocap poses), is skipped; one
+whose beam count disagrees with its header is refused
 (:func:`mrnav_ros.nodes.watchdog.scan_problem`, the policy node's check).
 
 Whatever the source, the node publishes its belief for RViz (``config/mrnav.rviz``): the route
@@ -48,6 +50,8 @@ scans skipped or refused and why.
 from __future__ import annotations
 
 import array
+import bisect
+import collections
 import dataclasses
 import math
 import sys
@@ -88,6 +92,7 @@ from mrnav_ros.nodes.watchdog import (
     goal_point,
     planar_pose,
     scan_problem,
+    stamp_seconds,
 )
 from mrnav_ros.resources import ResourceNotFound
 
@@ -134,6 +139,7 @@ class GuideNode(Node):
             "map_period": 1.0,
             "status_topic": "/team/guide_status",
             "markers_topic": "/team/guide_markers",
+            "scan_pose_tolerance": 0.05,
         }
         try:
             p = declare_parameters(self, defaults)
@@ -168,6 +174,10 @@ class GuideNode(Node):
                 resolution=p["map_resolution"], no_return_range=p["no_return_range"],
                 mate_tolerance=p["mate_tolerance"], unknown=p["sensed_unknown"])
             self.mount_yaw = float(p["lidar_mount_yaw"])
+            self.pose_tolerance = float(p["scan_pose_tolerance"])
+            if not (math.isfinite(self.pose_tolerance) and self.pose_tolerance > 0):
+                raise StartupError(f"scan_pose_tolerance must be positive, got "
+                                   f"{p['scan_pose_tolerance']!r}")
             self.map_period = float(p["map_period"])
             if not (math.isfinite(self.mount_yaw) and math.isfinite(self.map_period)
                     and self.map_period > 0):
@@ -190,6 +200,10 @@ class GuideNode(Node):
         self._timeout = timeout
         self._positions: dict[str, np.ndarray] = {}
         self._yaws: dict[str, float] = {}
+        self._history: dict[str, collections.deque] = {
+            name: collections.deque(maxlen=256) for name in self.team}
+        """Each member's recent poses ``(stamp, x, y, yaw)`` by header stamp, to place a scan
+        at the pose of its own time."""
         self.scans_integrated = 0
         self.scans_skipped = 0
         """Scans from a member whose pose was missing, stale or invalid at the scan."""
@@ -249,6 +263,21 @@ class GuideNode(Node):
         self.watchdog.mark("pose " + name, self._now())
         self._positions[name] = np.array(pose[:2])
         self._yaws[name] = float(pose[2])
+        history = self._history[name]
+        stamp = stamp_seconds(msg)
+        if history and stamp < history[-1][0]:
+            history.clear()  # the clock went back (a restarted simulation)
+        history.append((stamp, float(pose[0]), float(pose[1]), float(pose[2])))
+
+    def _pose_at(self, name: str, stamp: float) -> tuple[float, float, float] | None:
+        """Member ``name``'s pose nearest to ``stamp`` within ``scan_pose_tolerance``."""
+        history = self._history[name]
+        if not history:
+            return None
+        k = bisect.bisect_left([h[0] for h in history], stamp)
+        best = min((history[j] for j in (k - 1, k) if 0 <= j < len(history)),
+                   key=lambda h: abs(h[0] - stamp))
+        return best[1:] if abs(best[0] - stamp) <= self.pose_tolerance else None
 
     def _fresh_pose(self, name: str, now: float) -> str:
         """Why member ``name``'s pose cannot place a scan now ("" if it can)."""
@@ -270,21 +299,27 @@ class GuideNode(Node):
                 self.get_logger().warning(self.scan_problem)
             return
         why = self._fresh_pose(name, now)
+        stamp = stamp_seconds(msg)
+        own = self._pose_at(name, stamp) if not why else None
+        if not why and own is None:
+            why = (f"no pose of {name} within {self.pose_tolerance:g} s of the scan's stamp "
+                   f"{stamp:.3f}")
         if why or self.mapper is None:
             self.scans_skipped += 1
             self.scan_problem = (f"scan of {name} skipped: {why}" if why else
                                  f"scan of {name} skipped: no prior map on {self.map_topic} "
                                  f"yet")
             return
-        mates = np.stack([self._positions[n] for n in self.team
-                          if not self._fresh_pose(n, now)])
-        dirs = beam_directions(self._yaws[name], ranges.size, msg.angle_min,
-                               msg.angle_increment, self.mount_yaw)
-        self.mapper.integrate(self._positions[name], dirs, ranges, float(msg.range_min),
+        mates = [self._pose_at(n, stamp) for n in self.team if not self._fresh_pose(n, now)]
+        mates = np.array([m[:2] for m in mates if m is not None])
+        origin = np.array(own[:2])
+        dirs = beam_directions(own[2], ranges.size, msg.angle_min, msg.angle_increment,
+                               self.mount_yaw)
+        self.mapper.integrate(origin, dirs, ranges, float(msg.range_min),
                               float(msg.range_max), mates)
         self.scans_integrated += 1
         hit = (ranges >= msg.range_min) & (ranges <= msg.range_max)
-        self._returns[name] = self._positions[name] + ranges[hit, None] * dirs[hit]
+        self._returns[name] = origin + ranges[hit, None] * dirs[hit]
 
     def _on_map(self, msg: OccupancyGrid) -> None:
         """Take a map_server / slam_toolbox map (inflated by R + margin) as the free cells."""
@@ -352,6 +387,14 @@ class GuideNode(Node):
             centroid = np.stack([self._positions[name] for name in self.team]).mean(axis=0)
             if self.mapped.refresh(centroid, now):
                 self.publish_path()
+                route = self.mapped.route
+                length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) \
+                    if len(route) > 1 else math.nan
+                self.get_logger().info(
+                    f"re-planned ({self.mapped.reason}; {self.mapped.replans} so far): route "
+                    f"{length:.1f} m from ({centroid[0]:.2f}, {centroid[1]:.2f}), margin "
+                    f"{self.mapped.margin:g} m, {100 * self.mapper.sensed_fraction():.0f} % "
+                    f"sensed; guide point {np.round(self.mapped.guide_point(centroid), 2)}")
             self.field = self.mapped.field
         if problems or self.field is None:
             why = "; ".join(pr.describe() for pr in problems) if problems \

@@ -167,7 +167,7 @@ def _integrate(logodds, observed, active, origins, dirs, ranges, range_min, rang
             for k in range(k_beams):
                 r = ranges[b, i, k]
                 if r >= range_min and r <= range_max:
-                    extent = r - res
+                    extent = r
                 elif r > range_max:
                     extent = no_return
                 else:
