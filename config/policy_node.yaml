@@ -49,3 +49,8 @@
     stall_escape: model           # map-free stall escape before the policy (not in the paper):
                                   #   model = as the model's sidecar records, on, or off
                                   #   (mrnav_ros.core.escape)
+    memory_reset_distance: 0.5    # [m] a recurrent model's state h is zeroed when the goal
+                                  #   moves farther than this (and at start); a stale tick
+                                  #   does not advance it (mrnav_ros.nodes.memory)
+    memory_reset_jump: 1.0        # [m] ... and when the robot's pose jumps farther than this
+                                  #   between driving ticks (a new episode in a simulator)

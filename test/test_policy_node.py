@@ -217,6 +217,42 @@ def test_stale_stream_zeroes_command_within_timeout(rig_factory: Any, models: di
     assert speeds(rig.harness.commands)[-1] > 0.5
 
 
+def test_recurrent_state_resets_on_a_goal_change_and_holds_on_a_stale_tick(
+        rig_factory: Any, tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    from mrnav_ros.train.export import export_policy
+    from mrnav_ros.train.networks import RecurrentRobotPolicy
+
+    torch.manual_seed(0)
+    model = export_policy(RecurrentRobotPolicy(SPEC, hidden=8).eval(), SPEC,
+                          tmp_path / "recurrent.onnx", {})
+    rig = rig_factory(model, input_timeout=0.5, safety_filter="off", stall_escape="off")
+    rig.run(1.6)
+    memory = rig.node.memory
+    assert rig.node.decision.state is PolicyState.DRIVING
+    assert memory.hidden_size == 8 and np.abs(memory.state).max() > 0  # h advanced
+    assert memory.resets == {"start": 1, "goal": 0, "jump": 0}
+    # A stale scan: the ticks publish zero and h stays as the last driving tick left it.
+    rig.harness.streams = rig.harness.streams - {"scan"}
+    rig.run(1.0)
+    assert rig.node.decision.state is PolicyState.STALE
+    held = memory.state.copy()
+    rig.run(1.5)
+    np.testing.assert_array_equal(memory.state, held)
+    rig.harness.streams = rig.harness.streams | {"scan"}
+    rig.run(1.0)
+    assert not np.array_equal(memory.state, held)  # driving again: h moves on
+    # The goal nudged in place: no reset; moved across the arena: a new episode.
+    rig.harness.goal = (8.2, 5.0)
+    rig.run(1.0)
+    assert memory.resets["goal"] == 0
+    rig.harness.goal = (2.0, 2.0)
+    rig.run(1.0)
+    assert memory.resets["goal"] == 1
+    values = {kv.key: kv.value for kv in rig.harness.statuses[-1].status[0].values}
+    assert values["memory_resets"] == "start=1 goal=1 jump=0"
+
+
 def test_goal_reached_stops(rig_factory: Any, models: dict[str, Path]) -> None:
     rig = rig_factory(models["goal"])
     rig.run(1.0)

@@ -170,6 +170,10 @@ class OnnxController(_RowPolicyController):
         self.escape = self.policy.escape
         self.name = name or self.path.stem
 
+    def reset(self, scenarios: Any) -> None:
+        """New episodes: a recurrent model's states start at zero."""
+        self.policy.reset()
+
     def _rows(self, rows: np.ndarray) -> np.ndarray:
         return self.policy.act(rows)
 

@@ -71,6 +71,7 @@ from mrnav_ros.nodes.parameters import (
     team_names,
 )
 from mrnav_ros.nodes.policy_tick import policy_command, status_values
+from mrnav_ros.nodes.memory import RESET_DISTANCE, RESET_JUMP, PolicyMemory
 from mrnav_ros.nodes.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS, subscribe_goal
 from mrnav_ros.nodes.tick_sync import ScanFreshness
 from mrnav_ros.nodes.watchdog import (
@@ -170,6 +171,9 @@ class PolicyNode(Node):
             else escape_choice
         self.escape = None if escape is None else StallEscape(escape)
         """The stall escape's state (None: off); it advances once per driving tick."""
+        self.memory = PolicyMemory(self.policy, positive(p, "memory_reset_distance"),
+                                   positive(p, "memory_reset_jump"))
+        """A recurrent model's state and its reset rule (nodes.memory)."""
         self.model_name = str(getattr(self.policy, "path", p["model_path"]))
         sf = getattr(self.policy, "safety", None)
         self.safety_name = "off" if sf is None else \
@@ -262,6 +266,8 @@ class PolicyNode(Node):
             "warn_period": 2.0,
             "safety_filter": "model",
             "stall_escape": "model",
+            "memory_reset_distance": RESET_DISTANCE,
+            "memory_reset_jump": RESET_JUMP,
         }
         return declare_parameters(self, defaults, text_numbers=("safety_filter",))
 
@@ -358,10 +364,16 @@ class PolicyNode(Node):
                 goal = self.escape.target(centroid, goal)
             except ValueError as exc:  # a non-finite pose or goal: no command from it
                 return None, InputProblem("observation", "invalid", None, str(exc))
+        memory = self.memory.hidden_size > 0
+        if memory:  # the team goal, not the escape's virtual one, marks an episode
+            self.memory.before_tick(self._goal, np.asarray(self._poses[self.robot_name][:2]))
         out = policy_command(self.policy, self.spec, scan.ranges, scan.angle_min,
                              scan.angle_increment, scan.range_min, scan.range_max,
                              self.mount_yaw, self.min_coverage, self._poses[self.robot_name],
-                             mates, velocity, goal, self.v_max)
+                             mates, velocity, goal, self.v_max,
+                             self.memory.state if memory else None)
+        if out.state is not None:  # only a tick that commands the policy's action advances h
+            self.memory.commit(out.state)
         self.last_beams = out.beams
         if out.inference is not None:
             self.inference.add(out.inference)
@@ -480,6 +492,7 @@ class PolicyNode(Node):
                                self.processing, self.observation_age, self.model_name,
                                self.safety_name)
         values["stall_escape"] = self._escape_status()
+        values["memory_resets"] = self.memory.describe()
         values["tick_sync_released"] = (" ".join(f"{k}={v}" for k, v in self.deferred.items())
                                         if self.tick_sync else "off")
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]

@@ -31,18 +31,21 @@ class PolicyCommand(NamedTuple):
     """The resampled beams (None: the scan could not be used)."""
     inference: float | None
     """Seconds the policy took (None when it did not run)."""
+    state: np.ndarray | None = None
+    """The recurrent policy's next state (None: no command, so the state must not advance)."""
 
 
 def policy_command(policy: Any, spec: TeamSpec, ranges: np.ndarray, angle_min: float,
                    angle_increment: float, range_min: float, range_max: float,
                    mount_yaw: float, min_coverage: float, pose: tuple[float, float, float],
                    mates: np.ndarray, velocity_body: np.ndarray, goal: np.ndarray,
-                   v_max: float) -> PolicyCommand:
+                   v_max: float, state: np.ndarray | None = None) -> PolicyCommand:
     """Resample, observe, infer, clip.
 
     ``pose`` is the robot's ``(x, y, heading)``, ``mates`` the teammates' positions (M, 2) in
     team order, ``velocity_body`` the velocity for ``o_v`` in the body frame (odometry or the
-    last command).
+    last command). ``state``: a recurrent policy's state ``(1, hidden)`` before the step; the
+    next one comes back in ``PolicyCommand.state`` only with a command.
     """
     beams, why = beams_from_scan(np.asarray(ranges, dtype=np.float32), angle_min,
                                  angle_increment, range_min, range_max, spec, mount_yaw,
@@ -59,13 +62,16 @@ def policy_command(policy: Any, spec: TeamSpec, ranges: np.ndarray, angle_min: f
         return PolicyCommand(None, InputProblem("observation", "invalid", None, str(exc)),
                              beams, None)
     start = time.perf_counter()
-    action = policy.act(obs)
+    if state is None:
+        action, next_state = policy.act(obs), None
+    else:
+        action, next_state = policy.step(obs[None], state)
     inference = time.perf_counter() - start
     if np.any(getattr(policy, "last_nonfinite", False)) or not np.isfinite(action).all():
         return PolicyCommand(None, InputProblem("policy", "invalid", None, "non-finite action"),
                              beams, inference)
     return PolicyCommand(clip_action(np.asarray(action, dtype=np.float64).reshape(2), v_max),
-                         None, beams, inference)
+                         None, beams, inference, next_state)
 
 
 def status_values(decision: Decision, last_command: tuple[float, float], ticks: int,

@@ -25,8 +25,7 @@ from mrnav_ros.runtime.policy import (
 __all__ = ["restamp", "stamp"]
 
 
-def stamp(onnx_path: str | Path, sidecar: dict[str, Any],
-          version: int = FORMAT_VERSION) -> Path:
+def stamp(onnx_path: str | Path, sidecar: dict[str, Any]) -> Path:
     """Make the model and its sidecar vouch for each other, and write both atomically.
 
     The sidecar's digest (:func:`runtime.policy.sidecar_digest`, which leaves out
@@ -37,7 +36,10 @@ def stamp(onnx_path: str | Path, sidecar: dict[str, Any],
     import onnx
 
     onnx_path = Path(onnx_path)
-    sidecar = {**sidecar, "format_version": int(version)}
+    # A sidecar that describes the teammate mask (``team_sizes``) is of the current version;
+    # one without is a single-input model of version 2 (hand-built test models, restamps).
+    version = FORMAT_VERSION if "team_sizes" in sidecar else 2
+    sidecar = {**sidecar, "format_version": version}
     sidecar.pop("onnx_sha256", None)
     model = onnx.load(str(onnx_path))
     kept = [p for p in model.metadata_props if p.key != SIDECAR_DIGEST_KEY]
@@ -72,6 +74,4 @@ def restamp(onnx_path: str | Path) -> Path:
         if sidecar.get(key) != want:
             raise ValueError(f"{onnx_path}: the sidecar's {key} description is not this "
                              f"package's; re-export the model instead")
-    # A model from before format version 3 has one input and becomes version 2; a version-3
-    # model keeps its version.
-    return stamp(onnx_path, sidecar, 3 if "team_sizes" in sidecar else 2)
+    return stamp(onnx_path, sidecar)
