@@ -61,6 +61,7 @@ from mrnav_ros.console import console_main
 from mrnav_ros.core.escape import EscapeConfigError, StallEscape, parse_escape_choice
 from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
+from mrnav_ros.nodes.memory import RESET_DISTANCE, RESET_JUMP, PolicyMemory
 from mrnav_ros.nodes.parameters import (
     TEAM_PARAMETERS,
     declare_parameters,
@@ -71,7 +72,6 @@ from mrnav_ros.nodes.parameters import (
     team_names,
 )
 from mrnav_ros.nodes.policy_tick import policy_command, status_values
-from mrnav_ros.nodes.memory import RESET_DISTANCE, RESET_JUMP, PolicyMemory
 from mrnav_ros.nodes.qos import COMMAND_QOS, SENSOR_QOS, STATUS_QOS, subscribe_goal
 from mrnav_ros.nodes.tick_sync import ScanFreshness
 from mrnav_ros.nodes.watchdog import (

@@ -116,7 +116,8 @@ def _sense(positions, segments, n_segments, cos_r, sin_r, max_range, radius, res
             count = 0
             for e in range(n_segments[b]):
                 ax, ay = segments[b, e, 0] - px, segments[b, e, 1] - py
-                ex, ey = segments[b, e, 2] - segments[b, e, 0], segments[b, e, 3] - segments[b, e, 1]
+                ex = segments[b, e, 2] - segments[b, e, 0]
+                ey = segments[b, e, 3] - segments[b, e, 1]
                 ll = ex * ex + ey * ey
                 t = 0.0 if ll < 1e-12 else min(max(-(ax * ex + ay * ey) / ll, 0.0), 1.0)
                 if math.hypot(ax + t * ex, ay + t * ey) <= max_range:

@@ -45,8 +45,8 @@ import torch
 from mrnav_ros.console import console_main
 from mrnav_ros.core.observation import clip_action, obs_slices
 from mrnav_ros.core.spec import ConfigError, TeamSpec
-from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
+from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
 from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
@@ -121,8 +121,9 @@ class DistillConfig:
                                       f"{value!r}")
                 continue
             if f.type in ("int", int):
+                least = 0 if f.name in ("seed", "eval_every", "pool_seed", "hidden") else 1
                 ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) \
-                    and value >= (0 if f.name in ("seed", "eval_every", "pool_seed", "hidden") else 1)
+                    and value >= least
             elif f.type in ("bool", bool):
                 ok = isinstance(value, bool)
             else:
@@ -213,7 +214,8 @@ class DistillTrainer:
             horizon=cfg.horizon, seed=cfg.seed, backend="fused")
         self.teacher: TeacherFields | SensedTeacherFields = (
             SensedTeacherFields(spec, cfg.num_envs, self.teacher_cfg)
-            if cfg.teacher_sensing == "seen" else TeacherFields(spec, cfg.num_envs, self.teacher_cfg))
+            if cfg.teacher_sensing == "seen"
+            else TeacherFields(spec, cfg.num_envs, self.teacher_cfg))
         self.obs = self.world.reset(seed=cfg.seed)
         self._assign(np.arange(cfg.num_envs))
         # The student's state per robot (recurrent students) and the episode-start flags.

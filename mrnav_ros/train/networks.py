@@ -386,7 +386,7 @@ class RecurrentRobotPolicy(RobotPolicy):
 
     def step(self, obs: torch.Tensor, h: torch.Tensor, mask: torch.Tensor | None = None
              ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step: ``(mean (B, 2), h' (B, hidden))`` from ``obs (B, obs_dim)``, ``h (B, hidden)``."""
+        """One step: ``(mean (B, 2), h' (B, hidden))`` from ``obs (B, obs_dim)`` and ``h``."""
         features, cos, sin = self.encoder.encode(obs, mask)
         h_next = self.gru(features, h)
         out = self.v_max * self.mean_head(torch.cat([features, h_next], dim=-1))
