@@ -233,6 +233,7 @@ class CheckpointController(TorchPolicyController):
             CHECKPOINT_NAME,
             checkpoint_config,
             config_escape,
+            config_hidden,
             config_safety_filter,
             load_checkpoint,
         )
@@ -248,7 +249,7 @@ class CheckpointController(TorchPolicyController):
             raise ConfigError(f"{self.path}: checkpoint was trained for another team: "
                               + "; ".join(diff))
         cfg = checkpoint_config(state)
-        policy = make_policy(trained, frame=cfg["policy_frame"], hidden=int(cfg["hidden"]))
+        policy = make_policy(trained, frame=cfg["policy_frame"], hidden=config_hidden(cfg))
         policy.load_state_dict(state["policy"])
         policy.eval()
         name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME

@@ -96,16 +96,19 @@ def _goal(x: float, y: float) -> Any:
 TEAM_POSES = {"robot1": (2.0, 5.0, 0.3), "robot2": (1.2, 5.8, 0.3), "robot3": (1.2, 4.2, 0.3)}
 
 
-def export_untrained(folder: Path) -> Path:
-    """Export a randomly initialised paper-architecture policy (torch, in a subprocess)."""
+def export_untrained(folder: Path, hidden: int = 0) -> Path:
+    """Export a randomly initialised paper-architecture policy (torch, in a subprocess).
+
+    ``hidden`` > 0: the recurrent policy with a state of that size.
+    """
     path = folder / "untrained.onnx"
     code = ("import sys; from mrnav_ros.core.spec import TeamSpec; "
-            "from mrnav_ros.train.networks import RobotPolicy; "
+            "from mrnav_ros.train.networks import make_policy; "
             "from mrnav_ros.train.export import export_policy; import torch; "
             "torch.manual_seed(0); spec = TeamSpec.load(); "
-            "export_policy(RobotPolicy(spec), spec, sys.argv[1], "
+            "export_policy(make_policy(spec, hidden=int(sys.argv[2])), spec, sys.argv[1], "
             "{'note': 'random initialisation, for benchmarking only'})")
-    subprocess.run([sys.executable, "-c", code, str(path)], check=True)
+    subprocess.run([sys.executable, "-c", code, str(path), str(int(hidden))], check=True)
     return path
 
 
@@ -279,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
                         "mrnav_policy.onnx)")
     parser.add_argument("--untrained", action="store_true",
                         help="benchmark a randomly initialised paper-architecture network")
+    parser.add_argument("--recurrent", type=int, default=0, metavar="H",
+                        help="with --untrained: the recurrent policy with a state of H")
     parser.add_argument("--scan-count", type=int, default=720, help="dense beams per scan")
     parser.add_argument("--ticks", type=int, default=2000, help="in-process ticks to time")
     parser.add_argument("--samples", type=int, default=300, help="end-to-end samples")
@@ -288,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     with tempfile.TemporaryDirectory(prefix="mrnav-bench-") as tmp:
         if args.untrained:
-            model = export_untrained(Path(tmp))
+            model = export_untrained(Path(tmp), args.recurrent)
         else:
             try:
                 model = model_path(args.model or "mrnav_policy.onnx")

@@ -22,7 +22,8 @@ from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import ConfigError
 
 __all__ = ["BEST_NAME", "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "SAFE_GLOBALS",
-           "checkpoint_config", "config_escape", "config_safety_filter", "load_checkpoint"]
+           "checkpoint_config", "config_escape", "config_hidden", "config_safety_filter",
+           "load_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 """The checkpoint's file name in a run directory."""
@@ -64,9 +65,15 @@ def checkpoint_config(state: dict[str, Any]) -> dict[str, Any]:
     """The PPOConfig dict of a loaded checkpoint.
 
     Fields added since it was written get the value that reproduces its networks
-    (``policy_frame``: ``body``; ``hidden``: 0, no memory).
+    (``policy_frame``: ``body``). A recurrent student's config also holds ``hidden`` (read
+    with :func:`config_hidden`).
     """
-    return {"policy_frame": "body", "hidden": 0, **state["config"]}
+    return {"policy_frame": "body", **state["config"]}
+
+
+def config_hidden(config: dict[str, Any]) -> int:
+    """The size of a checkpoint's policy state: 0 (absent) for the reactive RobotPolicy."""
+    return int(config.get("hidden", 0))
 
 
 def config_safety_filter(config: dict[str, Any]) -> SafetyFilter | None:

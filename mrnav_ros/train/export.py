@@ -53,6 +53,7 @@ from mrnav_ros.train.checkpoints import (
     CHECKPOINT_NAME,
     checkpoint_config,
     config_escape,
+    config_hidden,
     config_safety_filter,
     load_checkpoint,
 )
@@ -167,7 +168,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         return _export_student(state, spec, out, escape)
     cfg = checkpoint_config(state)
     policy = make_policy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"],
-                         hidden=int(cfg["hidden"]))
+                         hidden=config_hidden(cfg))
     policy.load_state_dict(state["policy"])
     training = {
         "command": state["command"],
@@ -200,7 +201,7 @@ def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
                     escape: EscapeConfig | None | str) -> Path:
     """Export the student of a ``mrnav-distill`` checkpoint (DAgger: no PPO config, no sigma)."""
     cfg = checkpoint_config(state)
-    policy = make_policy(spec, frame=cfg["policy_frame"], hidden=int(cfg["hidden"]))
+    policy = make_policy(spec, frame=cfg["policy_frame"], hidden=config_hidden(cfg))
     policy.load_state_dict(state["policy"])
     training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
                 "teacher": state["teacher"], "iterations": state["iteration"],
