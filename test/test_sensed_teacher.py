@@ -133,3 +133,25 @@ def test_sensing_refuses_a_wrong_shape_and_a_plan() -> None:
         teacher.assign(0, _scene(), plan=np.zeros((2, 3, 2)))
     with pytest.raises(ValueError, match="sensing"):
         SensedTeacherFields(SPEC, 1, sensing="map")
+
+
+def test_own_sensing_gives_each_robot_the_label_of_its_own_map() -> None:
+    """With ``own``, robot i's label is the team teacher's for robot i on robot i's map."""
+    scene = _scene(_box(3.6, 3.0, 4.0, 7.0))
+    own = SensedTeacherFields(SPEC, 1, sensing="own")
+    own.assign(0, scene)
+    pos = (scene.starts + [0.5, 0.0])[None]
+    out = own.actions(pos, np.zeros((1, 3)))
+    assert out.shape == (1, 3, 2)
+    for i in range(SPEC.n_robots):  # a team teacher fed robot i's map alone
+        alone = SensedTeacherFields(SPEC, 1)
+        alone.assign(0, scene)
+        alone.map.sense(pos)  # fills the map, to be replaced by robot i's own
+        alone.map.seen[0], alone.map.clearance[0] = own.map.seen[i], own.map.clearance[i]
+        alone._plan(0, pos[0], place=True)
+        from mrnav_ros.sim.teacher import teacher_actions
+
+        ref = teacher_actions(pos, np.zeros((1, 3)), alone.slots, alone.cost,
+                              alone.map.clearance, SPEC, alone.config, alone.fixed)
+        np.testing.assert_allclose(out[0, i], ref[0, i], atol=1e-6)
+    assert not np.array_equal(own.map.clearance[0], own.map.clearance[1])  # maps differ

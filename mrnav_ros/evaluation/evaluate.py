@@ -229,11 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--teacher-plan", action="store_true",
                         help="the teacher follows the reference planner's tracks and goal "
                         "places instead of placing and routing the team itself")
-    parser.add_argument("--teacher-sensing", choices=("map", "seen", "visible"), default="map",
+    parser.add_argument("--teacher-sensing", choices=("map", "seen", "visible", "own"),
+                        default="map",
                         help="what the teacher plans on: the map (default); 'seen', the "
-                        "obstacles within lidar range of anywhere the team has been; "
-                        "'visible', those within lidar range now (a map-free reference, "
-                        "mrnav_ros.evaluation.seen_teacher)")
+                        "surface the team's lidar rays have hit this episode; 'visible', "
+                        "what they hit now; 'own', what each robot's own rays have hit "
+                        "(map-free references, mrnav_ros.sim.sensed_teacher)")
     parser.add_argument("--names", nargs="+", default=None,
                         help="method names: policy groups, then checkpoint groups, then APF, "
                         "then the planner, then the teacher")

@@ -23,9 +23,11 @@ Per step (:meth:`SensedTeacherFields.actions`, the same interface as
    last plan's fields.
 
 ``sensing="seen"`` remembers the episode's surface; ``"visible"`` forgets it at every step
-(what the team senses now, the paper's reactive view; it re-plans much more often).
-``mode="own"`` would need one set of fields per robot and is not offered here: its map
-(:class:`SensedMap` ``mode="own"``) is measured by ``mrnav-bench-sim --teacher``.
+(what the team senses now, the paper's reactive view; it re-plans much more often);
+``"own"`` gives each robot its own map, from its own rays only, and its own plan: robot i's
+label is what the team teacher would command robot i on robot i's map (the team's positions
+are known to every robot, as the observation's teammate part is). It is closer to what one
+robot's memory can hold, and costs N plans where the team's costs one.
 
 Cost: ``mrnav-bench-sim --teacher`` prints the label cost per team-step over whole episodes at
 B = 64, every sensing step and re-plan included.
@@ -49,8 +51,9 @@ from mrnav_ros.sim.teacher_fields import plan_fields
 __all__ = ["COARSEN", "CUT_LOOKAHEAD", "ROUTE_TOLERANCE", "SENSING", "SensedTeacherFields",
            "coarsened", "refined"]
 
-SENSING = ("seen", "visible")
-"""What the sensed teacher plans on: the episode's sensed surface, or what is sensed now."""
+SENSING = ("seen", "visible", "own")
+"""What the sensed teacher plans on: the surface the team has sensed this episode, what it
+senses now, or (``own``) what each robot has sensed itself this episode."""
 ROUTE_TOLERANCE = 0.25
 """Clearance [m] a route cell may lose to new surface before the route is planned again."""
 CUT_LOOKAHEAD = 0.6
@@ -165,8 +168,12 @@ class SensedTeacherFields:
         self.coarsen = coarsen
         self._plan_config = dataclasses.replace(
             self.config, resolution=self.config.resolution * coarsen)
-        b, n = int(n_envs), spec.n_robots
-        self.map = SensedMap(spec, b, self.config.resolution, rays, memory=sensing == "seen")
+        n = spec.n_robots
+        self._per = n if sensing == "own" else 1
+        b = int(n_envs) * self._per  # one view per environment, or per robot ("own")
+        self.map = SensedMap(spec, int(n_envs), self.config.resolution, rays,
+                             memory=sensing != "visible",
+                             mode="own" if sensing == "own" else "team")
         self.m = self.map.m
         self.cost = np.full((b, n, self.m, self.m), np.inf, np.float32)
         self.slots = np.zeros((b, n, 2), np.float64)
@@ -181,7 +188,7 @@ class SensedTeacherFields:
         self._path = np.empty((int(math.ceil((self.config.lookahead + CUT_LOOKAHEAD)
                                              / self.config.resolution)) + 2, 2))
         self.replans = np.zeros(b, np.int64)
-        """Plans made per environment since its last :meth:`assign`."""
+        """Plans made per view (environment, or robot with ``own``) since its :meth:`assign`."""
         self.computed = 0
         """Plans made in all (each about 20 ms)."""
         self.steps = 0
@@ -189,7 +196,7 @@ class SensedTeacherFields:
 
     @property
     def clearance(self) -> np.ndarray:
-        """``(B, m, m)`` the sensed clearance the labels read."""
+        """``(V, m, m)`` the sensed clearance per view (environment, or robot with ``own``)."""
         return self.map.clearance
 
     def assign(self, env: int, scenario: Scenario, goal: np.ndarray | None = None,
@@ -201,15 +208,20 @@ class SensedTeacherFields:
         if plan is not None:
             raise ValueError("SensedTeacherFields: a reference plan needs the map")
         self.map.assign(int(env), scenario)
-        self.goal[env] = np.asarray(scenario.goal if goal is None else goal, np.float64)
-        self._planned[env] = False
-        self.replans[env] = 0
+        views = slice(int(env) * self._per, (int(env) + 1) * self._per)
+        self.goal[views] = np.asarray(scenario.goal if goal is None else goal, np.float64)
+        self._planned[views] = False
+        self.replans[views] = 0
 
     def actions(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
         """Sense, re-plan where cut, and return the body-frame labels ``(B, N, 2)`` float32."""
         pos = np.ascontiguousarray(positions, dtype=np.float64)
         self.map.sense(pos)
         cfg = self.config
+        head = np.asarray(headings, dtype=np.float64)
+        if self._per > 1:  # every robot's view sees the whole team where it stands
+            pos = np.repeat(pos, self._per, axis=0)
+            head = np.repeat(head, self._per, axis=0)
         self._plan_age += 1
         for env in range(pos.shape[0]):
             if not self._planned[env]:
@@ -223,12 +235,16 @@ class SensedTeacherFields:
                                cfg.clearance_pref, ROUTE_TOLERANCE, self._path)
             if cut:
                 self._plan(env, pos[env], place=cut == 2)
-        self.steps += pos.shape[0]
-        return teacher_actions(pos, headings, self.slots, self.cost, self.map.clearance,
-                               self.spec, cfg, self.fixed)
+        out = teacher_actions(pos, head, self.slots, self.cost, self.map.clearance, self.spec,
+                              cfg, self.fixed)
+        if self._per > 1:  # robot i of environment b acts on its own view, b * N + i
+            n = self.spec.n_robots
+            out = out.reshape(-1, n, n, 2)[:, np.arange(n), np.arange(n)]
+        self.steps += out.shape[0]
+        return np.ascontiguousarray(out)
 
     def _plan(self, env: int, positions: np.ndarray, place: bool) -> None:
-        """Plan environment ``env``'s fields on its sensed clearance, the team at ``positions``."""
+        """Plan view ``env``'s fields on its sensed clearance, the team at ``positions``."""
         clear = self.map.clearance[env]
         fields = plan_fields(coarsened(clear, self.coarsen), self.goal[env],
                              positions.mean(axis=0), self.spec, self._plan_config,

@@ -104,8 +104,9 @@ class DistillConfig:
     """Steps per training sequence of a recurrent student (truncated BPTT); must divide
     ``num_steps``."""
     teacher_sensing: str = "map"
-    """What the teacher plans on: the map (``map``) or what the team has sensed this episode
-    (``seen``, :mod:`mrnav_ros.sim.sensed_teacher`)."""
+    """What the teacher plans on: the map (``map``), what the team has sensed this episode
+    (``seen``) or what each robot has sensed itself (``own``;
+    :mod:`mrnav_ros.sim.sensed_teacher`)."""
 
     def __post_init__(self) -> None:
         """Reject meaningless values with a message naming the field."""
@@ -116,8 +117,8 @@ class DistillConfig:
                     raise ConfigError(f"DistillConfig.policy_frame: goal or body, got {value!r}")
                 continue
             if f.name == "teacher_sensing":
-                if value not in ("map", "seen"):
-                    raise ConfigError(f"DistillConfig.teacher_sensing: map or seen, got "
+                if value not in ("map", "seen", "own"):
+                    raise ConfigError(f"DistillConfig.teacher_sensing: map, seen or own, got "
                                       f"{value!r}")
                 continue
             if f.type in ("int", int):
@@ -213,8 +214,8 @@ class DistillTrainer:
                                                         symmetries=cfg.symmetries),
             horizon=cfg.horizon, seed=cfg.seed, backend="fused")
         self.teacher: TeacherFields | SensedTeacherFields = (
-            SensedTeacherFields(spec, cfg.num_envs, self.teacher_cfg)
-            if cfg.teacher_sensing == "seen"
+            SensedTeacherFields(spec, cfg.num_envs, self.teacher_cfg, cfg.teacher_sensing)
+            if cfg.teacher_sensing != "map"
             else TeacherFields(spec, cfg.num_envs, self.teacher_cfg))
         self.obs = self.world.reset(seed=cfg.seed)
         self._assign(np.arange(cfg.num_envs))
