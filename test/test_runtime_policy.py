@@ -318,3 +318,56 @@ def test_shipped_model_is_stamped():
     from mrnav_ros.resources import model_path
 
     OnnxPolicy.load(model_path("mrnav_policy.onnx"), SPEC)
+
+
+def test_one_model_serves_teams_of_two_to_six(tmp_path):
+    """A format-3 model exported for 2-6 robots acts as the fixed-size model of each size."""
+    policy = make_policy()
+    big = SPEC.replace(n_robots=6, connectivity="mst")
+    wide_policy = RobotPolicy(big)
+    wide_policy.load_state_dict(policy.state_dict())
+    wide = export_policy(wide_policy, big, tmp_path / "wide.onnx", {}, team_sizes=(2, 6))
+    for n in (2, 3, 4):
+        spec = SPEC.replace(n_robots=n)
+        fixed_policy = RobotPolicy(spec)
+        fixed_policy.load_state_dict(policy.state_dict())
+        fixed = export_policy(fixed_policy, spec, tmp_path / f"n{n}.onnx", {})
+        obs = random_obs(32, spec)
+        np.testing.assert_allclose(OnnxPolicy.load(wide, spec).act(obs),
+                                   OnnxPolicy.load(fixed, spec).act(obs), atol=1e-5)
+    side = json.loads(sidecar_path(wide).read_text())
+    assert side["format_version"] == 3 and side["team_sizes"] == [2, 6]
+    with pytest.raises(ModelError, match="trained for teams of 2 to 6 robots"):
+        OnnxPolicy.load(wide, SPEC.replace(n_robots=1))
+
+
+def test_recurrent_model_equals_torch_over_a_sequence(tmp_path):
+    """The recurrent ONNX model carries its state as the torch policy does, 50 steps."""
+    from mrnav_ros.train.networks import RecurrentRobotPolicy
+
+    torch.manual_seed(3)
+    policy = RecurrentRobotPolicy(SPEC, hidden=32).eval()
+    with torch.no_grad():
+        policy.mean_head.weight.mul_(50.0)
+    path = export_policy(policy, SPEC, tmp_path / "rec.onnx", {})
+    loaded = OnnxPolicy.load(path, SPEC, safety="off")
+    assert loaded.recurrent and loaded.hidden_size == 32
+    h = policy.initial_state(4)
+    explicit = loaded.initial_state(4)
+    for t in range(50):
+        obs = random_obs(4, seed=100 + t)
+        with torch.no_grad():
+            mean, h = policy.step(torch.as_tensor(obs), h)
+        act = loaded.act(obs)
+        step, explicit = loaded.step(obs, explicit)
+        np.testing.assert_allclose(act, clip_action(mean.numpy(), SPEC.v_max), atol=1e-5)
+        np.testing.assert_array_equal(step, act)
+        np.testing.assert_allclose(loaded.state, h.numpy(), atol=1e-5)
+    assert np.abs(h.numpy()).max() > 0.05  # the state moved
+    loaded.reset()
+    first = loaded.act(random_obs(4, seed=100))
+    with torch.no_grad():
+        ref, _ = policy.step(torch.as_tensor(random_obs(4, seed=100)), policy.initial_state(4))
+    np.testing.assert_allclose(first, clip_action(ref.numpy(), SPEC.v_max), atol=1e-5)
+    with pytest.raises(ValueError, match="state must have shape"):
+        loaded.step(random_obs(4), np.zeros((3, 32), np.float32))

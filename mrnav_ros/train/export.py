@@ -152,20 +152,33 @@ behind it (``PPOConfig.stall_escape``), else none."""
 
 
 def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None,
-                      escape: EscapeConfig | None | str = AS_TRAINED) -> Path:
+                      escape: EscapeConfig | None | str = AS_TRAINED,
+                      team_sizes: tuple[int, int] | None = None) -> Path:
     """Export the policy stored in a training checkpoint (file or run directory).
 
     ``escape``: the stall escape to record in the sidecar; :data:`AS_TRAINED` (the default)
     records its default settings when the run trained behind it and none otherwise.
+    ``team_sizes``: ``(min, max)`` robots the model is to serve (default: the size it was
+    trained for). The network's teammate layer is shared and averaged, so its weights fit any
+    team; the graph reads the largest team's layout, smaller teams padded and masked. Serving
+    sizes it was not trained on is the caller's claim to check (``mrnav-eval --suite
+    random100_nN``).
     """
     checkpoint = Path(checkpoint)
     if checkpoint.is_dir():
         checkpoint = checkpoint / CHECKPOINT_NAME
     state = load_checkpoint(checkpoint)
     spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
+    if team_sizes is not None:
+        lo, hi = (int(v) for v in team_sizes)
+        if not 2 <= lo <= hi:
+            raise ValueError(f"export_checkpoint: team_sizes must be 2 <= min <= max, got "
+                             f"{team_sizes!r}")
+        spec = spec.replace(n_robots=hi)
+        team_sizes = (lo, hi)
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     if "distill" in state:  # a mrnav-distill checkpoint: its student, trained without PPO
-        return _export_student(state, spec, out, escape)
+        return _export_student(state, spec, out, escape, team_sizes)
     cfg = checkpoint_config(state)
     policy = make_policy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"],
                          hidden=config_hidden(cfg))
@@ -184,7 +197,8 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         "action_std": torch.exp(policy.log_std.detach()).tolist(),
     }
     safety = config_safety_filter(cfg)
-    return export_policy(policy, spec, out, training, safety, _escape(escape, cfg))
+    return export_policy(policy, spec, out, training, safety, _escape(escape, cfg),
+                         team_sizes)
 
 
 def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any]) -> EscapeConfig | None:
@@ -198,7 +212,8 @@ def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any]) -> EscapeCon
 
 
 def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
-                    escape: EscapeConfig | None | str) -> Path:
+                    escape: EscapeConfig | None | str,
+                    team_sizes: tuple[int, int] | None = None) -> Path:
     """Export the student of a ``mrnav-distill`` checkpoint (DAgger: no PPO config, no sigma)."""
     cfg = checkpoint_config(state)
     policy = make_policy(spec, frame=cfg["policy_frame"], hidden=config_hidden(cfg))
@@ -207,7 +222,7 @@ def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
                 "teacher": state["teacher"], "iterations": state["iteration"],
                 "wall_time_s": state["elapsed"], "config": cfg}
     return export_policy(policy, spec, out, training, config_safety_filter(cfg),
-                         _escape(escape, cfg))
+                         _escape(escape, cfg), team_sizes)
 
 
 def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy, dict[str, Any]]:
@@ -286,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None,
                         help="output .onnx path (default: <run dir>/policy.onnx); the sidecar "
                              "is written next to it with a .json suffix")
+    parser.add_argument("--team-sizes", type=int, nargs=2, default=None, metavar=("MIN", "MAX"),
+                        help="serve teams of MIN to MAX robots (default: the size trained for)")
     parser.add_argument("--stall-escape", choices=("off", "on"), default=None,
                         help="record the stall escape (mrnav_ros.core.escape, its default "
                         "settings) in the sidecar, so that the nodes and mrnav-eval run it "
@@ -302,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     escape = (AS_TRAINED if args.stall_escape is None
               else parse_escape_choice(args.stall_escape))
-    path = export_checkpoint(args.checkpoint, args.out, escape)  # type: ignore[arg-type]
+    path = export_checkpoint(args.checkpoint, args.out, escape,  # type: ignore[arg-type]
+                             args.team_sizes)
     print(f"exported {path} and {sidecar_path(path)}")
     return 0
 
