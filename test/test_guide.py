@@ -223,7 +223,8 @@ def test_eval_cli_records_guide_points(tmp_path):
     import json
     doc = json.loads((out / "results.json").read_text())
     assert doc["methods"][0]["guide_points"] == {"lookahead": 1.5, "margin": 0.1,
-                                                 "resolution": 0.1, "line_of_sight": True}
+                                                 "resolution": 0.1, "line_of_sight": True,
+                                                 "source": "map"}
     assert "guide points from a planner" in (out / "results.md").read_text()
     assert main(["--policy", "models/mrnav_policy.onnx", "--scenes", "groove",
                  "--no-figures", "--out", str(tmp_path / "plain")]) == 0
