@@ -22,7 +22,8 @@ def test_sensed_guide_points_take_the_team_round_the_groove(tmp_path: Path) -> N
     out = tmp_path / "eval"
     assert main(["--policy", str(MODEL), "--scenes", "groove", "--guide-points", "sensed",
                  "--guide-scan-noise", "0.02", "--guide-scan-dropout", "0.1",
-                 "--no-figures", "--out", str(out)]) == 0
+                 "--out", str(out)]) == 0
+    assert (out / "figures" / "traj_policy_mrnav_policy_groove.png").is_file()
     result = json.loads((out / "results.json").read_text())
     method = result["methods"][0]
     info = method["guide_points"]

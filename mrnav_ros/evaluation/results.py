@@ -176,8 +176,8 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             lines.append(f"- {m.name}: lidar safety filter (not in the paper) "
                          + ("off" if sf is None else json.dumps(sf, sort_keys=True)))
             gp = m.info.get("guide_points")
-            lines.append(f"- {m.name}: guide points from a planner with the map (not the "
-                         "learned method alone) "
+            lines.append(f"- {m.name}: guide points from a planner with the map or the "
+                         "team's sensed map (not the learned method alone) "
                          + ("off" if gp is None else json.dumps(gp, sort_keys=True)))
             se = m.info.get("stall_escape")
             lines.append(f"- {m.name}: map-free stall escape (not in the paper) "
@@ -297,8 +297,10 @@ def render_figures(out: Path, methods: Sequence[MethodResult],
                 plan = None
                 if guide is not None:  # the guide points' path from the start, for reference
                     sc = by_name[e.scene]
-                    plan = GuideField(sc, spec, GuideConfig(**guide)).path_from(
-                        sc.start_centroid, length=math.inf)
+                    fields = {f.name for f in dataclasses.fields(GuideConfig)}
+                    config = GuideConfig(**{k: v for k, v in guide.items() if k in fields})
+                    plan = GuideField(sc, spec, config).path_from(sc.start_centroid,
+                                                                  length=math.inf)
                 written.append(render_scene(fig_dir / f"{stem}.png", by_name[e.scene], spec,
                                             trajectory=e.trajectory, title=title, plan=plan))
     sets = list(dict.fromkeys(s for m in methods for s in m.aggregate(spec)))
