@@ -605,7 +605,7 @@ class TeacherController:
         head = np.asarray(state.headings, dtype=np.float64)
         if self._single:
             pos, head = pos[None], head[None]
-        if pos.shape != (self.fields.cost.shape[0], *obs.shape[-2:-1], 2):
+        if pos.shape != (self.fields.n_envs, *obs.shape[-2:-1], 2):
             raise ValueError(f"TeacherController: positions {pos.shape} do not match the "
                              f"scenario(s) given to reset()")
         out = self.fields.actions(pos, head).astype(np.float64)

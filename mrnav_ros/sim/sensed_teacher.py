@@ -195,6 +195,11 @@ class SensedTeacherFields:
         """Team-steps labelled."""
 
     @property
+    def n_envs(self) -> int:
+        """Environments of the batch (views over robots, with ``own``, not counted)."""
+        return int(self.cost.shape[0]) // self._per
+
+    @property
     def clearance(self) -> np.ndarray:
         """``(V, m, m)`` the sensed clearance per view (environment, or robot with ``own``)."""
         return self.map.clearance

@@ -262,6 +262,11 @@ class TeacherFields:
         self.computed = 0
         """Fields computed so far (cache misses)."""
 
+    @property
+    def n_envs(self) -> int:
+        """Environments of the batch."""
+        return int(self.cost.shape[0])
+
     def assign(self, env: int, scenario: Scenario, goal: np.ndarray | None = None,
                key: int | None = None, plan: np.ndarray | None = None) -> None:
         """Install the grids of environment ``env`` (cached under ``key`` when given)."""
