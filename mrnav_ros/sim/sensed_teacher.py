@@ -15,10 +15,11 @@ Per step (:meth:`SensedTeacherFields.actions`, the same interface as
    current centroid) at its first step, and afterwards only when what was sensed since the
    last plan *cuts* it (:func:`_plan_is_cut`): a cell of the route, or of a robot's descent of
    its field over ``lookahead + CUT_LOOKAHEAD``, that the plan took as free is no longer
-   free, or a route cell lost more than ``ROUTE_TOLERANCE`` of its clearance below
-   ``clearance_pref`` (the route's cost rose), or a goal place lost its air (then the
-   placement is chosen anew). New surface elsewhere changes nothing the team is about to use,
-   and the safety checks of the control law read the current clearance at every step anyway.
+   free, or a goal place lost its air (then the placement is chosen anew); at most once per
+   ``PLAN_GAP`` steps. New surface elsewhere changes nothing the team is about to use, and the
+   safety checks of the control law read the current clearance at every step anyway. (A rule
+   that also re-planned when a route cell merely lost clearance fired about every fifth step
+   and bought nothing measurable.)
 3. **Act**: :func:`mrnav_ros.sim.teacher.teacher_actions` on the current clearance and the
    last plan's fields.
 
@@ -48,14 +49,12 @@ from mrnav_ros.sim.sensed_map import RAYS, SensedMap
 from mrnav_ros.sim.teacher import TeacherConfig, descend, teacher_actions
 from mrnav_ros.sim.teacher_fields import plan_fields
 
-__all__ = ["COARSEN", "CUT_LOOKAHEAD", "ROUTE_TOLERANCE", "SENSING", "SensedTeacherFields",
+__all__ = ["COARSEN", "CUT_LOOKAHEAD", "PLAN_GAP", "SENSING", "SensedTeacherFields",
            "coarsened", "refined"]
 
 SENSING = ("seen", "visible", "own")
 """What the sensed teacher plans on: the surface the team has sensed this episode, what it
 senses now, or (``own``) what each robot has sensed itself this episode."""
-ROUTE_TOLERANCE = 0.25
-"""Clearance [m] a route cell may lose to new surface before the route is planned again."""
 CUT_LOOKAHEAD = 0.6
 """How far [m] beyond the carrot's ``lookahead`` each robot's descent is checked for cuts."""
 MAX_ROUTE = 4096
@@ -64,10 +63,12 @@ PLAN_GAP = 4
 """Steps an environment keeps a plan before a cut may replace it (a plan cut by new surface
 at every step would otherwise cost a plan per step)."""
 COARSEN = 1
-"""The plans' cell is this many teacher cells wide (0.2 m): a plan's five Dijkstra passes
-cost a quarter. A coarse cell is free where any of its fine cells is (its clearance is their
-greatest), so every gap the fine grid passes stays open; the fields are interpolated back
-onto the fine grid, and the control law's safety checks read the fine clearance."""
+"""The plans' cell in teacher cells. With 2 (0.2 m) a plan's Dijkstra passes cost a quarter:
+a coarse cell is free where any of its fine cells is (its clearance is their greatest), so
+every gap the fine grid passes stays open, the fields are interpolated back onto the fine
+grid, and the control law's safety checks read the fine clearance. Measured on random100
+(options ``yield_gain=3.0 wish_weight=0.8``): 0.86-0.89 success with 2-3 % collisions
+against 0.93 and none at 1, so 1."""
 
 
 def coarsened(clear: np.ndarray, k: int) -> np.ndarray:
@@ -119,8 +120,8 @@ def _refine(cost, k, out):  # pragma: no cover - numba
 
 
 @nb.njit(cache=True, fastmath=False)
-def _plan_is_cut(b, positions, cost, clear, plan_free, route, route_n, route_clear,
-                 slots, steps, res, lookahead, pref, tol, path):  # pragma: no cover - numba
+def _plan_is_cut(b, positions, cost, clear, plan_free, route, route_n, slots, steps, res,
+                 lookahead, path):  # pragma: no cover - numba
     """1: the route or a descent is cut, 2: a goal place lost its air, 0: the plan stands."""
     n = positions.shape[1]
     m = clear.shape[1]
@@ -142,7 +143,7 @@ def _plan_is_cut(b, positions, cost, clear, plan_free, route, route_n, route_cle
                 i = min(max(int(math.floor(path[s, 0] / res)), 0), m - 1)
                 j = min(max(int(math.floor(path[s, 1] / res)), 0), m - 1)
                 if plan_free[b, i, j] and clear[b, i, j] < 0.0:
-                    return 4
+                    return 1
     return 0
 
 
@@ -182,7 +183,6 @@ class SensedTeacherFields:
         self.plan_free = np.zeros((b, self.m, self.m), np.bool_)
         self.route = np.zeros((b, MAX_ROUTE, 2), np.int64)
         self.route_n = np.zeros(b, np.int64)
-        self.route_clear = np.zeros((b, MAX_ROUTE), np.float32)
         self._planned = np.zeros(b, np.bool_)
         self._plan_age = np.zeros(b, np.int64)
         self._path = np.empty((int(math.ceil((self.config.lookahead + CUT_LOOKAHEAD)
@@ -235,9 +235,9 @@ class SensedTeacherFields:
             if self._plan_age[env] < PLAN_GAP:
                 continue
             cut = _plan_is_cut(env, pos, self.cost, self.map.clearance, self.plan_free,
-                               self.route, self.route_n, self.route_clear, self.slots,
+                               self.route, self.route_n, self.slots,
                                STEP_TABLE, cfg.resolution, cfg.lookahead + CUT_LOOKAHEAD,
-                               cfg.clearance_pref, ROUTE_TOLERANCE, self._path)
+                               self._path)
             if cut:
                 self._plan(env, pos[env], place=cut == 2)
         out = teacher_actions(pos, head, self.slots, self.cost, self.map.clearance, self.spec,
@@ -262,7 +262,6 @@ class SensedTeacherFields:
         cells = np.clip(np.floor(route / res).astype(np.int64), 0, self.m - 1)[:MAX_ROUTE]
         self.route[env, :len(cells)] = cells
         self.route_n[env] = len(cells)
-        self.route_clear[env, :len(cells)] = clear[cells[:, 0], cells[:, 1]]
         self._planned[env] = True
         self._plan_age[env] = 0
         self.replans[env] += 1
