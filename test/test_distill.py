@@ -234,3 +234,15 @@ def test_loader_reads_numpy_state_and_rejects_foreign_files(tmp_path) -> None:
     torch.save({"weights": torch.zeros(2)}, path)
     with pytest.raises(ConfigError, match="not an mrnav_ros training checkpoint"):
         load_checkpoint(path)
+
+
+def test_the_sensed_teacher_labels_a_recurrent_students_rollout(tmp_path) -> None:
+    from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
+
+    trainer = DistillTrainer(DistillConfig(**{**RECURRENT, "teacher_sensing": "seen"}), SPEC,
+                             tmp_path / "r")
+    assert isinstance(trainer.teacher, SensedTeacherFields)
+    trainer.rollout()
+    assert trainer.data.steps == 6 * 3 * SPEC.n_robots
+    assert np.isfinite(trainer.data.labels).all()
+    assert trainer.teacher.computed >= RECURRENT["num_envs"]  # every episode planned once
