@@ -164,7 +164,8 @@ def test_mismatched_spec_is_refused_with_what_differs(exported):
         OnnxPolicy.load(path, SPEC.replace(n_beams=24))
     with pytest.raises(ModelError, match=r"v_max: model=0.7, robot=1.0.*radius"):
         OnnxPolicy.load(path, SPEC.replace(v_max=1.0, radius=0.3))
-    with pytest.raises(ModelError, match="trained for teams of 3 to 3 robots, this team has 4"):
+    with pytest.raises(ModelError,
+                       match=r"serves teams of 3 to 3 robots \(team_sizes\), this team has 4"):
         OnnxPolicy.load(path, SPEC.replace(n_robots=4))
     # Fields that only shaped training are reported, not refused.
     loaded = OnnxPolicy.load(path, SPEC.replace(dt=0.25, w_c=2.0))
@@ -337,7 +338,7 @@ def test_one_model_serves_teams_of_two_to_six(tmp_path):
                                    OnnxPolicy.load(fixed, spec).act(obs), atol=1e-5)
     side = json.loads(sidecar_path(wide).read_text())
     assert side["format_version"] == 3 and side["team_sizes"] == [2, 6]
-    with pytest.raises(ModelError, match="trained for teams of 2 to 6 robots"):
+    with pytest.raises(ModelError, match="serves teams of 2 to 6 robots"):
         OnnxPolicy.load(wide, SPEC.replace(n_robots=1))
 
 

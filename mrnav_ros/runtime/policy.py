@@ -170,8 +170,8 @@ class OnnxPolicy:
             raise ModelError(f"{side}: no team_spec")
         sizes = _team_sizes(sidecar, trained, side) if version >= 3 else None
         if sizes is not None and not sizes[0] <= spec.n_robots <= sizes[1]:
-            raise ModelError(f"{path}: trained for teams of {sizes[0]} to {sizes[1]} robots, "
-                             f"this team has {spec.n_robots}")
+            raise ModelError(f"{path}: serves teams of {sizes[0]} to {sizes[1]} robots "
+                             f"(team_sizes), this team has {spec.n_robots}")
         layout_spec = spec if sizes is None else dataclasses.replace(spec, n_robots=sizes[1])
         checked = SPEC_FIELDS_CHECKED if sizes is None else tuple(
             k for k in SPEC_FIELDS_CHECKED if k != "n_robots")
