@@ -38,6 +38,7 @@ import numpy as np
 from mrnav_ros.core.geometry import ObstacleSet
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.sim.mapping_kernels import _ray_circle, _ray_segment  # core.lidar's rules
 
 __all__ = ["CLEARANCE_CAP", "MODES", "RAYS", "SensedMap"]
 
@@ -48,33 +49,6 @@ CLEARANCE_CAP = 0.6
 (``clearance_pref``, ``sight_clearance``, ``slot_clearance``)."""
 MODES = ("team", "own")
 """One map per team (the robots' views pooled) or one per robot (its own view)."""
-
-
-@nb.njit(cache=True, fastmath=False)
-def _ray_segment(px, py, ux, uy, ax, ay, bx, by):  # pragma: no cover - numba
-    """Distance along the ray (p, u) to segment a-b, or inf."""
-    ex, ey = bx - ax, by - ay
-    den = ux * ey - uy * ex
-    if abs(den) < 1e-12:
-        return math.inf
-    wx, wy = ax - px, ay - py
-    t = (wx * ey - wy * ex) / den
-    s = (wx * uy - wy * ux) / den
-    if t <= 1e-9 or s < 0.0 or s > 1.0:
-        return math.inf
-    return t
-
-
-@nb.njit(cache=True, fastmath=False)
-def _ray_disc(px, py, ux, uy, cx, cy, r):  # pragma: no cover - numba
-    """Distance along the ray (p, u) to the circle (c, r) from outside, or inf."""
-    qx, qy = cx - px, cy - py
-    b = qx * ux + qy * uy
-    disc = b * b - (qx * qx + qy * qy - r * r)
-    if disc < 0.0:
-        return math.inf
-    t = b - math.sqrt(disc)
-    return t if t > 0.0 else math.inf
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -139,8 +113,8 @@ def _sense(positions, segments, n_segments, cos_r, sin_r, max_range, radius, res
                 if not hit:
                     continue
                 for j in range(n):
-                    if j != i and _ray_disc(px, py, ux, uy, positions[b, j, 0],
-                                            positions[b, j, 1], radius) < best:
+                    if j != i and _ray_circle(positions[b, j, 0] - px, positions[b, j, 1] - py,
+                                              radius, ux, uy) < best:
                         hit = False
                         break
                 if hit:
@@ -211,8 +185,3 @@ class SensedMap:
                float(self.spec.lidar_range), float(self.spec.radius), self.resolution,
                CLEARANCE_CAP, self.mode == "own", self.seen, self.clearance, new)
         return new
-
-    def sensed_fraction(self, env: int) -> float:
-        """Share of the arena's sub-cells that hold a hit point of environment ``env``."""
-        per = self.maps_per_env
-        return float(self.seen[env * per:(env + 1) * per].any(axis=0).mean())

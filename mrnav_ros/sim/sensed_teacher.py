@@ -191,8 +191,6 @@ class SensedTeacherFields:
         """Plans made per view (environment, or robot with ``own``) since its :meth:`assign`."""
         self.computed = 0
         """Plans made in all (each about 20 ms)."""
-        self.steps = 0
-        """Team-steps labelled."""
 
     @property
     def n_envs(self) -> int:
@@ -245,7 +243,6 @@ class SensedTeacherFields:
         if self._per > 1:  # robot i of environment b acts on its own view, b * N + i
             n = self.spec.n_robots
             out = out.reshape(-1, n, n, 2)[:, np.arange(n), np.arange(n)]
-        self.steps += out.shape[0]
         return np.ascontiguousarray(out)
 
     def _plan(self, env: int, positions: np.ndarray, place: bool) -> None:
