@@ -12,6 +12,7 @@ from mrnav_ros.core.metrics import summarize  # noqa: E402
 from mrnav_ros.core.spec import ConfigError, TeamSpec  # noqa: E402
 from mrnav_ros.evaluation.controllers import CheckpointController, with_escape  # noqa: E402
 from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes  # noqa: E402
+from mrnav_ros.sim.sensed_teacher import SensedTeacherFields  # noqa: E402
 from mrnav_ros.sim.teacher_fields import TeacherFields  # noqa: E402
 from mrnav_ros.sim.world import BatchedWorld, SceneSource  # noqa: E402
 from mrnav_ros.train import ppo  # noqa: E402
@@ -58,6 +59,29 @@ def test_anchor_labels_are_the_teachers_on_every_rollout_state(tmp_path) -> None
     assert np.isfinite(labels).all()
     assert np.linalg.norm(labels, axis=-1).max() <= SPEC.v_max + 1e-6
     assert np.count_nonzero(np.abs(labels).sum(axis=-1)) > labels[..., 0].size // 2
+
+
+def test_seen_anchor_labels_with_the_sensed_teacher_and_stops_once_its_weight_is_spent(
+        tmp_path) -> None:
+    options = "yield_gain=3.0 wish_weight=0.8"
+    trainer = PPOTrainer(cfg(teacher_coef=1.0, teacher_sensing="seen", teacher_options=options,
+                             teacher_decay=0.5, total_steps=16 * 4),
+                         SPEC, tmp_path / "run", make_world=small_world)
+    world = trainer.world
+    assert isinstance(trainer.anchor.fields, SensedTeacherFields)
+    assert trainer.anchor.fields.config.yield_gain == 3.0
+    fields = SensedTeacherFields(SPEC, world.n_envs, trainer.cfg.teacher(), "seen")
+    for e in range(world.n_envs):
+        fields.assign(e, world.scenario(e), np.asarray(world.goal[e], np.float64))
+    first = fields.actions(world.positions, world.headings)
+    trainer.collect_rollout()
+    np.testing.assert_allclose(trainer.buffer.teacher.numpy()[0], first, atol=1e-6)
+    # Past teacher_decay of the budget the weight is 0 and no state is labelled any more.
+    trainer.iteration = 2
+    assert trainer.teacher_weight() == 0.0
+    trainer.buffer.teacher.zero_()
+    trainer.collect_rollout()
+    assert not trainer.buffer.teacher.any()
 
 
 def test_anchor_off_leaves_the_buffer_empty_and_logs_nan(tmp_path) -> None:

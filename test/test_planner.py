@@ -226,7 +226,7 @@ def test_random100_plans_are_safe_and_never_beat_the_bound() -> None:
 def test_parse_overrides_types() -> None:
     import dataclasses
 
-    from mrnav_ros.evaluation.evaluate import parse_overrides
+    from mrnav_ros.core.spec import parse_overrides
 
     @dataclasses.dataclass(frozen=True)
     class Opts:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -225,6 +225,36 @@ def dataclass_from_mapping(cls: type, data: Any, source: str, label: str) -> Any
         return cls(**kwargs)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+
+
+def parse_overrides(defaults: Any, items: Sequence[str], flag: str) -> Any:
+    """``KEY=VALUE`` overrides of a frozen dataclass (values typed by the field's default).
+
+    A tuple field takes comma-separated numbers (``sides=1.1,1.4``), a bool field true/false
+    or 1/0. Unknown keys and values of the wrong type raise ``ValueError`` naming ``flag``;
+    the dataclass checks the rest.
+    """
+    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
+    changes: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"{flag}: expected KEY=VALUE with KEY one of "
+                             f"{sorted(fields)}, got {item!r}")
+        kind = type(fields[key])
+        try:
+            if kind is tuple:
+                changes[key] = tuple(float(x) for x in text.split(","))
+            elif kind is bool:  # bool("false") would be True
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                changes[key] = text.lower() in ("true", "1")
+            else:
+                changes[key] = kind(text) if kind is not str else text
+        except ValueError:
+            raise ValueError(f"{flag}: {key} needs a {kind.__name__}, "
+                             f"got {text!r}") from None
+    return dataclasses.replace(defaults, **changes)
 
 
 def optional_dataclass(cls: type, data: Any, label: str, error: type[Exception]) -> Any:

@@ -70,7 +70,7 @@ from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.mapping import MapperConfig
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.scenarios import Scenario, load_scenario, named_scenarios
-from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.spec import TeamSpec, parse_overrides
 from mrnav_ros.core.suites import SUITES, evaluation_suite
 from mrnav_ros.evaluation.controllers import (
     ApfController,
@@ -110,7 +110,6 @@ __all__ = [
     "json_safe",
     "main",
     "parse_apf_gains",
-    "parse_overrides",
     "prepare_scenes",
     "run_episodes",
     "write_results",
@@ -290,36 +289,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help="with --stall-escape on: override EscapeConfig fields (e.g. "
                         "stall_steps=20 distance=3)")
     return parser
-
-
-def parse_overrides(defaults: Any, items: Sequence[str], flag: str) -> Any:
-    """``KEY=VALUE`` overrides of a frozen dataclass (values typed by the field's default).
-
-    A tuple field takes comma-separated numbers (``sides=1.1,1.4``), a bool field true/false
-    or 1/0. Unknown keys and values of the wrong type raise ``ValueError`` naming ``flag``;
-    the dataclass checks the rest.
-    """
-    fields = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
-    changes: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"{flag}: expected KEY=VALUE with KEY one of "
-                             f"{sorted(fields)}, got {item!r}")
-        kind = type(fields[key])
-        try:
-            if kind is tuple:
-                changes[key] = tuple(float(x) for x in text.split(","))
-            elif kind is bool:  # bool("false") would be True
-                if text.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(text)
-                changes[key] = text.lower() in ("true", "1")
-            else:
-                changes[key] = kind(text) if kind is not str else text
-        except ValueError:
-            raise ValueError(f"{flag}: {key} needs a {kind.__name__}, "
-                             f"got {text!r}") from None
-    return dataclasses.replace(defaults, **changes)
 
 
 def parse_apf_gains(items: Sequence[str]) -> ApfGains:

@@ -1,4 +1,4 @@
-"""The teacher anchor of PPO fine-tuning: the map-aware teacher's action on every rollout state.
+"""The teacher anchor of PPO fine-tuning: the teacher's action on every rollout state.
 
 Fine-tuning a behaviour-cloned policy with RL tends to undo what was cloned before the critic
 has learned anything (the known failure of BC-then-RL; Rajeswaran et al. 2018, "Learning
@@ -8,7 +8,8 @@ term for this reason). Here the imitation term needs no stored demonstrations: t
 teacher's action, and the update adds ``weight * mean(((mu(o) - a_teacher) / v_max)^2)`` to
 the PPO loss (DAgger's relabelling on the learner's own states, inside PPO). The weight
 decays to zero (``PPOConfig.teacher_coef``, ``teacher_decay``), so the paper's reward has the
-last word.
+last word. The teacher plans on the scene's map, or (``sensing="seen"``) on what the team's
+lidar rays have hit this episode, the teacher a recurrent student was distilled from.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
 from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.sim.teacher_fields import TeacherFields
 
@@ -28,8 +30,13 @@ class TeacherAnchor:
     """The teacher's labels for the current state of every environment of a batched world."""
 
     def __init__(self, world: Any, spec: TeamSpec, config: TeacherConfig | None = None,
-                 cache_size: int = 4096) -> None:
-        """Attach to ``world`` (a ``BatchedWorld``) and build the fields of its current scenes."""
+                 cache_size: int = 4096, sensing: str = "map") -> None:
+        """Attach to ``world`` (a ``BatchedWorld``) and build the fields of its current scenes.
+
+        ``sensing``: ``map`` (:class:`TeacherFields`) or ``seen``
+        (:class:`SensedTeacherFields`, which must see every step of an episode: call
+        :meth:`labels` once per world step).
+        """
         needed = ("positions", "headings", "goal", "scene_of", "scenario", "n_envs")
         missing = [name for name in needed if not hasattr(world, name)]
         if missing:
@@ -37,7 +44,9 @@ class TeacherAnchor:
                               f"world lacks {missing}); set teacher_coef: 0")
         self.world = world
         self.spec = spec
-        self.fields = TeacherFields(spec, world.n_envs, config, cache_size=cache_size)
+        self.fields: TeacherFields | SensedTeacherFields = (
+            TeacherFields(spec, world.n_envs, config, cache_size=cache_size) if sensing == "map"
+            else SensedTeacherFields(spec, world.n_envs, config, sensing))
         self.refresh(np.arange(world.n_envs))
 
     def refresh(self, envs: np.ndarray) -> None:

@@ -17,14 +17,22 @@ from typing import Any
 
 from mrnav_ros.core.escape import EscapeConfig
 from mrnav_ros.core.safety import SafetyFilter
-from mrnav_ros.core.spec import ConfigError, dataclass_from_mapping, load_yaml_mapping
+from mrnav_ros.core.spec import (
+    ConfigError,
+    dataclass_from_mapping,
+    load_yaml_mapping,
+    parse_overrides,
+)
+from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.train.checkpoints import config_escape, config_safety_filter
 from mrnav_ros.train.networks import FRAMES
 
-__all__ = ["MODES", "PAPER_TEAM_STEPS", "PPOConfig", "config_field_docs"]
+__all__ = ["MODES", "PAPER_TEAM_STEPS", "PPOConfig", "TEACHER_SENSING", "config_field_docs"]
 
 MODES = ("joint", "mappo", "ippo")
 """The PPO variants selected by ``PPOConfig.mode``."""
+TEACHER_SENSING = ("map", "seen")
+"""What the teacher anchor may plan on (``PPOConfig.teacher_sensing``)."""
 PAPER_TEAM_STEPS = 24000 * 16 * 128
 """The paper's budget: I = 24000 iterations of W = 16 workers x T = 128 steps (Sec. IV-A)."""
 
@@ -135,6 +143,15 @@ class PPOConfig:
     where 0.5 reached 0.74-0.78; with 0.5 the random early motion (0.35 m/s per axis) makes the
     robots, which start 0.3-1 m apart, collide with each other within about 7 steps.
     """
+    hidden: int = 0
+    """Size of the policy's recurrent state h (``RecurrentRobotPolicy``, a GRU; 0 = reactive).
+
+    A recurrent policy carries one h per robot through the rollout, zeroed where an episode
+    starts; the update keeps each environment's rollout whole (minibatches are sets of
+    environments, unrolled from the state stored at the rollout's start: CleanRL's recurrent
+    PPO), so ``num_minibatches`` may not exceed ``num_envs``. With ``init_from`` it must match
+    the checkpoint's. The value stays reactive: it sees the whole team's observation.
+    """
     policy_frame: str = "goal"
     """Input frame of both networks' encoders: goal (ours) or body (paper), see networks.FRAMES.
 
@@ -189,6 +206,16 @@ class PPOConfig:
     """
     teacher_decay: float = 0.5
     """Fraction of the budget over which the teacher anchor's weight falls to 0 (ours)."""
+    teacher_sensing: str = "map"
+    """What the anchor's teacher plans on: ``map`` (the scene) or ``seen`` (what the team's
+    lidar rays have hit this episode, :mod:`mrnav_ros.sim.sensed_teacher`; ours).
+
+    A student distilled from the ``seen`` teacher keeps that teacher as its anchor. Labels
+    stop once the anchor's weight is 0.
+    """
+    teacher_options: str = ""
+    """The anchor teacher's ``TeacherConfig`` overrides, ``KEY=VALUE`` separated by spaces
+    (as ``mrnav-distill --teacher-options``; "" = its defaults)."""
     filter_penalty: float = 0.0
     """Training-only cost of the safety filter's corrections (ours; 0 = off).
 
@@ -290,6 +317,10 @@ class PPOConfig:
             "init_from_std": math.isfinite(self.init_from_std) and self.init_from_std >= 0,
             "teacher_coef": math.isfinite(self.teacher_coef) and self.teacher_coef >= 0,
             "teacher_decay": 0 < self.teacher_decay <= 1,
+            "teacher_sensing": self.teacher_sensing in TEACHER_SENSING,
+            "teacher_options": _overrides_ok(self.teacher_options),
+            "hidden": self.hidden >= 0,
+            "num_minibatches_recurrent": self.hidden == 0 or self.num_minibatches <= self.num_envs,
             "value_warmup": self.value_warmup >= 0,
             "filter_penalty": (math.isfinite(self.filter_penalty) and self.filter_penalty >= 0
                                and (self.filter_penalty == 0 or self.safety_margin >= 0)),
@@ -305,8 +336,17 @@ class PPOConfig:
         for name, ok in checks.items():
             if not ok:
                 extra = f" (one of {list(MODES)})" if name == "mode" else ""
+                if name == "num_minibatches_recurrent":
+                    raise ConfigError(f"train config: a recurrent policy (hidden="
+                                      f"{self.hidden}) keeps each environment's rollout whole, "
+                                      f"so num_minibatches ({self.num_minibatches}) may not "
+                                      f"exceed num_envs ({self.num_envs})")
                 raise ConfigError(f"train config: invalid value {name}={getattr(self, name)!r}"
                                   f"{extra}")
+
+    def teacher(self) -> TeacherConfig:
+        """The anchor teacher's config: the defaults with ``teacher_options`` applied."""
+        return parse_overrides(TeacherConfig(), self.teacher_options.split(), "teacher_options")
 
     def safety_filter(self) -> SafetyFilter | None:
         """The safety filter the rollout applies, or None when ``safety_margin < 0``."""
@@ -356,6 +396,15 @@ class PPOConfig:
         merged = dict(data["train"] or {})
         merged.update(overrides)
         return cls.from_dict(merged, source=str(path))
+
+
+def _overrides_ok(text: str) -> bool:
+    """Whether ``text`` is valid ``TeacherConfig`` overrides (``teacher_options``)."""
+    try:
+        parse_overrides(TeacherConfig(), text.split(), "teacher_options")
+    except (ValueError, TypeError):
+        return False
+    return True
 
 
 def config_field_docs() -> dict[str, str]:

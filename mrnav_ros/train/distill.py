@@ -44,7 +44,7 @@ import torch
 
 from mrnav_ros.console import console_main
 from mrnav_ros.core.observation import clip_action, obs_slices
-from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.core.spec import ConfigError, TeamSpec, parse_overrides
 from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
 from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.sim.teacher_fields import TeacherFields
@@ -417,7 +417,6 @@ def main(argv: list[str] | None = None) -> int:
     """Console script ``mrnav-distill``: a DAgger run (see the module docstring)."""
     import argparse
 
-    from mrnav_ros.evaluation.evaluate import parse_overrides
 
     parser = argparse.ArgumentParser(prog="mrnav-distill", description=__doc__.split("\n")[0])
     parser.add_argument("--run-dir", default=None, help="output directory (new run)")

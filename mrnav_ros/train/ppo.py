@@ -77,14 +77,15 @@ from mrnav_ros.train.checkpoints import (
     BEST_NAME,
     CHECKPOINT_NAME,
     checkpoint_config,
+    config_hidden,
     load_checkpoint,
 )
 from mrnav_ros.train.config import MODES, PPOConfig
 from mrnav_ros.train.networks import (
-    RobotPolicy,
     TeamValue,
     gaussian_entropy,
     gaussian_log_prob,
+    make_policy,
     numpy_obs,
 )
 from mrnav_ros.train.run_log import REWARD_TERMS, RunLogger, git_revision
@@ -241,6 +242,10 @@ class RolloutBuffer:
         """The teacher's action on every state (filled only with the teacher anchor on)."""
         self.filtered_mean = torch.zeros(t, w, n, 2)
         """The safety filter's version of the policy's mean on every state (filter anchor)."""
+        self.starts = torch.zeros(t, w, dtype=torch.bool)
+        """The step begins an episode: a recurrent policy's state is zeroed before it."""
+        self.h0 = torch.zeros(w, n, max(cfg.hidden, 1))
+        """A recurrent policy's state before the rollout's first step (zeroed where it starts)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -331,7 +336,8 @@ class PPOTrainer:
         self.git_revision = git_revision()
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        self.policy = RobotPolicy(spec, init_std=cfg.init_std, frame=cfg.policy_frame)
+        self.policy = make_policy(spec, init_std=cfg.init_std, frame=cfg.policy_frame,
+                                  hidden=cfg.hidden)
         self.value = TeamValue(spec, centralized=cfg.mode != "ippo", frame=cfg.policy_frame)
         self.init_spec_changes: list[str] = []
         """Team-spec fields this fine-tune changed from its ``init_from`` checkpoint."""
@@ -360,8 +366,13 @@ class PPOTrainer:
         self.episode_return = np.zeros(cfg.num_envs)
         self.episode_length = np.zeros(cfg.num_envs, dtype=np.int64)
         self.recent_success: deque[float] = deque(maxlen=100)
+        self.h = torch.zeros(cfg.num_envs, spec.n_robots, max(cfg.hidden, 1))
+        """A recurrent policy's state per robot, carried across steps and rollouts."""
+        self.starts = np.ones(cfg.num_envs, np.bool_)
+        """Per environment: the next observation begins an episode."""
         self.buffer = RolloutBuffer(cfg, spec)
-        self.anchor = TeacherAnchor(self.world, spec) if cfg.teacher_coef > 0 else None
+        self.anchor = (TeacherAnchor(self.world, spec, cfg.teacher(), sensing=cfg.teacher_sensing)
+                       if cfg.teacher_coef > 0 else None)
         """The teacher's labels of the rollout states (None: ``teacher_coef`` is 0)."""
         self.best: tuple[float, float, float] = NO_SELECTION
         """The best validation key so far (``best.pt``; ``selection_key``)."""
@@ -403,6 +414,10 @@ class PPOTrainer:
             print(f"init_from: {path}: team spec changes: " + "; ".join(self.init_spec_changes),
                   file=sys.stderr, flush=True)
         saved = checkpoint_config(state)
+        if config_hidden(saved) != self.cfg.hidden:
+            raise ConfigError(f"init_from: {path} holds a policy with hidden="
+                              f"{config_hidden(saved)} (0: reactive), this run has hidden="
+                              f"{self.cfg.hidden}; set hidden: {config_hidden(saved)}")
         for key in ("policy_frame", "mode"):
             mine = getattr(self.cfg, key)
             if key == "mode":
@@ -442,6 +457,7 @@ class PPOTrainer:
             "numpy_rng": np.random.get_state(),
             "world_state": get_state() if callable(get_state) else None,
             "next_obs": self.next_obs.clone(),
+            "h": self.h.clone(), "starts": self.starts.copy(),
             "episode_return": self.episode_return.copy(),
             "episode_length": self.episode_length.copy(),
             "recent_success": list(self.recent_success),
@@ -502,6 +518,8 @@ class PPOTrainer:
         if state["world_state"] is not None and callable(set_state):
             set_state(state["world_state"])
             self.next_obs = state["next_obs"].clone()
+            if "h" in state:
+                self.h, self.starts = state["h"].clone(), state["starts"].copy()
             self.episode_return = state["episode_return"].copy()
             self.episode_length = state["episode_length"].copy()
         else:
@@ -582,12 +600,13 @@ class PPOTrainer:
         std = torch.exp(log_std)
         smooth_cut = 1.0 - self.smoothness_factor()
         filtered = corrected = escaping = 0.0
+        label = self.anchor is not None and self.teacher_weight() > 0
         for t in range(cfg.num_steps):
             obs = self.next_obs
-            if self.anchor is not None:
+            if label:
                 buf.teacher[t] = torch.from_numpy(self.anchor.labels())
             with torch.no_grad():
-                mean = self.policy(obs)
+                mean = self._rollout_mean(obs, t)
                 action = mean + std * torch.randn(mean.shape, generator=self.gen)
                 logprob = gaussian_log_prob(mean, log_std, action)
             if cfg.filter_anchor > 0:
@@ -630,6 +649,7 @@ class PPOTrainer:
                     term_sums[key] += float(np.sum(out.terms[key]))
             self.episode_return += reward
             self.episode_length += 1
+            self.starts = done.copy()
             if self.anchor is not None and done.any():
                 self.anchor.refresh(np.flatnonzero(done))
             if done.any():
@@ -674,6 +694,55 @@ class PPOTrainer:
             stats[f"charts/{key}"] = float(np.mean(values)) if values else nan
         return stats
 
+    def _rollout_mean(self, obs: torch.Tensor, t: int) -> torch.Tensor:
+        """The policy's mean ``(W, N, 2)`` at rollout step ``t``; a recurrent one steps ``h``.
+
+        The state is zeroed where an episode starts, and stored before the rollout's first
+        step (``buffer.h0``) with the start flags, so that :meth:`_means` can unroll it again.
+        """
+        if not self.policy.recurrent:
+            return self.policy(obs)
+        w, n, d = obs.shape
+        self.buffer.starts[t] = torch.from_numpy(self.starts)
+        self.h = self.h * torch.from_numpy(~self.starts).to(self.h.dtype)[:, None, None]
+        if t == 0:
+            self.buffer.h0.copy_(self.h)
+        mean, h = self.policy.step(obs.reshape(w * n, d), self.h.reshape(w * n, -1))
+        self.h = h.reshape(w, n, -1)
+        return mean.reshape(w, n, 2)
+
+    def _minibatches(self) -> list[torch.Tensor]:
+        """One epoch's minibatches as flat indices into the ``T * W`` team-steps.
+
+        Reactive: a random permutation in ``num_minibatches`` parts. Recurrent: whole
+        sequences, a random split of the environments, each part with all ``T`` steps of its
+        environments in time order (index ``t * W + e``), so :meth:`_means` can unroll them.
+        """
+        cfg = self.cfg
+        if not self.policy.recurrent:
+            perm = torch.randperm(cfg.batch_size, generator=self.gen)
+            return list(torch.tensor_split(perm, cfg.num_minibatches))
+        envs = torch.randperm(cfg.num_envs, generator=self.gen)
+        steps = torch.arange(cfg.num_steps).unsqueeze(1) * cfg.num_envs
+        return [(steps + part.unsqueeze(0)).reshape(-1)
+                for part in torch.tensor_split(envs, cfg.num_minibatches)]
+
+    def _means(self, b_obs: torch.Tensor, mb: torch.Tensor) -> torch.Tensor:
+        """The policy's means ``(M, N, 2)`` on the team-steps ``mb`` of :meth:`_minibatches`.
+
+        A recurrent policy unrolls each environment's rollout from its stored state, zeroed
+        at episode starts (back-propagation through the whole rollout).
+        """
+        if not self.policy.recurrent:
+            return self.policy(b_obs[mb])
+        t_len, n = self.cfg.num_steps, self.spec.n_robots
+        e = mb.numel() // t_len
+        envs = mb[:e]  # the first step's indices are the environments
+        starts = self.buffer.starts[:, envs].repeat_interleave(n, dim=1)
+        h0 = self.buffer.h0[envs].reshape(e * n, -1)
+        mean, _ = self.policy.unroll(b_obs[mb].reshape(t_len, e * n, -1), h0, starts)
+        return mean.reshape(t_len * e, n, 2)
+
     def compute_advantages(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Values of the whole rollout in one batch, then GAE -> (values, advantages, returns)."""
         buf, cfg = self.buffer, self.cfg
@@ -712,9 +781,8 @@ class PPOTrainer:
         policy_params = list(self.policy.parameters())
         value_params = list(self.value.parameters())
         for _epoch in range(cfg.update_epochs):
-            perm = torch.randperm(cfg.batch_size, generator=self.gen)
-            for mb in torch.tensor_split(perm, cfg.num_minibatches):
-                mean = self.policy(b_obs[mb])
+            for mb in self._minibatches():
+                mean = self._means(b_obs, mb)
                 new_logprob = gaussian_log_prob(mean, self.policy.log_std, b_actions[mb])
                 terms = ppo_loss(cfg.mode, new_logprob, b_logprobs[mb], b_adv[mb],
                                  self.value(b_obs[mb]), b_ret[mb],
