@@ -123,8 +123,9 @@ def plan_fields(clear: np.ndarray, goal: np.ndarray, start: np.ndarray, spec: Te
     for route in routes:
         if id(route) not in by_route:
             by_route[id(route)] = weight if cfg.route_weight <= 0 else weight * (
-                1.0 + cfg.route_weight * np.clip(polyline_distance(centres, route, 0.5 * res)
-                                                 - cfg.route_width, 0.0, cfg.route_cap))
+                1.0 + cfg.route_weight * np.clip(
+                    polyline_distance(centres, route, 0.5 * res, cfg.route_width + cfg.route_cap)
+                    - cfg.route_width, 0.0, cfg.route_cap))
     weights = [by_route[id(route)] for route in routes]
     cost = np.full((len(slots), m, m), np.inf)
     for k, slot in enumerate(slots):
@@ -159,29 +160,46 @@ def team_route(start: np.ndarray, goal: np.ndarray, clear: np.ndarray, weight: n
     return np.vstack([[centres[near[0]], centres[near[1]]], path[:count]])
 
 
-def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05) -> np.ndarray:
-    """``(m, m)`` distance [m] from every grid cell centre to the polyline ``route (K, 2)``."""
+def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05,
+                      limit: float = np.inf) -> np.ndarray:
+    """``(m, m)`` distance [m] from every grid cell centre to the polyline ``route (K, 2)``.
+
+    The polyline is sampled every ``step`` at most, and a cell's distance is to the nearest
+    sample. Distances of ``limit`` or more read ``limit`` (the route cost clips them there).
+    """
     route = np.asarray(route, dtype=np.float64)
     pts = [route[:1]]
     for a, b in zip(route[:-1], route[1:]):
         k = max(1, int(math.ceil(np.hypot(*(b - a)) / step)))
         pts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
     dense = np.ascontiguousarray(np.vstack(pts))
-    dist = np.full((len(centres), len(centres)), np.inf)
-    _nearest_point_distance(np.asarray(centres, np.float64), dense, dist)
+    gaps = np.hypot(*np.diff(dense, axis=0).T) if len(dense) > 1 else np.zeros(1)
+    spacing = float(gaps.max()) * (1.0 + 1e-9) + 1e-12
+    dist = np.full((len(centres), len(centres)), float(limit))
+    _nearest_point_distance(np.asarray(centres, np.float64), dense, spacing, dist)
     return dist
 
 
 @nb.njit(cache=True, fastmath=False)
-def _nearest_point_distance(centres, points, dist):  # pragma: no cover - numba
-    """``dist[i, j]`` = least distance from (centres[i], centres[j]) to any of ``points``."""
+def _nearest_point_distance(centres, points, spacing, dist):  # pragma: no cover - numba
+    """``dist[i, j]`` = least of itself and the distance from (centres[i], centres[j]) to
+    any of ``points``, consecutive points at most ``spacing`` apart.
+
+    Consecutive points differ in distance by at most ``spacing`` (triangle inequality), so
+    after a point at distance d the next ``(d - best) / spacing`` points cannot come nearer
+    than the best so far and are skipped: exact, and far cells cost a few points each.
+    """
     for i in range(centres.shape[0]):
         for j in range(centres.shape[0]):
             best = dist[i, j]
-            for k in range(points.shape[0]):
+            k = 0
+            while k < points.shape[0]:
                 d = math.hypot(centres[i] - points[k, 0], centres[j] - points[k, 1])
                 if d < best:
                     best = d
+                    k += 1
+                else:
+                    k += 1 + int((d - best) / spacing)
             dist[i, j] = best
 
 
