@@ -10,8 +10,8 @@ torch = pytest.importorskip("torch")
 from mrnav_ros.core.escape import EscapeConfig  # noqa: E402
 from mrnav_ros.core.metrics import summarize  # noqa: E402
 from mrnav_ros.core.spec import ConfigError, TeamSpec  # noqa: E402
+from mrnav_ros.episodes.run import prepare_scenes, run_episodes  # noqa: E402
 from mrnav_ros.evaluation.controllers import CheckpointController, with_escape  # noqa: E402
-from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes  # noqa: E402
 from mrnav_ros.sim.sensed_teacher import SensedTeacherFields  # noqa: E402
 from mrnav_ros.sim.teacher_fields import TeacherFields  # noqa: E402
 from mrnav_ros.sim.world import BatchedWorld, SceneSource  # noqa: E402

@@ -25,8 +25,8 @@ from mrnav_ros.core import collision, geometry
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.episodes.run import prepare_scenes, run_episodes
 from mrnav_ros.evaluation.controllers import ApfController, TeamState
-from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
 
 SPEC = TeamSpec()
 EMPTY = ObstacleField.from_polygons([], walls=False)

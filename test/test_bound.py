@@ -13,6 +13,7 @@ import shapely
 from mrnav_ros.core.guide import STRETCH, GuideConfig, cost_to_go
 from mrnav_ros.core.scenarios import Scenario, load_scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.episodes.run import prepare_scenes, run_episodes
 from mrnav_ros.evaluation.bound import (
     efficiency_bound,
     main,
@@ -20,7 +21,6 @@ from mrnav_ros.evaluation.bound import (
     summarize_bounds,
 )
 from mrnav_ros.evaluation.controllers import GuidedController
-from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
 
 SPEC = TeamSpec()
 SOLO = TeamSpec(n_robots=1)

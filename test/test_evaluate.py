@@ -15,9 +15,10 @@ from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import obs_slices, world_to_body
 from mrnav_ros.core.scenarios import Scenario, load_scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.episodes.run import prepare_scenes, run_episodes
 from mrnav_ros.evaluation import plots
 from mrnav_ros.evaluation.controllers import ApfController, TeamController, TeamState
-from mrnav_ros.evaluation.evaluate import main, prepare_scenes, run_episodes
+from mrnav_ros.evaluation.evaluate import main
 from mrnav_ros.evaluation.results import METRICS, aggregate
 
 SPEC = TeamSpec()

@@ -13,8 +13,9 @@ from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import obs_slices, observe_team, world_to_body
 from mrnav_ros.core.scenarios import Scenario, load_scenario, validate_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.episodes.run import run_episodes
 from mrnav_ros.evaluation.controllers import GuidedController, TeamState
-from mrnav_ros.evaluation.evaluate import main, run_episodes
+from mrnav_ros.evaluation.evaluate import main
 
 SPEC = TeamSpec()
 SOLO = TeamSpec(n_robots=1)

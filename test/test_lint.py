@@ -145,3 +145,42 @@ def test_robot_requirements_are_robot_side_only() -> None:
         assert not re.search(rf"^{heavy}\b", text, re.M), heavy
     for needed in ("ros-jazzy-rclpy", "ros-jazzy-rmw-fastrtps-cpp", "numpy", "onnxruntime"):
         assert re.search(rf"^{needed}==", text, re.M), needed
+
+
+# Package -> the project's packages none of its modules may import, even lazily inside a
+# function (docs/architecture.md, "Layers"): dependencies point down only.
+INTERNAL_LAYERS = {
+    "core": ("sim", "runtime", "episodes", "train", "evaluation", "nodes", "sweep"),
+    "sim": ("episodes", "train", "evaluation", "nodes", "sweep"),
+    "episodes": ("train", "evaluation", "nodes", "sweep"),
+    "train": ("evaluation", "nodes", "sweep"),
+}
+
+
+def _project_imports(path: Path) -> set[str]:
+    """The ``mrnav_ros.<package>`` names that ``path`` imports anywhere in its code."""
+    import ast
+
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                 else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+        for name in names:
+            parts = name.split(".")
+            if parts[0] == "mrnav_ros" and len(parts) > 1:
+                found.add(parts[1])
+    return found
+
+
+@pytest.mark.parametrize("package", list(INTERNAL_LAYERS))
+def test_project_layers_point_down(package: str) -> None:
+    forbidden = set(INTERNAL_LAYERS[package])
+    bad = {str(p.relative_to(REPO)): sorted(_project_imports(p) & forbidden)
+           for p in sorted((REPO / "mrnav_ros" / package).rglob("*.py"))}
+    assert {k: v for k, v in bad.items() if v} == {}
+
+
+def test_project_layer_check_can_fail(tmp_path: Path) -> None:
+    probe = tmp_path / "m.py"
+    probe.write_text("def f():\n    from mrnav_ros.evaluation.evaluate import main\n")
+    assert _project_imports(probe) == {"evaluation"}

@@ -31,7 +31,7 @@ from ros_testing import (
 )
 
 from mrnav_ros.core.spec import TeamSpec
-from mrnav_ros.evaluation.evaluate import prepare_scenes
+from mrnav_ros.episodes.run import prepare_scenes
 from mrnav_ros.evaluation.loop import (
     LoopConfig,
     await_end_status,

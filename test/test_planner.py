@@ -15,10 +15,10 @@ from mrnav_ros.core.collision import robots_collide
 from mrnav_ros.core.metrics import EpisodeStatus as Status
 from mrnav_ros.core.scenarios import Scenario, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
+from mrnav_ros.episodes.run import run_episodes
 from mrnav_ros.evaluation.bound import efficiency_bound
 from mrnav_ros.evaluation.controllers import TeamController, TeamState
 from mrnav_ros.evaluation.evaluate import main as eval_main
-from mrnav_ros.evaluation.evaluate import run_episodes
 
 SPEC = TeamSpec()
 STEP = SPEC.v_max * SPEC.dt

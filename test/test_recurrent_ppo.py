@@ -11,6 +11,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from test_train_smoke import stand_in  # noqa: E402
+
 from mrnav_ros.core.spec import ConfigError, TeamSpec  # noqa: E402
 from mrnav_ros.runtime.policy import OnnxPolicy  # noqa: E402
 from mrnav_ros.train.checkpoints import CHECKPOINT_NAME, load_checkpoint  # noqa: E402
@@ -18,8 +20,6 @@ from mrnav_ros.train.config import PPOConfig  # noqa: E402
 from mrnav_ros.train.export import export_checkpoint  # noqa: E402
 from mrnav_ros.train.networks import RecurrentRobotPolicy, gaussian_log_prob  # noqa: E402
 from mrnav_ros.train.ppo import PPOTrainer  # noqa: E402
-
-from test_train_smoke import stand_in  # noqa: E402
 
 SPEC = TeamSpec()
 

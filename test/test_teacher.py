@@ -146,8 +146,8 @@ def test_field_cache_is_used_per_scene_key(scenes: list[Scenario]) -> None:
 
 
 def test_teacher_controller_runs_through_the_evaluator() -> None:
+    from mrnav_ros.episodes.run import prepare_scenes, run_episodes
     from mrnav_ros.evaluation.controllers import TeacherController
-    from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
 
     scenes = prepare_scenes(SPEC, [], ["block"], seed=0)
     results = run_episodes(TeacherController(SPEC), scenes, SPEC)
@@ -163,7 +163,7 @@ def _wall_scene() -> Scenario:
 
 
 def test_sensed_teacher_reaches_the_goal_round_a_wall_it_discovers() -> None:
-    from mrnav_ros.evaluation.evaluate import run_episodes
+    from mrnav_ros.episodes.run import run_episodes
     from mrnav_ros.evaluation.seen_teacher import SensedTeacherController
 
     sc = _wall_scene()

@@ -52,7 +52,7 @@ from mrnav_ros.core.guide import STRETCH, cost_to_go
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.core.suites import SUITES
-from mrnav_ros.evaluation.evaluate import prepare_scenes
+from mrnav_ros.episodes.run import prepare_scenes
 from mrnav_ros.evaluation.results import json_safe
 
 __all__ = ["SceneBound", "efficiency_bound", "main", "reachable_centroids", "robot_path_lengths",

@@ -5,7 +5,7 @@ r"""The demo's two helpers (``scripts/sim_demo.sh``): its scenario file and its 
         --model M [--seed S] [--draws 20]
 
 ``scenario`` writes the scene with the batched evaluator's headings for ``--seed``
-(``evaluation.evaluate.prepare_scenes``, as ``mrnav-eval --scenes NAME --seed S`` and
+(``episodes.run.prepare_scenes``, as ``mrnav-eval --scenes NAME --seed S`` and
 ``mrnav-eval-loop`` draw them). ``summary`` prints one line: the demo episode's outcome,
 efficiency and connectivity beside the batched evaluator's on the same scene and headings,
 and its success rate and mean efficiency over ``--draws`` heading seeds from 0.
@@ -47,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from mrnav_ros.core.spec import TeamSpec
-    from mrnav_ros.evaluation.evaluate import prepare_scenes
+    from mrnav_ros.episodes.run import prepare_scenes
 
     try:
         spec = TeamSpec.load(args.team_config)
@@ -64,8 +64,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
     from mrnav_ros.core.safety import parse_safety_choice
+    from mrnav_ros.episodes.run import run_episodes
     from mrnav_ros.evaluation.controllers import OnnxController, with_escape
-    from mrnav_ros.evaluation.evaluate import run_episodes
 
     # The demo's own draw first, then seeds 0 .. draws-1: the evaluator's one heading draw.
     draws = [prepare_scenes(spec, [], [args.scenario], s)[0]

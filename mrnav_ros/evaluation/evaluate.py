@@ -53,14 +53,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
@@ -69,9 +66,9 @@ from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_
 from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.mapping import MapperConfig
 from mrnav_ros.core.safety import parse_safety_choice
-from mrnav_ros.core.scenarios import Scenario, load_scenario, named_scenarios
 from mrnav_ros.core.spec import TeamSpec, parse_overrides
-from mrnav_ros.core.suites import SUITES, evaluation_suite
+from mrnav_ros.core.suites import SUITES
+from mrnav_ros.episodes.run import prepare_scenes, run_episodes
 from mrnav_ros.evaluation.controllers import (
     ApfController,
     CheckpointController,
@@ -80,14 +77,11 @@ from mrnav_ros.evaluation.controllers import (
     SensedGuidedController,
     SensedScans,
     TeacherController,
-    TeamController,
-    TeamState,
     with_escape,
 )
 from mrnav_ros.evaluation.results import (
     ACTION_NOTE,
     METRICS,
-    NAMED_SET,
     EpisodeResult,
     MethodResult,
     ModelResult,
@@ -110,85 +104,10 @@ __all__ = [
     "json_safe",
     "main",
     "parse_apf_gains",
-    "prepare_scenes",
-    "run_episodes",
     "write_results",
 ]
 
 # --------------------------------------------------------------------------- running
-
-
-def prepare_scenes(spec: TeamSpec, suites: Sequence[str], scenes: Sequence[str],
-                   seed: int) -> list[tuple[str, Scenario]]:
-    """The evaluation scenes ``(set, scenario)`` in run order, headings fixed from ``seed``.
-
-    ``scenes`` holds named scene names or scenario file paths (``"all"`` = every named scene).
-    A scenario that leaves its headings random gets ``default_rng(seed).uniform(-pi, pi, N)``
-    draws, one scene after the other, so the starts do not depend on the model evaluated.
-    """
-    chosen: list[tuple[str, Scenario]] = []
-    for suite in suites:
-        chosen += [(suite, s) for s in evaluation_suite(suite, spec)]
-    names: list[str] = []
-    for item in scenes:
-        names += list(named_scenarios()) if item == "all" else [item]
-    chosen += [(NAMED_SET, load_scenario(n, spec)) for n in names]
-    if not chosen:
-        raise ValueError("no scenes to evaluate: give --suite and/or --scenes")
-    rng = np.random.default_rng(seed)
-    out = []
-    for scene_set, sc in chosen:
-        if sc.headings is None:
-            sc = dataclasses.replace(sc, headings=rng.uniform(-math.pi, math.pi, sc.n_robots))
-        out.append((scene_set, sc))
-    return out
-
-
-def run_episodes(controller: TeamController, scenes: Sequence[tuple[str, Scenario]],
-                 spec: TeamSpec, horizon: int = 256, seed: int = 0,
-                 noise: SimNoise | None = None) -> list[EpisodeResult]:
-    """Run every scene once under ``controller`` in one batched world; return the episodes.
-
-    ``noise``: the world's sim-to-real knobs (:class:`mrnav_ros.sim.noise.SimNoise`; off by
-    default, the evaluation protocol), drawn from the world's generator seeded by ``seed``.
-
-    The scenes must carry fixed headings (see :func:`prepare_scenes`). Each trajectory is the
-    start followed by the world's positions after every step: ``StepOut.terminal_positions``
-    (before the automatic reset, so an episode's last entry is where it ended).
-    """
-    from mrnav_ros.sim.world import BatchedWorld, SceneSource
-
-    scenarios = [sc for _, sc in scenes]
-    if any(sc.headings is None for sc in scenarios):
-        raise ValueError("run_episodes: scenes need fixed headings (use prepare_scenes)")
-    b = len(scenarios)
-    world = BatchedWorld(spec, b, scenes=SceneSource.from_scenarios(scenarios, order="cycle"),
-                         horizon=horizon, seed=seed, noise=noise)
-    obs = world.reset(seed=seed)
-    for i, sc in enumerate(scenarios):
-        if not np.array_equal(world.positions[i], sc.starts.astype(np.float32)):
-            raise RuntimeError(f"run_episodes: environment {i} did not start in scene "
-                               f"{sc.name}")
-    controller.reset(scenarios)
-    paths: list[list[np.ndarray]] = [[world.positions[i].copy()] for i in range(b)]
-    results: list[EpisodeResult | None] = [None] * b
-    while any(r is None for r in results):
-        actions = np.asarray(controller.act(obs, TeamState.from_world(world)))
-        out = world.step(actions)
-        records = dict(out.records())
-        for i in range(b):
-            if results[i] is not None:
-                continue
-            paths[i].append(out.terminal_positions[i])
-            if out.done[i]:
-                traj = np.asarray(paths[i], dtype=np.float64)
-                info = getattr(controller, "episode_info", None)
-                results[i] = EpisodeResult(scenarios[i].name, scenes[i][0], records[i], traj,
-                                           float(out.episode_return[i]),
-                                           scenarios[i].goal.copy(),
-                                           extra=None if info is None else info(i))
-        obs = out.obs
-    return [r for r in results if r is not None]
 
 
 # --------------------------------------------------------------------------- output

@@ -14,7 +14,7 @@ then SIGKILL) before the next.
 
 Scenes and headings are the batched evaluator's (``mrnav-eval``): for every seed ``s`` in
 ``--seed .. --seed + --episodes - 1`` the scenes are
-``evaluation.evaluate.prepare_scenes(spec, [], scenes, s)``, the one definition of the
+``episodes.run.prepare_scenes(spec, [], scenes, s)``, the one definition of the
 heading draw, written to a scenario file with those headings that the simulator and the
 monitor load. So episode ``(scene, s)`` of the loop starts exactly as the scene does in
 ``mrnav-eval --scenes <same list> --seed s``.
@@ -58,7 +58,7 @@ from mrnav_ros.console import console_main, one_line
 from mrnav_ros.core.metrics import EpisodeRecord, EpisodeStatus
 from mrnav_ros.core.scenarios import Scenario, save_scenario
 from mrnav_ros.core.spec import TeamSpec
-from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
+from mrnav_ros.episodes.run import prepare_scenes, run_episodes
 from mrnav_ros.evaluation.loop_report import agreement_markdown, format_number, latency_summary
 from mrnav_ros.evaluation.processes import NodeGroup, domain_lease, ros_environment
 from mrnav_ros.evaluation.results import (

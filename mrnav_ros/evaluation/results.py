@@ -24,14 +24,13 @@ from mrnav_ros.core.metrics import (
     TRAP_DISTANCE,
     TRAP_MOTION,
     TRAP_WINDOW,
-    EpisodeRecord,
     EpisodeStatus,
-    efficiency_factors,
     is_trapped,
     summarize,
 )
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.episodes.run import NAMED_SET, EpisodeResult
 
 __all__ = ["ACTION_NOTE", "METRICS", "NAMED_SET", "EpisodeResult", "MethodResult",
            "ModelResult", "aggregate", "json_safe", "render_figures", "results_markdown",
@@ -44,50 +43,6 @@ ACTION_NOTE = ("deterministic: learned policies act with the Gaussian mean (no s
                "APF is a deterministic field (noise schema, if on, seeded by --seed); the "
                "planner tracks a fixed plan")
 """What the output says about how actions were chosen."""
-NAMED_SET = "named"
-"""Scene-set label of the named scenes."""
-
-
-@dataclasses.dataclass(frozen=True)
-class EpisodeResult:
-    """One scene's episode under one model."""
-
-    scene: str
-    """Scenario name."""
-    scene_set: str
-    """``random100`` (or another suite name) or ``named``."""
-    record: EpisodeRecord
-    """What the metrics need (status, steps, start distance, violation sum)."""
-    trajectory: np.ndarray
-    """``(T'+1, N, 2)`` positions ``p_0 .. p_T'`` (float64 copy of the world's float32)."""
-    episode_return: float
-    """Undiscounted team return of the episode."""
-    goal: np.ndarray
-    """``(2,)`` the scene's goal."""
-    seed: int | None = None
-    """The ``--seed`` that drew the headings, where one run holds several (mrnav-eval-loop)."""
-    extra: dict[str, Any] | None = None
-    """What the controller reports of the episode (sensed guide points: ``sensed_fraction``
-    of the arena and ``replans``)."""
-
-    def to_dict(self, spec: TeamSpec) -> dict[str, Any]:
-        """JSON-ready summary of the episode (no trajectory)."""
-        rec = self.record
-        final = float(np.linalg.norm(self.trajectory[-1].mean(axis=0) - self.goal))
-        speed, directness = efficiency_factors(self.trajectory, self.goal, spec)
-        return {
-            "scene": self.scene, "set": self.scene_set, "status": rec.status.name,
-            "steps": rec.steps, "return": self.episode_return,
-            "start_centroid_dist": rec.start_centroid_dist,
-            "final_centroid_dist": final, "violation_sum": rec.violation_sum,
-            "connectivity": rec.connectivity, "efficiency": rec.efficiency(spec),
-            "centroid_speed": speed, "directness": directness,
-            "trapped": is_trapped(self.trajectory, self.goal),
-            **({} if self.seed is None else {"seed": self.seed}),
-            **(self.extra or {}),
-        }
-
-
 @dataclasses.dataclass
 class ModelResult:
     """All episodes of one model (one ONNX file, checkpoint, or the APF)."""

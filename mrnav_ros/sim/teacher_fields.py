@@ -182,12 +182,12 @@ def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05
 
 @nb.njit(cache=True, fastmath=False)
 def _nearest_point_distance(centres, points, spacing, dist):  # pragma: no cover - numba
-    """``dist[i, j]`` = least of itself and the distance from (centres[i], centres[j]) to
-    any of ``points``, consecutive points at most ``spacing`` apart.
+    """``dist[i, j]`` = least of itself and the distances from the cell to ``points``.
 
-    Consecutive points differ in distance by at most ``spacing`` (triangle inequality), so
-    after a point at distance d the next ``(d - best) / spacing`` points cannot come nearer
-    than the best so far and are skipped: exact, and far cells cost a few points each.
+    The cell's centre is (centres[i], centres[j]); consecutive points lie at most
+    ``spacing`` apart, so their distances from a cell differ by at most ``spacing`` (triangle
+    inequality): after a point at distance d the next ``(d - best) / spacing`` points cannot
+    come nearer than the best so far and are skipped. Exact, and far cells cost a few points.
     """
     for i in range(centres.shape[0]):
         for j in range(centres.shape[0]):

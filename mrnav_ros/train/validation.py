@@ -2,7 +2,7 @@
 
 Both trainers (:mod:`mrnav_ros.train.ppo` and :mod:`mrnav_ros.train.distill`) select their
 ``best.pt`` by :func:`validate`: the deterministic mean action through
-:class:`~mrnav_ros.evaluation.controllers.TorchPolicyController` on the scenes and headings
+:class:`~mrnav_ros.episodes.controllers.TorchPolicyController` on the scenes and headings
 that ``mrnav-eval --suite validation200`` runs, so a validation figure in a training log is the
 figure ``mrnav-eval --checkpoint RUN_DIR/best.pt --suite validation200`` reproduces. The
 exported ONNX model of the same weights can differ by an episode or three in 200: torch and
@@ -38,8 +38,8 @@ def validate(policy: Any, spec: TeamSpec, safety: SafetyFilter | None = None,
     ``mrnav-eval``'s (seed 0).
     """
     from mrnav_ros.core.metrics import summarize
-    from mrnav_ros.evaluation.controllers import EscapingController, TorchPolicyController
-    from mrnav_ros.evaluation.evaluate import prepare_scenes, run_episodes
+    from mrnav_ros.episodes.controllers import EscapingController, TorchPolicyController
+    from mrnav_ros.episodes.run import prepare_scenes, run_episodes
 
     scenes = prepare_scenes(spec, [suite], [], seed=0)
     controller: Any = TorchPolicyController(policy, spec, safety=safety)
