@@ -199,7 +199,8 @@ class PPOConfig:
     teacher_coef: float = 0.0
     """Weight of the teacher anchor at the start: MSE / v_max^2 to the teacher (ours; 0 = off).
 
-    Every rollout state is labelled by the map-aware teacher (:mod:`mrnav_ros.train.anchor`)
+    Every rollout state is labelled by the teacher (:mod:`mrnav_ros.train.anchor`;
+    ``teacher_sensing``)
     and the update adds ``w * mean(((mu(o) - a_teacher) / v_max)^2)`` to the PPO loss, with
     ``w`` falling linearly from ``teacher_coef`` to 0 over ``teacher_decay`` of the budget:
     a decaying imitation term that keeps fine-tuning from undoing the distillation.

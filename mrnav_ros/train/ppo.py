@@ -10,6 +10,13 @@ warm-up; the deployed loop's safety filter and stall escape can sit inside the r
 (``safety_margin``, ``filter_penalty``, ``stall_escape``); and selection runs
 :func:`mrnav_ros.train.validation.validate`.
 
+With ``hidden`` > 0 the policy is the recurrent ``RecurrentRobotPolicy``: each robot's GRU
+state is carried through the rollout (and from one rollout to the next) and zeroed where an
+episode starts (:meth:`PPOTrainer._rollout_mean`), and the update keeps each environment's
+rollout whole: a minibatch is a set of environments, unrolled from the state stored before
+the rollout's first step (:meth:`PPOTrainer._minibatches`, :meth:`PPOTrainer._means`;
+CleanRL's ``ppo_atari_lstm``). The losses, GAE and the value are the same code for both.
+
 Modes (``--mode``), all with the same shared robot-level policy pi_hat (parameter sharing):
 
 - ``joint`` (the paper's method): the team-level policy is the product of the robot-level
