@@ -475,6 +475,18 @@ def test_cli_safety_filter_option(tmp_path: Path, capsys: pytest.CaptureFixture)
     assert results["0.1"]["safety_filter"]["margin"] == 0.1
     rate = {k: v["aggregate"]["random100"]["collision_rate"]["mean"] for k, v in results.items()}
     assert rate["off"] > 0.5 and rate["model"] == 0.0 and rate["0.1"] == 0.0
+    # The filter's interventions: every robot decision of an episode is counted, the share
+    # over them is reported per scene set, and without a filter there is none to report.
+    share = {k: v["aggregate"]["random100"]["filter_interventions"]["mean"]
+             for k, v in results.items()}
+    assert share["off"] is None and 0.0 < share["model"] < 1.0 and 0.0 < share["0.1"] < 1.0
+    decided = changed = 0
+    for e in results["model"]["models"][0]["episodes"]:
+        assert e["filter_decisions"] == e["steps"] * SPEC.n_robots
+        assert 0 <= e["filter_interventions"] <= e["filter_decisions"]
+        decided, changed = decided + e["filter_decisions"], changed + e["filter_interventions"]
+    assert share["model"] == pytest.approx(changed / decided)
+    assert all("filter_decisions" not in e for e in results["off"]["models"][0]["episodes"])
     assert main(["--policy", path, "--scenes", "block", "--out", str(tmp_path / "x"),
                  "--safety-filter", "sometimes"]) == 2
     assert "safety filter" in capsys.readouterr().err

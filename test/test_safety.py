@@ -184,3 +184,13 @@ def test_closed_loop_teammates_do_not_run_into_each_other():
     safe, w = drive(scene, command, SafetyFilter(margin=0.05, teammates=True), steps=10)
     assert EpisodeStatus.COLLISION not in safe
     assert np.linalg.norm(w.positions[0, 0] - w.positions[0, 1]) > 2 * SPEC.radius
+
+
+def test_an_intervention_is_a_change_of_more_than_five_centimetres_per_second() -> None:
+    from mrnav_ros.core.safety import INTERVENTION, interventions
+
+    commanded = np.array([[0.5, 0.0], [0.5, 0.0], [0.0, 0.0]])
+    executed = np.array([[0.5 - 0.9 * INTERVENTION, 0.0], [0.5, 1.1 * INTERVENTION],
+                         [0.0, 0.0]])
+    assert interventions(commanded, executed).tolist() == [False, True, False]
+    assert INTERVENTION == 0.05

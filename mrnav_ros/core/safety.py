@@ -40,8 +40,8 @@ import numpy as np
 from mrnav_ros.core.observation import clip_action, obs_slices
 from mrnav_ros.core.spec import TeamSpec, optional_dataclass
 
-__all__ = ["SAFETY_CHOICES", "SafetyFilter", "SafetyFilterError", "parse_safety_choice",
-           "resolve_safety"]
+__all__ = ["INTERVENTION", "SAFETY_CHOICES", "SafetyFilter", "SafetyFilterError",
+           "interventions", "parse_safety_choice", "resolve_safety"]
 
 
 class SafetyFilterError(ValueError):
@@ -145,6 +145,21 @@ class SafetyFilter:
             ratio = np.where(comp > allow, allow / np.where(comp > 0, comp, 1.0), 1.0)
         scale = np.clip(ratio.min(axis=-1, initial=1.0), 0.0, 1.0)
         return (a * scale[..., None]).astype(clipped.dtype)
+
+
+INTERVENTION = 0.05
+"""A decision counts as one of the filter's interventions when the filter changes the command by
+more than this [m/s] (Euclidean norm of the change)."""
+
+
+def interventions(commanded: np.ndarray, executed: np.ndarray) -> np.ndarray:
+    """Per command ``(...,)``: whether the filter intervened.
+
+    That is, whether ``executed`` differs from ``commanded (..., 2)`` by more than
+    :data:`INTERVENTION`.
+    """
+    change = np.asarray(executed, np.float64) - np.asarray(commanded, np.float64)
+    return np.linalg.norm(change, axis=-1) > INTERVENTION
 
 
 SAFETY_CHOICES = "'model' (as the model was trained), 'off', or a margin in metres"

@@ -32,7 +32,7 @@ import numpy as np
 from mrnav_ros.core.escape import EscapeConfig, StallEscape
 from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.observation import clip_action
-from mrnav_ros.core.safety import SafetyFilter
+from mrnav_ros.core.safety import SafetyFilter, interventions
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 
@@ -100,25 +100,56 @@ class RowPolicyController:
 
     def __init__(self, spec: TeamSpec) -> None:
         self.spec = spec
+        self.start_counts()
+        self._intervened = np.zeros(0, dtype=bool)
         self.safety: SafetyFilter | None = None
         self.escape: EscapeConfig | None = None
         """The stall escape this model is deployed with (run by :class:`EscapingController`)."""
 
     def reset(self, scenarios: Any) -> None:
-        """Nothing to reset: the learned policy is memoryless."""
+        """New episodes: the decision counts start again (a reactive policy has no state)."""
+        self.start_counts()
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def act(self, observations: np.ndarray, state: TeamState | None = None) -> np.ndarray:
-        """Deterministic (mean) actions; each robot sees only its own observation row."""
+        """Deterministic (mean) actions; each robot sees only its own observation row.
+
+        Behind a filter, counts per team the decisions and the filter's interventions
+        (:func:`core.safety.interventions`) since the counts last started
+        (:meth:`episode_info`).
+        """
         obs = check_observations(observations, self.spec, type(self).__name__)
         rows = obs.reshape(-1, self.spec.obs_dim)
+        self._intervened = np.zeros(rows.shape[0], dtype=bool)
         out = np.asarray(self._rows(rows), dtype=np.float64)
         if out.shape != (rows.shape[0], 2):
             raise ValueError(f"{type(self).__name__}: policy returned shape {out.shape} for "
                              f"{rows.shape[0]} observations, expected ({rows.shape[0]}, 2)")
+        teams = self._intervened.reshape(-1, self.spec.n_robots).sum(axis=1)
+        if self._decisions is None or self._decisions.shape != teams.shape:
+            self._decisions = np.zeros(teams.shape, np.int64)
+            self._interventions = np.zeros(teams.shape, np.int64)
+        self._decisions += self.spec.n_robots
+        self._interventions += teams
         return out.reshape(*obs.shape[:-1], 2)
+
+    def start_counts(self) -> None:
+        """Start the per-team decision and intervention counts again (at :meth:`reset`)."""
+        self._decisions: np.ndarray | None = None
+        self._interventions = np.zeros(0, np.int64)
+
+    def episode_info(self, index: int) -> dict[str, Any]:
+        """Team ``index``'s robot decisions so far and how many the filter changed.
+
+        ``filter_decisions`` and ``filter_interventions`` (a change of more than
+        ``core.safety.INTERVENTION``); empty without a filter.
+        """
+        if self.safety is None or self._decisions is None:
+            return {}
+        return {"filter_decisions": int(self._decisions[index]),
+                "filter_interventions": int(self._interventions[index])}
 
 
 class OnnxController(RowPolicyController):
@@ -138,11 +169,14 @@ class OnnxController(RowPolicyController):
         self.name = name or self.path.stem
 
     def reset(self, scenarios: Any) -> None:
-        """New episodes: a recurrent model's states start at zero."""
+        """New episodes: a recurrent model's states start at zero, the counts start again."""
         self.policy.reset()
+        self.start_counts()
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
-        return self.policy.act(rows)
+        action = self.policy.act(rows)
+        self._intervened = self.policy.last_intervened
+        return action
 
 
 class TorchPolicyController(RowPolicyController):
@@ -166,8 +200,9 @@ class TorchPolicyController(RowPolicyController):
         self._state: Any = None
 
     def reset(self, scenarios: Any) -> None:
-        """New episodes: a recurrent policy's states start at zero."""
+        """New episodes: a recurrent policy's states start at zero, the counts start again."""
         self._state = None
+        self.start_counts()
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
         x = self._torch.as_tensor(rows, dtype=self._torch.float32)
@@ -180,7 +215,9 @@ class TorchPolicyController(RowPolicyController):
                 mean = self.policy(x)
         action = clip_action(mean.cpu().numpy(), self.spec.v_max)
         if self.safety is not None:
+            commanded = action
             action = self.safety.apply(action, rows, self.spec)
+            self._intervened = interventions(commanded, action)
         return action
 
 
@@ -225,6 +262,11 @@ class ReaimedController:
         target = self._targets(pos, goal.reshape(-1, 2))
         actions = self.inner.act(with_goal(obs, pos, head, target, self.spec))
         return actions[0] if self._single else actions
+
+    def episode_info(self, index: int) -> dict[str, Any]:
+        """The inner controller's account of team ``index``'s episode (its filter counts)."""
+        info = getattr(self.inner, "episode_info", None)
+        return {} if info is None else info(index)
 
     def _start(self, scenarios: list[Any]) -> None:  # pragma: no cover - abstract
         raise NotImplementedError

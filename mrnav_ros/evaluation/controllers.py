@@ -255,7 +255,8 @@ class SensedGuidedController(ReaimedController):
     def episode_info(self, index: int) -> dict[str, Any]:
         """What environment ``index``'s episode sensed and how often it re-planned."""
         g = self.guides[index]
-        return {"sensed_fraction": g.mapper.sensed_fraction(), "replans": g.replans}
+        return {**super().episode_info(index), "sensed_fraction": g.mapper.sensed_fraction(),
+                "replans": g.replans}
 
 
 class ApfController:

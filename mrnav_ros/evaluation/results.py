@@ -33,12 +33,14 @@ from mrnav_ros.core.spec import TeamSpec
 from mrnav_ros.episodes.run import NAMED_SET, EpisodeResult
 
 __all__ = ["ACTION_NOTE", "METRICS", "NAMED_SET", "EpisodeResult", "MethodResult",
-           "ModelResult", "aggregate", "json_safe", "render_figures", "results_markdown",
-           "write_results"]
+           "ModelResult", "aggregate", "filter_interventions", "json_safe", "render_figures",
+           "results_markdown", "write_results"]
 
 METRICS: tuple[str, ...] = ("success_rate", "collision_rate", "timeout_rate", "connectivity",
-                            "efficiency")
-"""Metrics reported per scene set (keys of ``core.metrics.summarize``)."""
+                            "efficiency", "filter_interventions")
+"""Metrics reported per scene set: the keys of ``core.metrics.summarize``, and the share of the
+robots' decisions whose command the safety filter changed by more than
+``core.safety.INTERVENTION`` (:func:`filter_interventions`; NaN without a filter)."""
 ACTION_NOTE = ("deterministic: learned policies act with the Gaussian mean (no sampling); the "
                "APF is a deterministic field (noise schema, if on, seeded by --seed); the "
                "planner tracks a fixed plan")
@@ -52,13 +54,28 @@ class ModelResult:
     episodes: list[EpisodeResult]
 
     def metrics(self, spec: TeamSpec) -> dict[str, dict[str, Any]]:
-        """``summarize`` per scene set (and ``all``)."""
+        """``summarize`` and :func:`filter_interventions` per scene set (and ``all``)."""
         sets = list(dict.fromkeys(e.scene_set for e in self.episodes))  # run order
-        out = {s: summarize([e.record for e in self.episodes if e.scene_set == s], spec)
-               for s in sets}
+        groups = {s: [e for e in self.episodes if e.scene_set == s] for s in sets}
         if len(sets) > 1:
-            out["all"] = summarize([e.record for e in self.episodes], spec)
-        return out
+            groups["all"] = list(self.episodes)
+        return {s: {**summarize([e.record for e in eps], spec),
+                    "filter_interventions": filter_interventions(eps)}
+                for s, eps in groups.items()}
+
+
+def filter_interventions(episodes: Sequence[EpisodeResult]) -> float:
+    """The share of the robots' decisions in ``episodes`` that the safety filter changed.
+
+    Over every decision of every episode that counted them (the learned controllers behind a
+    filter report ``filter_decisions`` and ``filter_interventions``); NaN when none did.
+    """
+    decided = changed = 0
+    for e in episodes:
+        extra = e.extra or {}
+        decided += int(extra.get("filter_decisions", 0))
+        changed += int(extra.get("filter_interventions", 0))
+    return changed / decided if decided else math.nan
 
 
 @dataclasses.dataclass
@@ -120,7 +137,9 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
              f"- horizon: {header['horizon']} steps ({header['horizon'] * spec.dt:g} s), "
              f"seed: {header['seed']} (headings of random-heading scenes)",
              "- success rate over all episodes; connectivity and efficiency over successful "
-             "episodes only; with several models: mean ± std [min, max] over models"]
+             "episodes only; filter interventions: the share of robot decisions whose command "
+             "the safety filter changed by more than 0.05 m/s; with several models: "
+             "mean ± std [min, max] over models"]
     if header.get("sim_noise"):
         noisy = {k: v for k, v in header["sim_noise"].items() if v}
         lines.append("- sim noise (a robustness run, not the protocol): "
@@ -156,8 +175,8 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
         n_eps = {m.name: sum(e.scene_set == s for e in m.models[0].episodes) for m in methods}
         lines += [f"## {s}", "",
                   "| method | models | episodes | success rate | collision rate | timeout rate "
-                  "| connectivity | efficiency |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| connectivity | efficiency | filter interventions |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for m in methods:
             agg = m.aggregate(spec).get(s)
             if agg is None:

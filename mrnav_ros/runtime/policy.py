@@ -39,7 +39,7 @@ from mrnav_ros.core.observation import (
     observation_description,
     pad_teammates,
 )
-from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, resolve_safety
+from mrnav_ros.core.safety import SafetyFilter, SafetyFilterError, interventions, resolve_safety
 from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, TeamSpec, spec_differences
 
 SIDECAR_FORMAT = "mrnav_ros.policy"
@@ -120,6 +120,9 @@ class OnnxPolicy:
         """Differences in team-spec fields that do not affect observation or action."""
         self.last_nonfinite = np.zeros(0, dtype=bool)
         """Per row of the last :meth:`act` call: the network gave NaN/inf (zero was returned)."""
+        self.last_intervened = np.zeros(0, dtype=bool)
+        """Per row of the last :meth:`act` call: the safety filter changed the clipped command
+        by more than ``core.safety.INTERVENTION`` (all False without a filter)."""
         self.safety = safety
         """The lidar safety filter :meth:`act` applies after the clip (None: off)."""
         self.escape = escape
@@ -301,6 +304,7 @@ class OnnxPolicy:
             raise ValueError(f"state must have shape ({n}, {self.hidden_size}), got {h.shape}")
         if n == 0:
             self.last_nonfinite = np.zeros(0, dtype=bool)
+            self.last_intervened = np.zeros(0, dtype=bool)
             return np.zeros((0, 2), dtype=np.float32), h
         feed = {INPUT_NAME: batch}
         if self.format_version >= 3:
@@ -321,7 +325,11 @@ class OnnxPolicy:
         self.last_nonfinite = ~np.isfinite(raw).all(axis=-1)
         action = clip_action(raw, self.v_max).astype(np.float32, copy=False)
         if self.safety is not None:
+            commanded = action
             action = self.safety.apply(action, batch, self.spec)
+            self.last_intervened = interventions(commanded, action)
+        else:
+            self.last_intervened = np.zeros(n, dtype=bool)
         return (action[0] if x.ndim == 1 else action), h_next
 
 
