@@ -20,6 +20,8 @@ mrnav_guide:
     goal_timeout: 0.0             # [s] 0 = a goal never expires
     lookahead: 2.0                # [m] path length from the centroid to the guide point
     margin: 0.1                   # [m] clearance beyond R that the planned path keeps
+    sensed_margin: 0.2            # [m] the same with map_source: scans, where the route
+                                  #   falls back to 0 through gaps too narrow for it
     resolution: 0.1               # [m] grid cell
     line_of_sight: true           # farthest point of the stretch seen in a straight line
     warn_period: 2.0              # [s] between repeated warnings

@@ -52,8 +52,16 @@ from mrnav_ros.core.occupancy import UNKNOWN_CHOICES, OccupancyMap, free_from_ma
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
 
-__all__ = ["MappedGuide", "MapperConfig", "ScanMapper", "beam_directions", "beam_samples",
-           "classify_ranges", "disc_cells"]
+__all__ = ["SENSED_MARGIN", "MappedGuide", "MapperConfig", "ScanMapper", "beam_directions",
+           "beam_samples", "classify_ranges", "disc_cells"]
+
+SENSED_MARGIN = 0.2
+"""The guide's ``margin`` on a sensed map: the clearance beyond R that the route keeps where the
+map lets it [m] (:class:`MappedGuide` falls back to 0 where it does not). A map known in
+advance keeps ``core.guide.GuideConfig.margin`` (0.1 m, the random-scene generator's
+solvability margin, with no fallback). Measured with the shipped model and sensed guide
+points: corridor_with_corners passes 20 of 20 heading draws at 0.2, 19 at 0.1; random100
+0.980 at 0.2, 0.990 at 0.1 (docs/evaluation.md, "Guide points without a map")."""
 
 OCCUPIED_PERCENT = 65
 """Occupancy [%] at or above which a cell is an obstacle for the planner (map_server's

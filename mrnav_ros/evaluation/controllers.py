@@ -54,7 +54,7 @@ import numpy as np
 from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
 from mrnav_ros.core.escape import EscapeConfig, resolve_escape
 from mrnav_ros.core.guide import GuideConfig, GuidePlanner
-from mrnav_ros.core.mapping import MappedGuide, MapperConfig, beam_directions
+from mrnav_ros.core.mapping import SENSED_MARGIN, MappedGuide, MapperConfig, beam_directions
 from mrnav_ros.core.safety import SafetyFilter, resolve_safety
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
@@ -195,7 +195,7 @@ class SensedGuidedController(ReaimedController):
                  scans: SensedScans | None = None, seed: int = 0,
                  replan_period: float = 2.0) -> None:
         super().__init__(inner, spec)
-        self.config = config or GuideConfig()
+        self.config = config or GuideConfig(margin=SENSED_MARGIN)
         self.mapper_config = mapper or MapperConfig()
         self.scans = scans or SensedScans()
         self.seed = int(seed)

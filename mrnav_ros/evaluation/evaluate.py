@@ -64,7 +64,7 @@ from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
 from mrnav_ros.console import console_main
 from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
 from mrnav_ros.core.guide import GuideConfig
-from mrnav_ros.core.mapping import MapperConfig
+from mrnav_ros.core.mapping import SENSED_MARGIN, MapperConfig
 from mrnav_ros.core.safety import parse_safety_choice
 from mrnav_ros.core.spec import TeamSpec, parse_overrides
 from mrnav_ros.core.suites import SUITES
@@ -188,9 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--guide-lookahead", type=float, default=GuideConfig.lookahead,
                         metavar="M", help="path length to the guide point [m] "
                         "(default %(default)s)")
-    parser.add_argument("--guide-margin", type=float, default=GuideConfig.margin, metavar="M",
-                        help="clearance beyond R that the planned path keeps [m] "
-                        "(default %(default)s)")
+    parser.add_argument("--guide-margin", type=float, default=None, metavar="M",
+                        help="clearance beyond R that the planned path keeps [m] (default "
+                        f"{GuideConfig.margin} with the map, {SENSED_MARGIN} on the sensed "
+                        "map, where the route falls back to 0 through gaps narrower)")
     parser.add_argument("--guide-no-line-of-sight", action="store_true",
                         help="take the guide point at the full lookahead even where it lies "
                         "behind a corner (GuideConfig.line_of_sight = False)")
@@ -230,10 +231,12 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     except (EscapeConfigError, ValueError) as exc:
         raise SystemExit(f"mrnav-eval: --stall-escape: {exc}") from None
 
-    guide = (GuideConfig(lookahead=args.guide_lookahead, margin=args.guide_margin,
+    sensed = args.guide_points == "sensed"
+    margin = args.guide_margin if args.guide_margin is not None else \
+        SENSED_MARGIN if sensed else GuideConfig.margin
+    guide = (GuideConfig(lookahead=args.guide_lookahead, margin=margin,
                          line_of_sight=not args.guide_no_line_of_sight)
              if args.guide_points else None)
-    sensed = args.guide_points == "sensed"
     if not sensed and (args.guide_scan_noise or args.guide_scan_dropout
                        or args.guide_unknown != "free"):
         raise ValueError("--guide-scan-noise, --guide-scan-dropout and --guide-unknown need "

@@ -28,8 +28,8 @@ With ``map_source: scans`` the node maps the site itself from the team's own sca
 subscribes to every member's ``sensor_msgs/LaserScan`` (``scan_topic_format``) and folds each
 scan, at the member's mocap pose and the lidar mount (``lidar_mount_yaw``), into a log-odds
 grid (:class:`mrnav_ros.core.mapping.ScanMapper`; teammates are cleared, not mapped). It plans
-on that grid inflated by R + ``margin`` (never-seen cells count as ``sensed_unknown``, free by
-default) and re-plans when the map changes the route (:class:`core.mapping.MappedGuide`, the
+on that grid inflated by R + ``sensed_margin`` (0.2 m, falling back to 0 through narrower
+gaps; never-seen cells count as ``sensed_unknown``, free by default) and re-plans when the map changes the route (:class:`core.mapping.MappedGuide`, the
 one rule ``mrnav-eval --guide-points sensed`` uses). With ``map_topic`` set too, the map from
 that topic is the prior that the scans update (scans wait for it). A scan from a robot with no
 fresh pose, or none within ``scan_pose_tolerance`` of the scan's header stamp (each scan is
@@ -67,7 +67,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mrnav_ros.console import console_main
 from mrnav_ros.core.guide import GuideConfig, GuideField
-from mrnav_ros.core.mapping import MappedGuide, MapperConfig, ScanMapper, beam_directions
+from mrnav_ros.core.mapping import (
+    SENSED_MARGIN,
+    MappedGuide,
+    MapperConfig,
+    ScanMapper,
+    beam_directions,
+)
 from mrnav_ros.core.occupancy import UNKNOWN_CHOICES, OccupancyMap, free_from_map
 from mrnav_ros.core.scenarios import Scenario, ScenarioError, load_scenario
 from mrnav_ros.core.spec import ConfigError, TeamSpec
@@ -123,6 +129,7 @@ class GuideNode(Node):
             "goal_timeout": 0.0,
             "lookahead": GuideConfig.lookahead,
             "margin": GuideConfig.margin,
+            "sensed_margin": SENSED_MARGIN,
             "resolution": GuideConfig.resolution,
             "line_of_sight": GuideConfig.line_of_sight,
             "warn_period": 2.0,
@@ -154,7 +161,8 @@ class GuideNode(Node):
             if not 0 < self.map_threshold <= 100:
                 raise StartupError(f"map_occupied_threshold must be in 1..100, got "
                                    f"{self.map_threshold!r}")
-            self.config = GuideConfig(lookahead=p["lookahead"], margin=p["margin"],
+            margin = p["sensed_margin"] if p["map_source"] == "scans" else p["margin"]
+            self.config = GuideConfig(lookahead=p["lookahead"], margin=margin,
                                       resolution=p["resolution"],
                                       line_of_sight=p["line_of_sight"])
             rate, timeout = float(p["rate"]), float(p["input_timeout"])
