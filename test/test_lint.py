@@ -80,6 +80,7 @@ LAYERS = {
     "mrnav_ros.core": ("rclpy", "torch", "numba", "matplotlib", "onnxruntime"),
     "mrnav_ros.runtime": ("rclpy", "torch", "numba"),
     "mrnav_ros.sim": ("rclpy", "torch"),
+    "mrnav_ros.episodes": ("rclpy", "torch", "matplotlib"),
     "mrnav_ros.train": ("rclpy",),
     "mrnav_ros.nodes": ("torch", "numba"),
     # The sweep runs mrnav-train and mrnav-eval as subprocesses; ray is its own dependency.
