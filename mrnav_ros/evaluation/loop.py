@@ -494,9 +494,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             for e in run_episodes(ctrl, scenes, spec, cfg.horizon, seed):
                 if (e.scene, seed) in done_keys:
                     batched.append(dataclasses.replace(e, seed=seed))
+        guide_points = None if not cfg.guide else {
+            "source": "sensed" if cfg.guide == "scans" else "map", **ctrl.config.to_dict()}
         methods.append(MethodResult("batched", "onnx", [ModelResult(cfg.model.stem,
                                                                     str(cfg.model), batched)],
-                                    dict(options)))
+                                    {**options, "guide_points": guide_points}))
         agreement, rows = agreement_markdown(episodes, batched, spec)
     dt_physics = float(dict(cfg.sim_params).get("physics_dt", 0.05))
     header = {

@@ -29,8 +29,9 @@ subscribes to every member's ``sensor_msgs/LaserScan`` (``scan_topic_format``) a
 scan, at the member's mocap pose and the lidar mount (``lidar_mount_yaw``), into a log-odds
 grid (:class:`mrnav_ros.core.mapping.ScanMapper`; teammates are cleared, not mapped). It plans
 on that grid inflated by R + ``sensed_margin`` (0.2 m, falling back to 0 through narrower
-gaps; never-seen cells count as ``sensed_unknown``, free by default) and re-plans when the map changes the route (:class:`core.mapping.MappedGuide`, the
-one rule ``mrnav-eval --guide-points sensed`` uses). With ``map_topic`` set too, the map from
+gaps; never-seen cells count as ``sensed_unknown``, free by default) and re-plans when the
+map changes the route (:class:`core.mapping.MappedGuide`, the one rule ``mrnav-eval
+--guide-points sensed`` uses). With ``map_topic`` set too, the map from
 that topic is the prior that the scans update (scans wait for it). A scan from a robot with no
 fresh pose, or none within ``scan_pose_tolerance`` of the scan's header stamp (each scan is
 placed at the poses of its own time, from the members' recent mocap poses), is skipped; one
