@@ -171,7 +171,7 @@ class OnnxController(RowPolicyController):
     def reset(self, scenarios: Any) -> None:
         """New episodes: a recurrent model's states start at zero, the counts start again."""
         self.policy.reset()
-        self.start_counts()
+        super().reset(scenarios)
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
         action = self.policy.act(rows)
@@ -202,7 +202,7 @@ class TorchPolicyController(RowPolicyController):
     def reset(self, scenarios: Any) -> None:
         """New episodes: a recurrent policy's states start at zero, the counts start again."""
         self._state = None
-        self.start_counts()
+        super().reset(scenarios)
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
         x = self._torch.as_tensor(rows, dtype=self._torch.float32)
