@@ -31,39 +31,45 @@ def cfg(**changes):
     return PPOConfig(**{**base, **changes})
 
 
-def test_the_update_replays_the_rollouts_log_probs_from_the_stored_state(tmp_path):
-    trainer = PPOTrainer(cfg(), SPEC, tmp_path / "run", make_world=stand_in)
+@pytest.mark.parametrize("sizes", ["", "2-4"], ids=["one-size", "mixed-sizes"])
+def test_the_update_replays_the_rollouts_log_probs_from_the_stored_state(tmp_path, sizes):
+    # Mixed sizes: every lane's teams are read padded to four robots, the empty slots masked.
+    trainer = PPOTrainer(cfg(num_envs=6 if sizes else 4, team_sizes=sizes), SPEC,
+                         tmp_path / "run", make_world=stand_in)
     assert isinstance(trainer.policy, RecurrentRobotPolicy)
     trainer.collect_rollout()
     trainer.collect_rollout()  # the second rollout starts mid-episode, from a carried state
-    buf = trainer.buffer
-    assert buf.starts[1:].any(), "episodes of 6 steps must end inside a rollout of 8"
-    assert buf.h0.abs().sum() > 0, "the state carried into the rollout is stored"
-    n, d = SPEC.n_robots, SPEC.obs_dim
-    b_obs, b_actions = buf.obs.reshape(-1, n, d), buf.actions.reshape(-1, n, 2)
-    b_logprobs = buf.logprobs.reshape(-1, n)
-    seen = []
-    for mb in trainer._minibatches():
+    assert [lane.spec.n_robots for lane in trainer.lanes] == ([3] if not sizes else [2, 3, 4])
+    for lane in trainer.lanes:
+        buf = lane.buffer
+        assert buf.starts[1:].any(), "episodes of 6 steps must end inside a rollout of 8"
+        assert buf.h0.abs().sum() > 0, "the state carried into the rollout is stored"
+        n, d = lane.spec.n_robots, lane.spec.obs_dim
+        b_obs, b_mask = lane.inputs(buf.obs.reshape(-1, n, d))
+        assert (b_mask is None) == (n == trainer.layout.n_robots)
+        b_actions, b_logprobs = buf.actions.reshape(-1, n, 2), buf.logprobs.reshape(-1, n)
+        seen = []
+        for mb in trainer._minibatches(lane):
+            with torch.no_grad():
+                mean = trainer._means(lane, b_obs, b_mask, mb)
+            replay = gaussian_log_prob(mean, trainer.policy.log_std, b_actions[mb])
+            torch.testing.assert_close(replay, b_logprobs[mb], atol=1e-5, rtol=0)
+            seen.append(mb)
+        # Whole sequences: each minibatch holds every step of its environments, and the
+        # minibatches together hold every team-step once.
+        flat = torch.cat(seen)
+        assert sorted(flat.tolist()) == list(range(lane.n_envs * trainer.cfg.num_steps))
+        for mb in seen:
+            envs = set((mb % lane.n_envs).tolist())
+            assert mb.numel() == len(envs) * trainer.cfg.num_steps
+        # Without the stored state the replay differs: the state matters.
+        saved = buf.h0.clone()
+        buf.h0.zero_()
         with torch.no_grad():
-            mean = trainer._means(b_obs, mb)
-        replay = gaussian_log_prob(mean, trainer.policy.log_std, b_actions[mb])
-        torch.testing.assert_close(replay, b_logprobs[mb], atol=1e-5, rtol=0)
-        seen.append(mb)
-    # Whole sequences: each minibatch holds every step of its environments, and the
-    # minibatches together hold every team-step once.
-    flat = torch.cat(seen)
-    assert sorted(flat.tolist()) == list(range(trainer.cfg.batch_size))
-    for mb in seen:
-        envs = set((mb % trainer.cfg.num_envs).tolist())
-        assert mb.numel() == len(envs) * trainer.cfg.num_steps
-    # Without the stored state the replay differs: the state matters.
-    saved = buf.h0.clone()
-    buf.h0.zero_()
-    with torch.no_grad():
-        mean = trainer._means(b_obs, seen[0])
-    buf.h0.copy_(saved)
-    replay = gaussian_log_prob(mean, trainer.policy.log_std, b_actions[seen[0]])
-    assert not torch.allclose(replay, b_logprobs[seen[0]], atol=1e-5)
+            mean = trainer._means(lane, b_obs, b_mask, seen[0])
+        buf.h0.copy_(saved)
+        replay = gaussian_log_prob(mean, trainer.policy.log_std, b_actions[seen[0]])
+        assert not torch.allclose(replay, b_logprobs[seen[0]], atol=1e-5)
 
 
 def test_the_state_is_zeroed_where_an_episode_starts(tmp_path):

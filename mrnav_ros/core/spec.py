@@ -26,6 +26,43 @@ TEAM_SIZES = range(2, 7)
 """The team sizes N the scenes, suites and simulator are built and tested for (2 to 6)."""
 
 
+def default_connectivity(n_robots: int) -> str:
+    """The connectivity rule a team of ``n_robots`` uses unless told otherwise.
+
+    ``"pairwise"`` (the paper's: every pair within d) up to three robots, ``"mst"`` (a connected
+    communication graph) beyond: every pair of six robots within 3.5 m forces a tight cluster.
+    ``scripts/sim_demo.sh --robots N`` and mixed-size training (``PPOConfig.team_sizes``) use it.
+    """
+    return "pairwise" if int(n_robots) <= 3 else "mst"
+
+
+def parse_team_sizes(text: str, field: str = "team_sizes") -> tuple[int, ...]:
+    """Team sizes written ``"2-6"`` (a range), ``"2 3 5"`` or ``"2,3,5"`` -> sorted, unique sizes.
+
+    ``""`` -> ``()``. Every size must lie in :data:`TEAM_SIZES`; ``ConfigError`` names
+    ``field`` otherwise.
+    """
+    text = str(text).strip()
+    if not text:
+        return ()
+    sizes: set[int] = set()
+    try:
+        for part in text.replace(",", " ").split():
+            lo, dash, hi = part.partition("-")
+            first, last = int(lo), int(hi if dash else lo)
+            if first > last:
+                raise ValueError(part)
+            sizes.update(range(first, last + 1))
+    except ValueError:
+        raise ConfigError(f"{field}: {text!r} is not a list of team sizes (\"2-6\" or "
+                          f"\"2 3 5\")") from None
+    outside = sorted(n for n in sizes if n not in TEAM_SIZES)
+    if outside:
+        raise ConfigError(f"{field}: team sizes {outside} are outside "
+                          f"{TEAM_SIZES.start}..{TEAM_SIZES.stop - 1}")
+    return tuple(sorted(sizes))
+
+
 @dataclasses.dataclass(frozen=True)
 class TeamSpec:
     """Constants of the multi-robot navigation task (paper Sec. IV-A)."""

@@ -31,7 +31,7 @@ import numpy as np
 
 from mrnav_ros.core.escape import EscapeConfig, StallEscape
 from mrnav_ros.core.guide import with_goal
-from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.observation import clip_action, pad_teammates
 from mrnav_ros.core.safety import SafetyFilter, interventions
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
@@ -184,7 +184,9 @@ class TorchPolicyController(RowPolicyController):
 
     The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's,
     then passed through ``safety`` when it is given. A recurrent policy
-    (``RecurrentRobotPolicy``) keeps one state per robot row, zeroed by :meth:`reset`.
+    (``RecurrentRobotPolicy``) keeps one state per robot row, zeroed by :meth:`reset`. A
+    policy built for a larger team reads ``spec``'s team padded, its empty teammate slots
+    masked (:func:`core.observation.pad_teammates`), as the ONNX runtime does.
     """
 
     def __init__(self, policy: Any, spec: TeamSpec, name: str = "policy",
@@ -198,6 +200,10 @@ class TorchPolicyController(RowPolicyController):
         self.safety = safety
         self.name = name
         self._state: Any = None
+        self._slots = int(policy.encoder.layout.n_mates)
+        if self._slots < spec.n_robots - 1:
+            raise ValueError(f"TorchPolicyController: the policy reads {self._slots} teammates, "
+                             f"the team has {spec.n_robots - 1}")
 
     def reset(self, scenarios: Any) -> None:
         """New episodes: a recurrent policy's states start at zero, the counts start again."""
@@ -205,14 +211,20 @@ class TorchPolicyController(RowPolicyController):
         super().reset(scenarios)
 
     def _rows(self, rows: np.ndarray) -> np.ndarray:
-        x = self._torch.as_tensor(rows, dtype=self._torch.float32)
+        mask = None
+        if self._slots != self.spec.n_robots - 1:
+            padded, slots = pad_teammates(rows, self.spec, self._slots)
+            x = self._torch.as_tensor(padded)
+            mask = self._torch.as_tensor(slots)
+        else:
+            x = self._torch.as_tensor(rows, dtype=self._torch.float32)
         with self._torch.no_grad():
             if getattr(self.policy, "recurrent", False):
                 if self._state is None or self._state.shape[0] != x.shape[0]:
                     self._state = self.policy.initial_state(x.shape[0])
-                mean, self._state = self.policy.step(x, self._state)
+                mean, self._state = self.policy.step(x, self._state, mask)
             else:
-                mean = self.policy(x)
+                mean = self.policy(x, mask)
         action = clip_action(mean.cpu().numpy(), self.spec.v_max)
         if self.safety is not None:
             commanded = action

@@ -22,6 +22,7 @@ from mrnav_ros.core.spec import (
     dataclass_from_mapping,
     load_yaml_mapping,
     parse_overrides,
+    parse_team_sizes,
 )
 from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.train.checkpoints import config_escape, config_safety_filter
@@ -151,6 +152,18 @@ class PPOConfig:
     environments, unrolled from the state stored at the rollout's start: CleanRL's recurrent
     PPO), so ``num_minibatches`` may not exceed ``num_envs``. With ``init_from`` it must match
     the checkpoint's. The value stays reactive: it sees the whole team's observation.
+    """
+    team_sizes: str = ""
+    """Team sizes to train on together, ``"2-6"`` or ``"2 3 5"`` (ours; "" = the team spec's N).
+
+    The ``num_envs`` worlds are split as evenly as the count allows into one
+    ``BatchedWorld`` per size, each with the team spec's constants at that N and its
+    connectivity rule (the spec's own at the spec's N, ``core.spec.default_connectivity``
+    at the others). Policy and value read the largest team's observation layout, smaller
+    teams padded with their teammate slots masked (``core.observation.pad_teammates``), so
+    their shared teammate layers average over the teammates there are; every update step
+    takes a minibatch from each size, weighted by its share of the worlds. Validation runs
+    validation200 at every size, and the export serves the sizes' range.
     """
     policy_frame: str = "goal"
     """Input frame of both networks' encoders: goal (ours) or body (paper), see networks.FRAMES.
@@ -321,7 +334,9 @@ class PPOConfig:
             "teacher_sensing": self.teacher_sensing in TEACHER_SENSING,
             "teacher_options": _overrides_ok(self.teacher_options),
             "hidden": self.hidden >= 0,
-            "num_minibatches_recurrent": self.hidden == 0 or self.num_minibatches <= self.num_envs,
+            "team_sizes": _team_sizes_ok(self.team_sizes, self.num_envs),
+            "num_minibatches_recurrent": (self.hidden == 0
+                                          or self.num_minibatches <= self._fewest_envs()),
             "value_warmup": self.value_warmup >= 0,
             "filter_penalty": (math.isfinite(self.filter_penalty) and self.filter_penalty >= 0
                                and (self.filter_penalty == 0 or self.safety_margin >= 0)),
@@ -341,9 +356,22 @@ class PPOConfig:
                     raise ConfigError(f"train config: a recurrent policy (hidden="
                                       f"{self.hidden}) keeps each environment's rollout whole, "
                                       f"so num_minibatches ({self.num_minibatches}) may not "
-                                      f"exceed num_envs ({self.num_envs})")
+                                      f"exceed the environments of one team size "
+                                      f"({self._fewest_envs()} of num_envs={self.num_envs})")
                 raise ConfigError(f"train config: invalid value {name}={getattr(self, name)!r}"
                                   f"{extra}")
+
+    def _fewest_envs(self) -> int:
+        """The fewest worlds any one team size gets (``num_envs`` split over ``team_sizes``)."""
+        try:
+            count = max(1, len(parse_team_sizes(self.team_sizes)))
+        except ConfigError:
+            count = 1
+        return self.num_envs // count
+
+    def sizes(self, spec_n: int) -> tuple[int, ...]:
+        """The team sizes this run trains on: ``team_sizes``, or ``(spec_n,)`` when it is ""."""
+        return parse_team_sizes(self.team_sizes) or (int(spec_n),)
 
     def teacher(self) -> TeacherConfig:
         """The anchor teacher's config: the defaults with ``teacher_options`` applied."""
@@ -397,6 +425,15 @@ class PPOConfig:
         merged = dict(data["train"] or {})
         merged.update(overrides)
         return cls.from_dict(merged, source=str(path))
+
+
+def _team_sizes_ok(text: str, num_envs: int) -> bool:
+    """Whether ``text`` names team sizes (``team_sizes``), with a world for each."""
+    try:
+        sizes = parse_team_sizes(text)
+    except ConfigError:
+        return False
+    return len(sizes) <= num_envs
 
 
 def _overrides_ok(text: str) -> bool:

@@ -38,7 +38,7 @@ from mrnav_ros.console import console_main
 from mrnav_ros.core.escape import EscapeConfig, parse_escape_choice
 from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter
-from mrnav_ros.core.spec import TeamSpec
+from mrnav_ros.core.spec import TeamSpec, parse_team_sizes
 from mrnav_ros.runtime.policy import (
     FORMAT_VERSION,
     INPUT_NAME,
@@ -158,9 +158,10 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
 
     ``escape``: the stall escape to record in the sidecar; :data:`AS_TRAINED` (the default)
     records its default settings when the run trained behind it and none otherwise.
-    ``team_sizes``: ``(min, max)`` robots the model is to serve (default: the size it was
-    trained for). The network's teammate layer is shared and averaged, so its weights fit any
-    team; the graph reads the largest team's layout, smaller teams padded and masked. Serving
+    ``team_sizes``: ``(min, max)`` robots the model is to serve (default: the sizes it was
+    trained for, ``PPOConfig.team_sizes`` or the spec's N). The network's teammate layer is
+    shared and averaged, so its weights fit any team; the graph reads the largest team's
+    layout, smaller teams padded and masked. Serving
     sizes it was not trained on is the caller's claim to check (``mrnav-eval --suite
     random100_nN``).
     """
@@ -169,6 +170,9 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         checkpoint = checkpoint / CHECKPOINT_NAME
     state = load_checkpoint(checkpoint)
     spec = TeamSpec.from_dict(state["team_spec"], source=str(checkpoint))
+    trained = parse_team_sizes(checkpoint_config(state).get("team_sizes", ""))
+    if team_sizes is None and trained:
+        team_sizes = (min(trained), max(trained))
     if team_sizes is not None:
         lo, hi = (int(v) for v in team_sizes)
         if not 2 <= lo <= hi:

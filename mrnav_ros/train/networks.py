@@ -447,13 +447,20 @@ class TeamValue(nn.Module):
         self.fc = layer_init(nn.Linear(FEATURES, HEAD_HIDDEN))
         self.out = layer_init(nn.Linear(HEAD_HIDDEN, 1), std=1.0)
 
-    def forward(self, team_obs: torch.Tensor) -> torch.Tensor:
-        """Values of team observations ``(..., N, obs_dim)``: ``(...)`` or ``(..., N)`` (IPPO)."""
-        if team_obs.dim() < 2 or team_obs.shape[-2] != self.n_robots:
+    def forward(self, team_obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Values of team observations ``(..., N, obs_dim)``: ``(...)`` or ``(..., N)`` (IPPO).
+
+        ``mask (..., N, n_mates)``: a smaller team in this layout, its observations padded
+        (``core.observation.pad_teammates``); then N may be any team size up to the layout's.
+        """
+        if team_obs.dim() < 2 or (mask is None and team_obs.shape[-2] != self.n_robots):
             raise ValueError(
                 f"team_obs must be (..., {self.n_robots}, obs_dim), got {tuple(team_obs.shape)}"
             )
-        features = self.encoder(team_obs)
+        if mask is not None and mask.shape[-2] != team_obs.shape[-2]:
+            raise ValueError(f"mask {tuple(mask.shape)} does not fit team_obs "
+                             f"{tuple(team_obs.shape)}")
+        features = self.encoder(team_obs, mask)
         if self.centralized:
             features = features.mean(dim=-2)
         return self.out(torch.relu(self.fc(features))).squeeze(-1)

@@ -71,11 +71,12 @@ import torch
 from mrnav_ros.core.escape import StallEscape
 from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.metrics import EpisodeStatus
-from mrnav_ros.core.observation import clip_action
+from mrnav_ros.core.observation import clip_action, pad_teammates
 from mrnav_ros.core.spec import (
     SPEC_FIELDS_CHECKED,
     ConfigError,
     TeamSpec,
+    default_connectivity,
     load_yaml_mapping,
     spec_differences,
 )
@@ -233,9 +234,10 @@ def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
 class RolloutBuffer:
     """One iteration's data, (T, W, ...) torch tensors; values are filled in after collection."""
 
-    def __init__(self, cfg: PPOConfig, spec: TeamSpec) -> None:
-        """Preallocate for T = num_steps, W = num_envs, N robots."""
-        t, w, n, d = cfg.num_steps, cfg.num_envs, spec.n_robots, spec.obs_dim
+    def __init__(self, cfg: PPOConfig, spec: TeamSpec, n_envs: int | None = None) -> None:
+        """Preallocate for T = num_steps, W = ``n_envs`` (default num_envs), N robots."""
+        t, n, d = cfg.num_steps, spec.n_robots, spec.obs_dim
+        w = cfg.num_envs if n_envs is None else int(n_envs)
         self.obs = torch.zeros(t, w, n, d)
         self.actions = torch.zeros(t, w, n, 2)
         self.logprobs = torch.zeros(t, w, n)
@@ -253,6 +255,82 @@ class RolloutBuffer:
         """The step begins an episode: a recurrent policy's state is zeroed before it."""
         self.h0 = torch.zeros(w, n, max(cfg.hidden, 1))
         """A recurrent policy's state before the rollout's first step (zeroed where it starts)."""
+
+
+class TeamLane:
+    """The worlds of one team size and their rollout state (a run has one per size).
+
+    The worlds run the lane's own ``spec`` (its N and connectivity rule), and the buffer
+    holds their observations as they are. Policy and value read them in the run's layout
+    (:meth:`inputs`): a team smaller than the layout's is padded, its empty teammate slots
+    masked (``core.observation.pad_teammates``).
+    """
+
+    def __init__(self, cfg: PPOConfig, spec: TeamSpec, layout: TeamSpec, n_envs: int,
+                 world: Any) -> None:
+        """State for ``n_envs`` worlds of ``spec`` read in ``layout``'s observation layout."""
+        self.spec, self.layout, self.n_envs, self.world = spec, layout, int(n_envs), world
+        self.share = self.n_envs / cfg.num_envs
+        """The lane's share of the worlds: its weight in each update step."""
+        self.slots = layout.n_robots - 1
+        self.mask: torch.Tensor | None = None
+        """``(N, slots)``: which of the layout's teammate slots hold a teammate (None: all)."""
+        if spec.n_robots != layout.n_robots:
+            _, mask = pad_teammates(np.zeros((spec.n_robots, spec.obs_dim)), spec, self.slots)
+            self.mask = torch.from_numpy(mask)
+        self.buffer = RolloutBuffer(cfg, spec, self.n_envs)
+        self.escape: StallEscape | None = None
+        self.anchor: TeacherAnchor | None = None
+        self.next_obs = torch.zeros(self.n_envs, spec.n_robots, spec.obs_dim)
+        self.h = torch.zeros(self.n_envs, spec.n_robots, max(cfg.hidden, 1))
+        """A recurrent policy's state per robot, carried across steps and rollouts."""
+        self.starts = np.ones(self.n_envs, np.bool_)
+        """Per environment: the next observation begins an episode."""
+        self.episode_return = np.zeros(self.n_envs)
+        self.episode_length = np.zeros(self.n_envs, dtype=np.int64)
+        self.unfiltered = np.arange(self.n_envs) < round(cfg.unfiltered_fraction * self.n_envs)
+        """Per environment: stepped without the safety filter (``unfiltered_fraction``)."""
+
+    def inputs(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Observations ``(..., N, obs_dim)`` in the layout, and their mask (None: full team)."""
+        if self.mask is None:
+            return obs, None
+        padded, _ = pad_teammates(obs.numpy(), self.spec, self.slots)
+        return torch.from_numpy(padded), self.mask.expand(*obs.shape[:-1], self.slots)
+
+    def get_state(self) -> dict[str, Any]:
+        """What a checkpoint keeps of the lane (its world's state where the world has one)."""
+        get_state = getattr(self.world, "get_state", None)
+        return {"world_state": get_state() if callable(get_state) else None,
+                "next_obs": self.next_obs.clone(), "h": self.h.clone(),
+                "starts": self.starts.copy(), "episode_return": self.episode_return.copy(),
+                "episode_length": self.episode_length.copy()}
+
+    def set_state(self, state: dict[str, Any]) -> bool:
+        """Continue from :meth:`get_state`; False when the world cannot (it must be reset)."""
+        set_state = getattr(self.world, "set_state", None)
+        if state.get("world_state") is None or not callable(set_state):
+            return False
+        set_state(state["world_state"])
+        self.next_obs = state["next_obs"].clone()
+        if "h" in state:
+            self.h, self.starts = state["h"].clone(), state["starts"].copy()
+        self.episode_return = state["episode_return"].copy()
+        self.episode_length = state["episode_length"].copy()
+        return True
+
+
+def lane_specs(cfg: PPOConfig, spec: TeamSpec) -> list[tuple[TeamSpec, int]]:
+    """Each team size's spec and world count: ``num_envs`` split over ``cfg.sizes``.
+
+    The run's own N keeps the spec as given; the other sizes take the spec's constants with
+    their N and ``core.spec.default_connectivity``. Larger teams get the leftover worlds.
+    """
+    sizes = cfg.sizes(spec.n_robots)
+    counts = [len(part) for part in np.array_split(np.arange(cfg.num_envs), len(sizes))][::-1]
+    return [(spec if n == spec.n_robots else
+             spec.replace(n_robots=n, connectivity=default_connectivity(n)), count)
+            for n, count in zip(sizes, counts, strict=True)]
 
 
 # --------------------------------------------------------------------------------------------
@@ -343,9 +421,14 @@ class PPOTrainer:
         self.git_revision = git_revision()
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
-        self.policy = make_policy(spec, init_std=cfg.init_std, frame=cfg.policy_frame,
+        lanes = lane_specs(cfg, spec)
+        largest = max(lane.n_robots for lane, _ in lanes)
+        self.layout = spec if largest == spec.n_robots else spec.replace(n_robots=largest)
+        """The observation layout of both networks: the largest team trained on."""
+        self.policy = make_policy(self.layout, init_std=cfg.init_std, frame=cfg.policy_frame,
                                   hidden=cfg.hidden)
-        self.value = TeamValue(spec, centralized=cfg.mode != "ippo", frame=cfg.policy_frame)
+        self.value = TeamValue(self.layout, centralized=cfg.mode != "ippo",
+                               frame=cfg.policy_frame)
         self.init_spec_changes: list[str] = []
         """Team-spec fields this fine-tune changed from its ``init_from`` checkpoint."""
         if cfg.init_from and load_init:
@@ -355,34 +438,59 @@ class PPOTrainer:
                     self.policy.log_std.fill_(math.log(cfg.init_from_std * spec.v_max))
         self.safety = cfg.safety_filter()
         """The lidar safety filter between sampled and executed actions (None: off)."""
-        self.unfiltered = np.arange(cfg.num_envs) < round(cfg.unfiltered_fraction * cfg.num_envs)
-        """Per environment: stepped without the safety filter (``unfiltered_fraction``)."""
         self.optimizer = torch.optim.Adam(
             [*self.policy.parameters(), *self.value.parameters()],
             lr=cfg.learning_rate, eps=cfg.adam_eps,
         )
         self.gen = torch.Generator().manual_seed(cfg.seed)
         """Generator for action noise and minibatch permutations (saved in checkpoints)."""
-        self.world = self.make_world(spec, cfg.num_envs, cfg.seed)
-        self.escape = self._make_escape()
-        """The stall escape's per-team state (None: ``stall_escape`` is off)."""
-        self.next_obs = self._aimed(self.world.reset(seed=cfg.seed))
+        self.lanes: list[TeamLane] = []
+        """One per team size (``team_sizes``; one lane, the spec's N, by default)."""
+        for k, (lane_spec, n_envs) in enumerate(lanes):
+            lane = TeamLane(cfg, lane_spec, self.layout, n_envs,
+                            self.make_world(lane_spec, n_envs, self.lane_seed(k)))
+            lane.escape = self._make_escape(lane)
+            lane.next_obs = self._aimed(lane, lane.world.reset(seed=self.lane_seed(k)))
+            if cfg.teacher_coef > 0:
+                lane.anchor = TeacherAnchor(lane.world, lane_spec, cfg.teacher(),
+                                            sensing=cfg.teacher_sensing)
+            self.lanes.append(lane)
         self.iteration = 0
         self.global_step = 0
         self.elapsed = 0.0
-        self.episode_return = np.zeros(cfg.num_envs)
-        self.episode_length = np.zeros(cfg.num_envs, dtype=np.int64)
         self.recent_success: deque[float] = deque(maxlen=100)
-        self.h = torch.zeros(cfg.num_envs, spec.n_robots, max(cfg.hidden, 1))
-        """A recurrent policy's state per robot, carried across steps and rollouts."""
-        self.starts = np.ones(cfg.num_envs, np.bool_)
-        """Per environment: the next observation begins an episode."""
-        self.buffer = RolloutBuffer(cfg, spec)
-        self.anchor = (TeacherAnchor(self.world, spec, cfg.teacher(), sensing=cfg.teacher_sensing)
-                       if cfg.teacher_coef > 0 else None)
-        """The teacher's labels of the rollout states (None: ``teacher_coef`` is 0)."""
         self.best: tuple[float, float, float] = NO_SELECTION
         """The best validation key so far (``best.pt``; ``selection_key``)."""
+
+    def lane_seed(self, k: int, seed: int | None = None) -> int:
+        """The world seed of lane ``k`` (lane 0: ``seed``, by default the run's)."""
+        return (self.cfg.seed if seed is None else int(seed)) + 7919 * int(k)
+
+    # The first (without ``team_sizes`` the only) lane's state, by its old names.
+    @property
+    def world(self) -> Any:
+        """The first team size's worlds."""
+        return self.lanes[0].world
+
+    @property
+    def buffer(self) -> RolloutBuffer:
+        """The first team size's rollout buffer."""
+        return self.lanes[0].buffer
+
+    @property
+    def next_obs(self) -> torch.Tensor:
+        """The first team size's next observations."""
+        return self.lanes[0].next_obs
+
+    @property
+    def h(self) -> torch.Tensor:
+        """The first team size's recurrent states."""
+        return self.lanes[0].h
+
+    @property
+    def anchor(self) -> TeacherAnchor | None:
+        """The first team size's teacher anchor (None: ``teacher_coef`` is 0)."""
+        return self.lanes[0].anchor
 
     def _load_initial_weights(self, source: str) -> None:
         """Copy policy and value weights from the checkpoint ``source`` (``init_from``).
@@ -448,8 +556,8 @@ class PPOTrainer:
         return self.run_dir / CHECKPOINT_NAME
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue this run."""
-        get_state = getattr(self.world, "get_state", None)
+        """Everything needed to continue this run (lane 0's state also by its old keys)."""
+        lanes = [lane.get_state() for lane in self.lanes]
         return {
             "format": "mrnav_ros.train.checkpoint", "format_version": 1,
             "config": self.cfg.to_dict(), "team_spec": self.spec.to_dict(),
@@ -462,11 +570,7 @@ class PPOTrainer:
             "optimizer": self.optimizer.state_dict(),
             "torch_rng": torch.get_rng_state(), "generator": self.gen.get_state(),
             "numpy_rng": np.random.get_state(),
-            "world_state": get_state() if callable(get_state) else None,
-            "next_obs": self.next_obs.clone(),
-            "h": self.h.clone(), "starts": self.starts.copy(),
-            "episode_return": self.episode_return.copy(),
-            "episode_length": self.episode_length.copy(),
+            **lanes[0], "lanes": lanes,
             "recent_success": list(self.recent_success),
             "best": list(self.best),
         }
@@ -521,21 +625,15 @@ class PPOTrainer:
         np.random.set_state(state["numpy_rng"])
         self.iteration, self.global_step = state["iteration"], state["global_step"]
         self.elapsed = state["elapsed"]
-        set_state = getattr(self.world, "set_state", None)
-        if state["world_state"] is not None and callable(set_state):
-            set_state(state["world_state"])
-            self.next_obs = state["next_obs"].clone()
-            if "h" in state:
-                self.h, self.starts = state["h"].clone(), state["starts"].copy()
-            self.episode_return = state["episode_return"].copy()
-            self.episode_length = state["episode_length"].copy()
-        else:
-            seed = resume_world_seed(cfg.seed, self.iteration)
-            self.next_obs = self._aimed(self.world.reset(seed=seed))
+        saved_lanes = state.get("lanes", [state])  # written before team_sizes: one lane
+        seed = resume_world_seed(cfg.seed, self.iteration)
+        for k, (lane, saved) in enumerate(zip(self.lanes, saved_lanes, strict=True)):
+            if not lane.set_state(saved):
+                lane.next_obs = self._aimed(lane, lane.world.reset(seed=self.lane_seed(k, seed)))
+            if lane.anchor is not None:
+                lane.anchor.refresh(np.arange(lane.n_envs))
         self.recent_success.extend(state["recent_success"])
         self.best = stored_selection(state.get("best"))
-        if self.anchor is not None:
-            self.anchor.refresh(np.arange(cfg.num_envs))
         return self
 
     # --- one iteration -----------------------------------------------------------------------
@@ -568,72 +666,116 @@ class PPOTrainer:
         share = min(1.0, progress / cfg.goal_curriculum)
         return cfg.goal_curriculum_start + (1.0 - cfg.goal_curriculum_start) * share
 
-    def _make_escape(self) -> StallEscape | None:
-        """The stall escape's state for the W teams, or None when ``stall_escape`` is off."""
+    def _make_escape(self, lane: TeamLane) -> StallEscape | None:
+        """The stall escape's state for a lane's teams, or None when ``stall_escape`` is off."""
         if not self.cfg.stall_escape:
             return None
-        if not all(hasattr(self.world, k) for k in ("positions", "headings", "goal")):
+        if not all(hasattr(lane.world, k) for k in ("positions", "headings", "goal")):
             raise ConfigError("stall_escape needs a world with positions, headings and goal "
                               "attributes (BatchedWorld); set stall_escape: false")
         config = self.cfg.escape()
         assert config is not None
-        return StallEscape(config, self.cfg.num_envs)
+        return StallEscape(config, lane.n_envs)
 
-    def _aimed(self, obs: Any) -> torch.Tensor:
-        """The world's observations as the policy sees them: o_g re-aimed by the escape.
+    def _aimed(self, lane: TeamLane, obs: Any) -> torch.Tensor:
+        """A lane's observations as the policy sees them: o_g re-aimed by the escape.
 
         Advances the escape by one step (call once per world step). Without the escape the
         observations are returned unchanged.
         """
-        if self.escape is None:
+        if lane.escape is None:
             return numpy_obs(obs).clone()
-        pos = np.asarray(self.world.positions, dtype=np.float64)
-        head = np.asarray(self.world.headings, dtype=np.float64)
-        target = self.escape.target(pos.mean(axis=1), np.asarray(self.world.goal))
-        return numpy_obs(with_goal(obs, pos, head, target, self.spec))
+        pos = np.asarray(lane.world.positions, dtype=np.float64)
+        head = np.asarray(lane.world.headings, dtype=np.float64)
+        target = lane.escape.target(pos.mean(axis=1), np.asarray(lane.world.goal))
+        return numpy_obs(with_goal(obs, pos, head, target, lane.spec))
 
     def collect_rollout(self) -> dict[str, float]:
-        """Step the W worlds T times with the shared policy (all robots in one batch)."""
-        cfg, buf = self.cfg, self.buffer
+        """Step every lane's worlds T times with the shared policy (all robots in one batch)."""
+        cfg = self.cfg
+        tallies = [self._collect(lane) for lane in self.lanes]
+        self.global_step += cfg.batch_size
+        n = cfg.batch_size
+        term_sums = {k: sum(t["terms"][k] for t in tallies) for k in REWARD_TERMS}
+        seen_terms = set().union(*(t["seen_terms"] for t in tallies))
+        ended = [e for t in tallies for e in t["ended"]]
+        robot_steps = sum(lane.n_envs * lane.spec.n_robots for lane in self.lanes) \
+            * cfg.num_steps
+        stats = {f"reward/{k}": (v / n if k in seen_terms else float("nan"))
+                 for k, v in term_sums.items()}
+        stats["charts/episodes"] = float(len(ended))
+        escaping = sum(t["escaping"] for t in tallies)
+        stats["charts/escaping"] = (escaping / n if cfg.stall_escape else float("nan"))
+        filtered = sum(t["filtered"] for t in tallies)
+        corrected = sum(t["corrected"] for t in tallies)
+        stats["charts/safety_filtered"] = (filtered / robot_steps
+                                           if self.safety is not None else float("nan"))
+        stats["charts/filter_correction"] = (corrected / n if self.safety is not None
+                                             else float("nan"))
+        nan = float("nan")
+        if ended:
+            returns, lengths, statuses = zip(*ended, strict=True)
+            statuses = np.array(statuses)
+            stats["charts/episode_return"] = float(np.mean(returns))
+            stats["charts/episode_length"] = float(np.mean(lengths))
+            for name, code in (("success", EpisodeStatus.SUCCESS),
+                               ("collision", EpisodeStatus.COLLISION),
+                               ("timeout", EpisodeStatus.TIMEOUT)):
+                stats[f"charts/{name}_rate"] = float(np.mean(statuses == code))
+            self.recent_success.extend((statuses == EpisodeStatus.SUCCESS).astype(float))
+        if len(self.lanes) > 1:
+            for lane, tally in zip(self.lanes, tallies, strict=True):
+                codes = np.array([e[2] for e in tally["ended"]])
+                stats[f"charts/success_rate_n{lane.spec.n_robots}"] = (
+                    float(np.mean(codes == EpisodeStatus.SUCCESS)) if codes.size else nan)
+        for key in ("connectivity", "efficiency"):
+            values = [v for t in tallies for v in t["quality"][key]]
+            stats[f"charts/{key}"] = float(np.mean(values)) if values else nan
+        return stats
+
+    def _collect(self, lane: TeamLane) -> dict[str, Any]:
+        """Step one lane's worlds T times into its buffer; the tallies for the statistics."""
+        cfg, buf, world = self.cfg, lane.buffer, lane.world
         if cfg.goal_curriculum > 0:
-            if not hasattr(self.world, "goal_fraction"):
+            if not hasattr(world, "goal_fraction"):
                 raise ConfigError("goal_curriculum needs a world with a goal_fraction "
                                   "attribute (BatchedWorld); set goal_curriculum: 0")
-            self.world.goal_fraction = self.goal_fraction()
+            world.goal_fraction = self.goal_fraction()
         term_sums = dict.fromkeys(REWARD_TERMS, 0.0)
+        seen_terms: set[str] = set()
         ended: list[tuple[float, int, int]] = []
         quality: dict[str, list[float]] = {"connectivity": [], "efficiency": []}
         log_std = self.policy.log_std.detach()
         std = torch.exp(log_std)
         smooth_cut = 1.0 - self.smoothness_factor()
         filtered = corrected = escaping = 0.0
-        label = self.anchor is not None and self.teacher_weight() > 0
+        label = lane.anchor is not None and self.teacher_weight() > 0
+        spec = lane.spec
         for t in range(cfg.num_steps):
-            obs = self.next_obs
+            obs = lane.next_obs
             if label:
-                buf.teacher[t] = torch.from_numpy(self.anchor.labels())
+                buf.teacher[t] = torch.from_numpy(lane.anchor.labels())
             with torch.no_grad():
-                mean = self._rollout_mean(obs, t)
+                mean = self._rollout_mean(lane, obs, t)
                 action = mean + std * torch.randn(mean.shape, generator=self.gen)
                 logprob = gaussian_log_prob(mean, log_std, action)
             if cfg.filter_anchor > 0:
                 assert self.safety is not None  # PPOConfig checks it
                 # SafetyFilter.apply norm-clips to v_max before it filters.
                 buf.filtered_mean[t] = torch.from_numpy(
-                    self.safety.apply(mean.numpy(), obs.numpy(), self.spec))
+                    self.safety.apply(mean.numpy(), obs.numpy(), spec))
             executed = action.numpy()
             correction = 0.0
             if self.safety is not None:
-                clipped = clip_action(executed, self.spec.v_max)
+                clipped = clip_action(executed, spec.v_max)
                 executed = clipped.copy()
-                behind = ~self.unfiltered  # only these environments pay for the filter
-                executed[behind] = self.safety.apply(clipped[behind], obs.numpy()[behind],
-                                                     self.spec)
+                behind = ~lane.unfiltered  # only these environments pay for the filter
+                executed[behind] = self.safety.apply(clipped[behind], obs.numpy()[behind], spec)
                 change = np.linalg.norm(executed - clipped, axis=-1)
                 filtered += float(np.count_nonzero(change > 1e-6))
-                correction = change.sum(axis=-1) / self.spec.v_max
+                correction = change.sum(axis=-1) / spec.v_max
                 corrected += float(correction.sum())
-            out = self.world.step(executed)
+            out = world.step(executed)
             reward = np.asarray(out.reward, dtype=np.float64)
             done = np.asarray(out.done, dtype=bool)
             truncated = np.asarray(out.truncated, dtype=bool) & done
@@ -654,72 +796,54 @@ class PPOTrainer:
             for key in REWARD_TERMS:
                 if key in out.terms:
                     term_sums[key] += float(np.sum(out.terms[key]))
-            self.episode_return += reward
-            self.episode_length += 1
-            self.starts = done.copy()
-            if self.anchor is not None and done.any():
-                self.anchor.refresh(np.flatnonzero(done))
+                    seen_terms.add(key)
+            lane.episode_return += reward
+            lane.episode_length += 1
+            lane.starts = done.copy()
+            if lane.anchor is not None and done.any():
+                lane.anchor.refresh(np.flatnonzero(done))
             if done.any():
                 status = np.asarray(out.status)
                 for w in np.flatnonzero(done):
-                    ended.append((self.episode_return[w], self.episode_length[w], int(status[w])))
+                    ended.append((lane.episode_return[w], lane.episode_length[w],
+                                  int(status[w])))
                     if int(status[w]) == EpisodeStatus.SUCCESS:
                         for key in quality:
                             if hasattr(out, key):
                                 quality[key].append(float(np.asarray(getattr(out, key))[w]))
-                self.episode_return[done] = 0.0
-                self.episode_length[done] = 0
-            if self.escape is not None:
-                escaping += float(np.count_nonzero(self.escape.escaping))
+                lane.episode_return[done] = 0.0
+                lane.episode_length[done] = 0
+            if lane.escape is not None:
+                escaping += float(np.count_nonzero(lane.escape.escaping))
                 if done.any():
-                    self.escape.reset(np.flatnonzero(done))
-            self.next_obs = self._aimed(out.obs)
-        buf.last_obs.copy_(self.next_obs)
-        self.global_step += cfg.batch_size
-        n = cfg.batch_size
-        stats = {f"reward/{k}": (v / n if k in out.terms else float("nan"))
-                 for k, v in term_sums.items()}
-        stats["charts/episodes"] = float(len(ended))
-        stats["charts/escaping"] = (escaping / n if self.escape is not None
-                                    else float("nan"))
-        stats["charts/safety_filtered"] = (filtered / (n * self.spec.n_robots)
-                                           if self.safety is not None else float("nan"))
-        stats["charts/filter_correction"] = (corrected / n if self.safety is not None
-                                             else float("nan"))
-        nan = float("nan")
-        if ended:
-            returns, lengths, statuses = zip(*ended, strict=True)
-            statuses = np.array(statuses)
-            stats["charts/episode_return"] = float(np.mean(returns))
-            stats["charts/episode_length"] = float(np.mean(lengths))
-            for name, code in (("success", EpisodeStatus.SUCCESS),
-                               ("collision", EpisodeStatus.COLLISION),
-                               ("timeout", EpisodeStatus.TIMEOUT)):
-                stats[f"charts/{name}_rate"] = float(np.mean(statuses == code))
-            self.recent_success.extend((statuses == EpisodeStatus.SUCCESS).astype(float))
-        for key, values in quality.items():
-            stats[f"charts/{key}"] = float(np.mean(values)) if values else nan
-        return stats
+                    lane.escape.reset(np.flatnonzero(done))
+            lane.next_obs = self._aimed(lane, out.obs)
+        buf.last_obs.copy_(lane.next_obs)
+        return {"terms": term_sums, "seen_terms": seen_terms, "ended": ended,
+                "quality": quality, "filtered": filtered, "corrected": corrected,
+                "escaping": escaping}
 
-    def _rollout_mean(self, obs: torch.Tensor, t: int) -> torch.Tensor:
+    def _rollout_mean(self, lane: TeamLane, obs: torch.Tensor, t: int) -> torch.Tensor:
         """The policy's mean ``(W, N, 2)`` at rollout step ``t``; a recurrent one steps ``h``.
 
         The state is zeroed where an episode starts, and stored before the rollout's first
         step (``buffer.h0``) with the start flags, so that :meth:`_means` can unroll it again.
         """
+        x, mask = lane.inputs(obs)
         if not self.policy.recurrent:
-            return self.policy(obs)
-        w, n, d = obs.shape
-        self.buffer.starts[t] = torch.from_numpy(self.starts)
-        self.h = self.h * torch.from_numpy(~self.starts).to(self.h.dtype)[:, None, None]
+            return self.policy(x, mask)
+        w, n, d = x.shape
+        lane.buffer.starts[t] = torch.from_numpy(lane.starts)
+        lane.h = lane.h * torch.from_numpy(~lane.starts).to(lane.h.dtype)[:, None, None]
         if t == 0:
-            self.buffer.h0.copy_(self.h)
-        mean, h = self.policy.step(obs.reshape(w * n, d), self.h.reshape(w * n, -1))
-        self.h = h.reshape(w, n, -1)
+            lane.buffer.h0.copy_(lane.h)
+        flat_mask = None if mask is None else mask.reshape(w * n, -1)
+        mean, h = self.policy.step(x.reshape(w * n, d), lane.h.reshape(w * n, -1), flat_mask)
+        lane.h = h.reshape(w, n, -1)
         return mean.reshape(w, n, 2)
 
-    def _minibatches(self) -> list[torch.Tensor]:
-        """One epoch's minibatches as flat indices into the ``T * W`` team-steps.
+    def _minibatches(self, lane: TeamLane) -> list[torch.Tensor]:
+        """One epoch's minibatches of a lane as flat indices into its ``T * W`` team-steps.
 
         Reactive: a random permutation in ``num_minibatches`` parts. Recurrent: whole
         sequences, a random split of the environments, each part with all ``T`` steps of its
@@ -727,111 +851,152 @@ class PPOTrainer:
         """
         cfg = self.cfg
         if not self.policy.recurrent:
-            perm = torch.randperm(cfg.batch_size, generator=self.gen)
+            perm = torch.randperm(cfg.num_steps * lane.n_envs, generator=self.gen)
             return list(torch.tensor_split(perm, cfg.num_minibatches))
-        envs = torch.randperm(cfg.num_envs, generator=self.gen)
-        steps = torch.arange(cfg.num_steps).unsqueeze(1) * cfg.num_envs
+        envs = torch.randperm(lane.n_envs, generator=self.gen)
+        steps = torch.arange(cfg.num_steps).unsqueeze(1) * lane.n_envs
         return [(steps + part.unsqueeze(0)).reshape(-1)
                 for part in torch.tensor_split(envs, cfg.num_minibatches)]
 
-    def _means(self, b_obs: torch.Tensor, mb: torch.Tensor) -> torch.Tensor:
-        """The policy's means ``(M, N, 2)`` on the team-steps ``mb`` of :meth:`_minibatches`.
+    def _means(self, lane: TeamLane, b_obs: torch.Tensor, b_mask: torch.Tensor | None,
+               mb: torch.Tensor) -> torch.Tensor:
+        """The policy's means ``(M, N, 2)`` on a lane's team-steps ``mb`` (:meth:`_minibatches`).
 
+        ``b_obs``, ``b_mask``: the lane's flattened rollout in the layout
+        (:meth:`TeamLane.inputs`).
         A recurrent policy unrolls each environment's rollout from its stored state, zeroed
         at episode starts (back-propagation through the whole rollout).
         """
+        mask = None if b_mask is None else b_mask[mb]
         if not self.policy.recurrent:
-            return self.policy(b_obs[mb])
-        t_len, n = self.cfg.num_steps, self.spec.n_robots
+            return self.policy(b_obs[mb], mask)
+        t_len, n = self.cfg.num_steps, lane.spec.n_robots
         e = mb.numel() // t_len
         envs = mb[:e]  # the first step's indices are the environments
-        starts = self.buffer.starts[:, envs].repeat_interleave(n, dim=1)
-        h0 = self.buffer.h0[envs].reshape(e * n, -1)
-        mean, _ = self.policy.unroll(b_obs[mb].reshape(t_len, e * n, -1), h0, starts)
+        starts = lane.buffer.starts[:, envs].repeat_interleave(n, dim=1)
+        h0 = lane.buffer.h0[envs].reshape(e * n, -1)
+        mean, _ = self.policy.unroll(b_obs[mb].reshape(t_len, e * n, -1), h0, starts,
+                                     None if mask is None else mask.reshape(t_len, e * n, -1))
         return mean.reshape(t_len * e, n, 2)
 
-    def compute_advantages(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Values of the whole rollout in one batch, then GAE -> (values, advantages, returns)."""
-        buf, cfg = self.buffer, self.cfg
+    def compute_advantages(self, lane: TeamLane | None = None
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A lane's values in one batch, then GAE -> (values, advantages, returns).
+
+        ``lane``: default the first (without ``team_sizes`` the only) one.
+        """
+        lane = self.lanes[0] if lane is None else lane
+        buf, cfg = lane.buffer, self.cfg
         with torch.no_grad():
-            values = self.value(buf.obs)
-            last_value = self.value(buf.last_obs)
+            values = self.value(*lane.inputs(buf.obs))
+            last_value = self.value(*lane.inputs(buf.last_obs))
             terminal_values = torch.zeros_like(values)
             if bool(buf.truncated.any()):
-                terminal_values[buf.truncated] = self.value(buf.terminal_obs[buf.truncated])
+                terminal_values[buf.truncated] = self.value(
+                    *lane.inputs(buf.terminal_obs[buf.truncated]))
         advantages, returns = compute_gae(buf.rewards, values, buf.dones, buf.truncated,
                                           terminal_values, last_value, cfg.gamma, cfg.gae_lambda)
         return values, advantages, returns
 
-    def update(self, values: torch.Tensor, advantages: torch.Tensor, returns: torch.Tensor,
+    def update(self, values: Any, advantages: Any, returns: Any,
                lr: float, teacher_weight: float = 0.0) -> dict[str, float]:
-        """E epochs of minibatch PPO on the flattened rollout (B = T*W team-steps).
+        """E epochs of minibatch PPO on the flattened rollouts (B = T*W team-steps).
 
+        ``values``, ``advantages``, ``returns``: :meth:`compute_advantages`'s, one tensor for
+        a single lane or a list with one per lane. Each step's loss sums one minibatch of
+        every lane, weighted by the lane's share of the worlds.
         ``teacher_weight`` > 0 adds the teacher anchor (:func:`train.anchor.anchor_loss`);
         during the ``value_warmup`` iterations only the value loss is minimised.
         """
-        cfg, buf = self.cfg, self.buffer
+        cfg = self.cfg
+        if isinstance(values, torch.Tensor):
+            values, advantages, returns = [values], [advantages], [returns]
         value_only = self.iteration < cfg.value_warmup
         for group in self.optimizer.param_groups:
             group["lr"] = lr
-        n, d = self.spec.n_robots, self.spec.obs_dim
-        b_obs = buf.obs.reshape(-1, n, d)
-        b_actions = buf.actions.reshape(-1, n, 2)
-        b_logprobs = buf.logprobs.reshape(-1, n)
-        value_shape = (-1, n) if cfg.mode == "ippo" else (-1,)
-        b_adv, b_ret = advantages.reshape(value_shape), returns.reshape(value_shape)
-        b_teacher = buf.teacher.reshape(-1, n, 2)
-        b_filtered = buf.filtered_mean.reshape(-1, n, 2)
+        batches = [self._flat(lane, adv, ret)
+                   for lane, adv, ret in zip(self.lanes, advantages, returns, strict=True)]
         sums = dict.fromkeys(("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac",
                               "teacher_mse", "filter_mse"), 0.0)
         count = 0
         policy_params = list(self.policy.parameters())
         value_params = list(self.value.parameters())
         for _epoch in range(cfg.update_epochs):
-            for mb in self._minibatches():
-                mean = self._means(b_obs, mb)
-                new_logprob = gaussian_log_prob(mean, self.policy.log_std, b_actions[mb])
-                terms = ppo_loss(cfg.mode, new_logprob, b_logprobs[mb], b_adv[mb],
-                                 self.value(b_obs[mb]), b_ret[mb],
-                                 gaussian_entropy(self.policy.log_std), cfg.clip_coef,
-                                 cfg.vf_coef, cfg.ent_coef, cfg.norm_adv)
-                loss = terms.loss
-                teacher_mse = anchor_loss(mean, b_teacher[mb], self.spec.v_max) \
-                    if self.anchor is not None else torch.zeros(())
-                filter_mse = anchor_loss(mean, b_filtered[mb], self.spec.v_max) \
-                    if cfg.filter_anchor > 0 else torch.zeros(())
-                if value_only:
-                    loss = cfg.vf_coef * terms.v_loss
-                else:
-                    if teacher_weight > 0:
-                        loss = loss + teacher_weight * teacher_mse
-                    if cfg.filter_anchor > 0:
-                        loss = loss + cfg.filter_anchor * filter_mse
+            parts = [self._minibatches(lane) for lane in self.lanes]
+            for k in range(cfg.num_minibatches):
+                loss = torch.zeros(())
+                step = dict.fromkeys(sums, 0.0)
+                for lane, b, mbs in zip(self.lanes, batches, parts, strict=True):
+                    lane_loss, terms = self._loss(lane, b, mbs[k], value_only, teacher_weight)
+                    loss = loss + lane.share * lane_loss
+                    for key in step:
+                        step[key] += lane.share * float(terms[key])
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
                 torch.nn.utils.clip_grad_norm_(value_params, cfg.max_grad_norm)
                 self.optimizer.step()
-                anchors = {"teacher_mse": teacher_mse, "filter_mse": filter_mse}
                 for key in sums:
-                    term = anchors[key] if key in anchors else getattr(terms, key)
-                    sums[key] += float(term.detach())
+                    sums[key] += step[key]
                 count += 1
         stats = {f"losses/{k}": v / count for k, v in sums.items()}
-        if self.anchor is None:
+        if self.lanes[0].anchor is None:
             stats["losses/teacher_mse"] = float("nan")
         if cfg.filter_anchor <= 0:
             stats["losses/filter_mse"] = float("nan")
         stats["losses/explained_variance"] = explained_variance(
-            values.flatten().numpy(), returns.flatten().numpy())
+            torch.cat([v.flatten() for v in values]).numpy(),
+            torch.cat([r.flatten() for r in returns]).numpy())
         stats["charts/action_std"] = float(torch.exp(self.policy.log_std.detach()).mean())
         return stats
+
+    def _flat(self, lane: TeamLane, advantages: torch.Tensor, returns: torch.Tensor
+              ) -> dict[str, Any]:
+        """A lane's rollout flattened to team-steps, its observations in the layout."""
+        buf, n = lane.buffer, lane.spec.n_robots
+        obs, mask = lane.inputs(buf.obs.reshape(-1, n, lane.spec.obs_dim))
+        value_shape = (-1, n) if self.cfg.mode == "ippo" else (-1,)
+        return {"obs": obs, "mask": mask, "actions": buf.actions.reshape(-1, n, 2),
+                "logprobs": buf.logprobs.reshape(-1, n),
+                "adv": advantages.reshape(value_shape), "ret": returns.reshape(value_shape),
+                "teacher": buf.teacher.reshape(-1, n, 2),
+                "filtered": buf.filtered_mean.reshape(-1, n, 2)}
+
+    def _loss(self, lane: TeamLane, b: dict[str, Any], mb: torch.Tensor, value_only: bool,
+              teacher_weight: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """One lane's loss on its minibatch ``mb`` and its terms (for the statistics)."""
+        cfg = self.cfg
+        mean = self._means(lane, b["obs"], b["mask"], mb)
+        mask = None if b["mask"] is None else b["mask"][mb]
+        new_logprob = gaussian_log_prob(mean, self.policy.log_std, b["actions"][mb])
+        terms = ppo_loss(cfg.mode, new_logprob, b["logprobs"][mb], b["adv"][mb],
+                         self.value(b["obs"][mb], mask), b["ret"][mb],
+                         gaussian_entropy(self.policy.log_std), cfg.clip_coef,
+                         cfg.vf_coef, cfg.ent_coef, cfg.norm_adv)
+        loss = terms.loss
+        teacher_mse = anchor_loss(mean, b["teacher"][mb], lane.spec.v_max) \
+            if lane.anchor is not None else torch.zeros(())
+        filter_mse = anchor_loss(mean, b["filtered"][mb], lane.spec.v_max) \
+            if cfg.filter_anchor > 0 else torch.zeros(())
+        if value_only:
+            loss = cfg.vf_coef * terms.v_loss
+        else:
+            if teacher_weight > 0:
+                loss = loss + teacher_weight * teacher_mse
+            if cfg.filter_anchor > 0:
+                loss = loss + cfg.filter_anchor * filter_mse
+        stats = {key: getattr(terms, key).detach() for key in
+                 ("pg_loss", "v_loss", "entropy", "approx_kl", "clipfrac")}
+        stats.update(teacher_mse=teacher_mse.detach(), filter_mse=filter_mse.detach())
+        return loss, stats
 
     def validate(self) -> dict[str, float]:
         """The policy on validation200 (``val_*``; without the filter ``val_nofilter_*``).
 
-        Keeps ``best.pt`` (a full checkpoint) when the selection key improves. Validation
-        time is not counted in ``elapsed`` (the training budget).
+        With ``team_sizes`` the other sizes are validated too, behind the filter
+        (``val_n{N}_*``, validation200's scenes drawn for that N), and the selection key
+        averages over all of them. Keeps ``best.pt`` (a full checkpoint) when the key
+        improves. Validation time is not counted in ``elapsed`` (the training budget).
         """
         escape = self.cfg.escape()
         row = validate(self.policy, self.spec, self.safety, prefix="val", escape=escape)
@@ -840,6 +1005,12 @@ class PPOTrainer:
             row.update(validate(self.policy, self.spec, None, prefix="val_nofilter",
                                 escape=escape))
             prefixes = ("val", "val_nofilter")
+        for lane in self.lanes:
+            if lane.spec.n_robots != self.spec.n_robots:
+                prefix = f"val_n{lane.spec.n_robots}"
+                row.update(validate(self.policy, lane.spec, self.safety, prefix=prefix,
+                                    escape=escape))
+                prefixes = (*prefixes, prefix)
         key = selection_key(row, prefixes)
         if key > self.best:
             self.best = key
@@ -880,8 +1051,10 @@ class PPOTrainer:
                 t0 = time.perf_counter()
                 stats = self.collect_rollout()
                 t1 = time.perf_counter()
-                values, advantages, returns = self.compute_advantages()
-                stats.update(self.update(values, advantages, returns, lr, teacher_weight))
+                values, advantages, returns = zip(
+                    *(self.compute_advantages(lane) for lane in self.lanes), strict=True)
+                stats.update(self.update(list(values), list(advantages), list(returns), lr,
+                                         teacher_weight))
                 t2 = time.perf_counter()
                 self.iteration += 1
                 env_s, learn_s = t1 - t0, t2 - t1

@@ -15,6 +15,8 @@ import subprocess
 from collections.abc import Mapping
 from pathlib import Path
 
+from mrnav_ros.core.spec import TEAM_SIZES
+
 __all__ = ["LOG_KEYS", "REWARD_TERMS", "RunLogger", "git_revision"]
 
 REWARD_TERMS = ("total", "efficiency", "goal", "collision", "connectivity", "smoothness")
@@ -46,8 +48,14 @@ LOG_KEYS = (
     "charts/teacher_weight", "losses/teacher_mse", "losses/filter_mse",
     *(f"{p}_{k}" for p in ("val", "val_nofilter")
       for k in ("success", "collision", "efficiency", "connectivity")),
+    *(f"charts/success_rate_n{n}" for n in TEAM_SIZES),
+    *(f"val_n{n}_{k}" for n in TEAM_SIZES
+      for k in ("success", "collision", "efficiency", "connectivity")),
 )
-"""Columns of progress.csv, which are also the TensorBoard tags (x-axis: global_step)."""
+"""Columns of progress.csv, which are also the TensorBoard tags (x-axis: global_step).
+
+A run on mixed team sizes (``PPOConfig.team_sizes``) also fills the per-size columns
+(``_n{N}``); the others leave them empty."""
 
 
 class RunLogger:
