@@ -55,21 +55,13 @@ class ScanRig(GuideRig):
 
     def scan_all(self, msgs: dict[str, Any] | None = None) -> None:
         """Publish each member's emulated scan (or ``msgs``) and wait until the node took it."""
-        pos = np.array([self.harness.positions[n] for n in TEAM])
         before = self.node.scans_integrated + self.node.scans_skipped + self.node.scans_refused
         sent = 0
-        for i, name in enumerate(TEAM):
-            if msgs is not None:
-                if name not in msgs:
-                    continue
-                msg = msgs[name]
-            else:
-                circles = np.column_stack([np.delete(pos, i, axis=0), np.full(2, SPEC.radius)])
-                f = emulate_rplidar_scan(pos[i], 0.0, self.obstacles, circles=circles, n=720)
-                msg = scan_msg(f["ranges"], angle_min=f["angle_min"],
-                               angle_increment=f["angle_increment"])
-                msg.angle_max, msg.range_min, msg.range_max = \
-                    f["angle_max"], f["range_min"], f["range_max"]
+        msgs = _scans(self) if msgs is None else msgs
+        for name in TEAM:
+            if name not in msgs:
+                continue
+            msg = msgs[name]
             from builtin_interfaces.msg import Time
 
             t = self.harness.t  # the time of the poses just published
@@ -169,6 +161,49 @@ def test_a_scan_is_placed_at_the_poses_of_its_own_stamp(ctx: Any) -> None:
         assert rig.node.scans_skipped == 3 and "within 0.05 s" in rig.node.scan_problem
     finally:
         rig.close()
+
+
+def test_tick_sync_publishes_once_per_instant_when_its_scans_are_mapped(ctx: Any) -> None:
+    """tick_sync (the loop evaluator's lockstep runs): no timer; the guide point of an instant
+    that is a multiple of 1 / rate comes once every member's pose and scan of that stamp are
+    in, from the poses of that stamp, and carries the stamp (policy nodes wait for it)."""
+    rig = ScanRig(ctx, TEAMMATES, GOAL, tick_sync=True, rate=2.0)
+    try:
+        for _ in range(3):
+            rig.step()  # poses at 0.1 .. 0.3 s: no multiple of 0.5 s, and no scans
+        assert rig.node.published == 0
+        rig.step(0.2)  # poses at 0.5 s: an instant, but its scans are not here yet
+        assert rig.node.published == 0
+        rig.scan_all({n: m for n, m in _scans(rig).items() if n != TEAM[2]})
+        assert rig.node.published == 0, "one member's scan of the instant is missing"
+        rig.scan_all({TEAM[2]: _scans(rig)[TEAM[2]]})
+        assert spin_until(rig.executor, lambda: len(rig.received) == 1)
+        msg = rig.received[-1]
+        assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 500_000_000
+        centroid = np.mean([rig.harness.positions[n] for n in TEAM], axis=0)
+        np.testing.assert_allclose(rig.node.last_guide,
+                                   rig.node.mapped.guide_point(centroid), atol=1e-12)
+        rig.scan_all()  # the same instant again: nothing more
+        for _ in range(5):
+            rig.step(0.1)  # 0.6 .. 1.0 s: poses, the 1.0 s instant waits for its scans
+        assert rig.node.published == 1
+        rig.scan_all()
+        assert spin_until(rig.executor, lambda: rig.node.published == 2)
+    finally:
+        rig.close()
+
+
+def _scans(rig: ScanRig) -> dict[str, Any]:
+    """Each member's emulated scan at the harness's positions (unstamped)."""
+    pos = np.array([rig.harness.positions[n] for n in TEAM])
+    out = {}
+    for i, name in enumerate(TEAM):
+        circles = np.column_stack([np.delete(pos, i, axis=0), np.full(2, SPEC.radius)])
+        f = emulate_rplidar_scan(pos[i], 0.0, rig.obstacles, circles=circles, n=720)
+        msg = scan_msg(f["ranges"], angle_min=f["angle_min"], angle_increment=f["angle_increment"])
+        msg.angle_max, msg.range_min, msg.range_max = f["angle_max"], f["range_min"], f["range_max"]
+        out[name] = msg
+    return out
 
 
 def test_goal_in_an_occupied_cell_guides_straight_to_the_goal(ctx: Any) -> None:

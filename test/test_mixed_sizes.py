@@ -193,3 +193,23 @@ def test_a_checkpoint_written_before_lanes_resumes_as_one_lane(tmp_path):
     again = PPOTrainer.resume(run, make_world=stand_in)
     assert len(again.lanes) == 1 and again.layout == SPEC
     torch.testing.assert_close(again.next_obs, trainer.next_obs)
+
+
+def test_each_other_size_must_meet_the_connectivity_floor_on_its_own():
+    from mrnav_ros.train.validation import selection_key
+
+    def row(**conn):
+        out = {}
+        for p in ("val", "val_nofilter", "val_n5"):
+            out.update({f"{p}_success": 0.9, f"{p}_efficiency": 0.4,
+                        f"{p}_connectivity": conn.get(p, 0.0)})
+        return out
+
+    prefixes, sizes = ("val", "val_nofilter"), ("val_n5",)
+    assert selection_key(row(), prefixes, sizes) == pytest.approx((1.0, 0.9, 0.4))
+    # N = 3 stretched: the mean over its two validations decides, as for one size.
+    assert selection_key(row(val=-0.08, val_nofilter=-0.01), prefixes, sizes)[0] == 1.0
+    assert selection_key(row(val=-0.08, val_nofilter=-0.04), prefixes, sizes)[0] == 0.0
+    # N = 5 stretched: not averaged away by the others.
+    assert selection_key(row(val_n5=-0.06), prefixes, sizes)[0] == 0.0
+    assert selection_key(row(val_n5=-0.06), (*prefixes, "val_n5"))[0] == 1.0

@@ -63,6 +63,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import OccupancyGrid, Path
 from rclpy.node import Node
+from rclpy.time import Time
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -102,6 +103,7 @@ from mrnav_ros.nodes.watchdog import (
     stamp_seconds,
 )
 from mrnav_ros.resources import ResourceNotFound
+from mrnav_ros.sim.lockstep import is_tick
 
 __all__ = ["GuideNode", "main"]
 
@@ -148,6 +150,7 @@ class GuideNode(Node):
             "status_topic": "/team/guide_status",
             "markers_topic": "/team/guide_markers",
             "scan_pose_tolerance": 0.05,
+            "tick_sync": False,
         }
         try:
             p = declare_parameters(self, defaults)
@@ -203,6 +206,14 @@ class GuideNode(Node):
             self.destroy_node()
             raise StartupError(str(exc)) from None
         self.frame = p["world_frame"]
+        self.tick_sync = bool(p["tick_sync"])
+        """Tick on the inputs of each instant that is a multiple of ``1 / rate`` instead of on a
+        timer (a lockstep simulator's control ticks; see :meth:`_sync`)."""
+        self.sync_period = 1.0 / rate
+        self._scan_seen = dict.fromkeys(self.team, -math.inf)
+        """Each member's newest scan stamp handled (mapped, skipped or refused)."""
+        self._synced = -math.inf
+        """The last instant a ``tick_sync`` tick ran for."""
         timeouts = {"pose " + name: timeout for name in self.team}
         timeouts["goal"] = float(p["goal_timeout"])
         self.watchdog = InputWatchdog(timeouts)
@@ -246,7 +257,8 @@ class GuideNode(Node):
                                      lambda msg, name=name: self._on_pose(name, msg), SENSOR_QOS)
         if self.map_topic:
             self.create_subscription(OccupancyGrid, self.map_topic, self._on_map, LATCHED_QOS)
-        self.create_timer(1.0 / rate, self.tick)
+        if not self.tick_sync:
+            self.create_timer(1.0 / rate, self.tick)
         self.create_timer(self.map_period, self.publish_belief)
         source = (f"occupancy map on {self.map_topic} (unknown cells {self.map_unknown})"
                   if self.map_topic else
@@ -277,6 +289,7 @@ class GuideNode(Node):
         if history and stamp < history[-1][0]:
             history.clear()  # the clock went back (a restarted simulation)
         history.append((stamp, float(pose[0]), float(pose[1]), float(pose[2])))
+        self._sync(stamp)
 
     def _pose_at(self, name: str, stamp: float) -> tuple[float, float, float] | None:
         """Member ``name``'s pose nearest to ``stamp`` within ``scan_pose_tolerance``."""
@@ -296,7 +309,35 @@ class GuideNode(Node):
         return ""
 
     def _on_scan(self, name: str, msg: LaserScan) -> None:
-        """Fold member ``name``'s scan into the map at its current mocap pose."""
+        """Fold member ``name``'s scan into the map at its pose of the scan's stamp."""
+        self._map_scan(name, msg)
+        stamp = stamp_seconds(msg)
+        self._scan_seen[name] = max(self._scan_seen[name], stamp)
+        self._sync(stamp)
+
+    def _sync(self, stamp: float) -> None:
+        """``tick_sync``: tick for instant ``stamp`` once every input of that instant is here.
+
+        An instant is a multiple of ``1 / rate`` (the lockstep simulator's control ticks when
+        ``rate`` is the control rate). Its inputs are every member's pose of that stamp and,
+        mapping from scans, every member's scan of that stamp, mapped: so the guide point of
+        each tick rests on the same data however DDS orders the topics, and it is stamped with
+        the instant, which a policy node with ``tick_sync`` waits for.
+        """
+        if not self.tick_sync or stamp <= self._synced or \
+                not is_tick(stamp, self.sync_period):
+            return
+        for name in self.team:
+            history = self._history[name]
+            if not history or history[-1][0] < stamp - 1e-6:
+                return
+            if self.sensing and self._scan_seen[name] < stamp - 1e-6:
+                return
+        self._synced = stamp
+        self.tick(at=stamp)
+
+    def _map_scan(self, name: str, msg: LaserScan) -> None:
+        """Fold member ``name``'s scan into the map (or count why it was skipped or refused)."""
         now = self._now()
         ranges = np.asarray(msg.ranges, dtype=np.float64)
         problem = scan_problem(ranges, msg.angle_min, msg.angle_increment, True,
@@ -388,13 +429,17 @@ class GuideNode(Node):
             self._build(goal)
         self.watchdog.mark("goal", self._now())
 
-    def tick(self) -> None:
-        """Publish the guide point for the current centroid, if every input is usable."""
+    def tick(self, at: float | None = None) -> None:
+        """Publish the guide point for the current centroid, if every input is usable.
+
+        ``at``: the instant of a ``tick_sync`` tick: the centroid of the poses stamped then,
+        and the guide point stamped with it (None: the newest poses, stamped now).
+        """
         now = self._now()
         problems = self.watchdog.problems(now)
         if self.sensing and self.mapped is not None and not problems:
-            centroid = np.stack([self._positions[name] for name in self.team]).mean(axis=0)
-            if self.mapped.refresh(centroid, now):
+            centroid = self._team_positions(at).mean(axis=0)
+            if self.mapped.refresh(centroid, now if at is None else at):
                 self.publish_path()
                 route = self.mapped.route
                 length = float(np.linalg.norm(np.diff(route, axis=0), axis=1).sum()) \
@@ -413,8 +458,7 @@ class GuideNode(Node):
                 self.get_logger().warning(self.state)
             self.publish_status()
             return
-        positions = np.stack([self._positions[name] for name in self.team])
-        centroid = positions.mean(axis=0)
+        centroid = self._team_positions(at).mean(axis=0)
         if not self.field.reaches(centroid):
             blocked = not self.field.goal_clear
             self.state = ("the goal lies in an occupied cell" if blocked else
@@ -426,13 +470,22 @@ class GuideNode(Node):
             self.state = "guiding"
         guide = self.field.guide_point(centroid)
         msg = PointStamped()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp = self.get_clock().now().to_msg() if at is None else \
+            Time(seconds=at).to_msg()
         msg.header.frame_id = self.frame
         msg.point.x, msg.point.y = float(guide[0]), float(guide[1])
         self.guide_pub.publish(msg)
         self.last_guide = guide
         self.published += 1
         self.publish_status()
+
+    def _team_positions(self, at: float | None = None) -> np.ndarray:
+        """The members' positions ``(N, 2)``: stamped ``at`` where all are known, else newest."""
+        if at is not None:
+            placed = [self._pose_at(name, at) for name in self.team]
+            if all(pose is not None for pose in placed):
+                return np.array([pose[:2] for pose in placed])
+        return np.stack([self._positions[name] for name in self.team])
 
     def route(self) -> np.ndarray:
         """The current route ``(K, 2)`` from the team's centroid to the goal (empty: none)."""

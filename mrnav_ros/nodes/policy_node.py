@@ -150,11 +150,15 @@ class PolicyNode(Node):
                           **{f"pose {name}": ScanFreshness() for name in team}}
         if self.velocity_source == "odom":  # o_v comes from odometry: a late one counts too
             self.freshness["odom"] = ScanFreshness()
+        # A goal stream (the guide node's points, one per tick with its tick_sync) counts too;
+        # a latched goal has one stamp and is never overdue.
+        self.freshness["goal"] = ScanFreshness()
         self._odom_stamp = math.nan
+        self._goal_stamp = math.nan
         self._tick_pending = False
         self._pending_since = 0.0
         self._pending_clock = -math.inf
-        self.deferred = {"scan": 0, "pose": 0, "odom": 0, "clock": 0, "timeout": 0}
+        self.deferred = {"scan": 0, "pose": 0, "odom": 0, "goal": 0, "clock": 0, "timeout": 0}
         self.tick_sync_timeout = float(p["tick_sync_timeout"])
 
         try:
@@ -340,6 +344,8 @@ class PolicyNode(Node):
             return
         self._goal = goal
         self.watchdog.mark("goal", self._now())
+        self._goal_stamp = stamp_seconds(msg)
+        self._arrived("goal", self._goal_stamp, "goal")
 
     # ---------------------------------------------------------------------------- control
     def _decide(self, now: float) -> Decision:
@@ -409,6 +415,7 @@ class PolicyNode(Node):
                     now - self._pose_stamps.get(name, math.nan))
             if "odom" in self.freshness:
                 self.freshness["odom"].tick_age(now - self._odom_stamp)
+            self.freshness["goal"].tick_age(now - self._goal_stamp)
             if problem is not None:
                 decision = Decision(PolicyState.STALE, (problem,))
         self._set_decision(decision, now)

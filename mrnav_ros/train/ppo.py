@@ -17,6 +17,13 @@ rollout whole: a minibatch is a set of environments, unrolled from the state sto
 the rollout's first step (:meth:`PPOTrainer._minibatches`, :meth:`PPOTrainer._means`;
 CleanRL's ``ppo_atari_lstm``). The losses, GAE and the value are the same code for both.
 
+With ``team_sizes`` the run trains one policy on teams of several sizes: one
+:class:`TeamLane` (worlds, buffer, recurrent state, escape) per size, stepped in turn with the
+shared policy; both networks read the largest team's layout, smaller teams padded with their
+empty teammate slots masked, and each update step sums one minibatch of every lane, weighted by
+its share of the worlds. Without it there is one lane, the team spec's N, and everything is as
+before.
+
 Modes (``--mode``), all with the same shared robot-level policy pi_hat (parameter sharing):
 
 - ``joint`` (the paper's method): the team-level policy is the product of the robot-level
@@ -994,8 +1001,8 @@ class PPOTrainer:
         """The policy on validation200 (``val_*``; without the filter ``val_nofilter_*``).
 
         With ``team_sizes`` the other sizes are validated too, behind the filter
-        (``val_n{N}_*``, validation200's scenes drawn for that N), and the selection key
-        averages over all of them. Keeps ``best.pt`` (a full checkpoint) when the key
+        (``val_n{N}_*``, validation200's scenes drawn for that N): the selection key averages
+        success over all of them, and each size must meet the connectivity floor. Keeps ``best.pt`` (a full checkpoint) when the key
         improves. Validation time is not counted in ``elapsed`` (the training budget).
         """
         escape = self.cfg.escape()
@@ -1005,13 +1012,14 @@ class PPOTrainer:
             row.update(validate(self.policy, self.spec, None, prefix="val_nofilter",
                                 escape=escape))
             prefixes = ("val", "val_nofilter")
+        sizes: tuple[str, ...] = ()
         for lane in self.lanes:
             if lane.spec.n_robots != self.spec.n_robots:
                 prefix = f"val_n{lane.spec.n_robots}"
                 row.update(validate(self.policy, lane.spec, self.safety, prefix=prefix,
                                     escape=escape))
-                prefixes = (*prefixes, prefix)
-        key = selection_key(row, prefixes)
+                sizes = (*sizes, prefix)
+        key = selection_key(row, prefixes, sizes)
         if key > self.best:
             self.best = key
             self.save_checkpoint(self.run_dir / BEST_NAME)

@@ -66,20 +66,26 @@ NO_SELECTION: tuple[float, float, float] = (-1.0, -1.0, -1.0)
 """The key before any validation (every real key is larger)."""
 
 
-def selection_key(row: dict[str, float], prefixes: tuple[str, ...] = ("val",)
-                  ) -> tuple[float, float, float]:
-    """(connectivity floor met, mean success, mean efficiency) over ``prefixes``: larger is better.
+def selection_key(row: dict[str, float], prefixes: tuple[str, ...] = ("val",),
+                  sizes: tuple[str, ...] = ()) -> tuple[float, float, float]:
+    """(connectivity floor met, mean success, mean efficiency): larger is better.
 
-    The first entry is 1.0 when the mean connectivity over the validations ``prefixes`` is at
-    least :data:`CONNECTIVITY_FLOOR`, else 0.0; so a checkpoint that keeps the team together
-    wins over one that succeeds more often by letting it stretch. Ties go to success, then
-    efficiency.
+    Success and efficiency are averaged over the validations ``prefixes`` and ``sizes``. The
+    first entry is 1.0 when the mean connectivity over ``prefixes`` (the team spec's N, with
+    and without the filter) is at least :data:`CONNECTIVITY_FLOOR` and so is each of
+    ``sizes``' (the other team sizes of a mixed run, each on its own: a size whose team
+    stretches cannot hide behind another's), else 0.0; so a checkpoint that keeps the team
+    together wins over one that succeeds more often by letting it stretch. Ties go to
+    success, then efficiency.
     """
-    n = len(prefixes)
-    success = sum(row[f"{p}_success"] for p in prefixes) / n
-    efficiency = sum(row[f"{p}_efficiency"] for p in prefixes) / n
-    connectivity = sum(row[f"{p}_connectivity"] for p in prefixes) / n
-    return float(connectivity >= CONNECTIVITY_FLOOR), success, efficiency
+    every = (*prefixes, *sizes)
+    n = len(every)
+    success = sum(row[f"{p}_success"] for p in every) / n
+    efficiency = sum(row[f"{p}_efficiency"] for p in every) / n
+    connectivity = sum(row[f"{p}_connectivity"] for p in prefixes) / len(prefixes)
+    floor = connectivity >= CONNECTIVITY_FLOOR and all(
+        row[f"{p}_connectivity"] >= CONNECTIVITY_FLOOR for p in sizes)
+    return float(floor), success, efficiency
 
 
 def stored_selection(best: Any) -> tuple[float, float, float]:
