@@ -43,3 +43,7 @@ mrnav_guide:
     status_topic: /team/guide_status  # diagnostic_msgs/DiagnosticArray, every tick
     markers_topic: /team/guide_markers  # robots, their scans' returns, the guide point
                                   #   (visualization_msgs/MarkerArray in world_frame)
+    tick_sync: false              # true: no timer; one guide point per instant that is a
+                                  #   multiple of 1/rate, once every member's pose (and, with
+                                  #   scans, scan) of that stamp is in, stamped with it
+                                  #   (mrnav-eval-loop sets it, at the control rate, in lockstep)

@@ -135,10 +135,19 @@ def policy_node_params(cfg: LoopConfig, name: str) -> list[tuple[str, Any]]:
 
 
 def guide_node_params(cfg: LoopConfig, scenario_file: Path) -> list[tuple[str, Any]]:
-    """The ``-p`` parameters of the guide node of a ``--guide`` run (later ones win)."""
+    """The ``-p`` parameters of the guide node of a ``--guide`` run (later ones win).
+
+    In lockstep the node ticks with the policy nodes (``tick_sync`` at the control rate):
+    one guide point per control tick, from that tick's poses and scans, which the policy
+    nodes wait for; so a run's guide points do not depend on how the topics interleave.
+    """
+    sync: list[tuple[str, Any]] = []
+    if cfg.lockstep:
+        dt = TeamSpec.load(cfg.team_config or None).dt
+        sync = [("tick_sync", True), ("rate", 1.0 / dt)]
     return [("use_sim_time", True), ("team_config", cfg.team_config),
             ("map_source", "scans" if cfg.guide == "scans" else "map"),
-            ("map", scenario_file), *cfg.guide_params]
+            ("map", scenario_file), *sync, *cfg.guide_params]
 
 
 def parse_params(items: Sequence[str], flag: str) -> tuple[tuple[str, str], ...]:
