@@ -171,8 +171,12 @@ start sim mrnav_ros.nodes.sim_node --ros-args --params-file config/sim_node.yaml
     -p "seed:=$seed" -p "lockstep:=$lockstep" -p start_on_tick:=true "${team_params[@]}"
 goal_topic="/team/goal"
 if [[ $guide -eq 1 ]]; then
+    # In lockstep it ticks with the policy nodes: one guide point per control tick (2 Hz),
+    # from that tick's poses, which the policy nodes wait for.
+    guide_sync=()
+    [[ $lockstep == true ]] && guide_sync=(-p tick_sync:=true -p rate:=2.0)
     start guide mrnav_ros.nodes.guide_node --ros-args --params-file config/guide_node.yaml \
-        -p "map:=$scenario" -p use_sim_time:=true "${team_params[@]}"
+        -p "map:=$scenario" -p use_sim_time:=true "${guide_sync[@]}" "${team_params[@]}"
     goal_topic="/team/guide"
     say "guide points on $goal_topic (mrnav_guide, map $scenario)"
 fi
