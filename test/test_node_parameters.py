@@ -86,6 +86,9 @@ def test_policy_node_still_refuses_a_value_it_does_not_know() -> None:
     (["line_of_sight:=off"], lambda n: n.config.line_of_sight is False),
     (["map:=groove", "rate:=4"], lambda n: n.map.name == "groove"),
     (["team:=[a, b, c]"], lambda n: n.team == ["a", "b", "c"]),
+    (["tick_sync:=true", "rate:=2.0"], lambda n: n.tick_sync and n.sync_period == 0.5),
+    (["tick_sync:=on"], lambda n: n.tick_sync),
+    (["tick_sync:=false"], lambda n: not n.tick_sync),
 ])
 def test_guide_node_takes_its_documented_values(typed: list[str], check: Any) -> None:
     from mrnav_ros.nodes.guide_node import GuideNode
