@@ -549,27 +549,19 @@ def test_tick_sync_defers_a_tick_for_a_late_scan_and_counts_each_release(
     assert not node._tick_pending and node.observation_age[0] == pytest.approx(0.0, abs=1e-6)
     data = ("scan", "pose", "odom", "goal")  # released by whichever of the tick's data came last
     assert sum(node.deferred[k] for k in data) == sum(before[k] for k in data) + 1
-    rig.run(0.45)
-    before = dict(node.deferred)
-    n = tick_without_data()
-    h.publish(h.streams - {"clock", "odom"})  # all but the velocity input: still waiting
-    for _ in range(20):
-        rig.executor.spin_once(timeout_sec=0.005)
-    assert node._tick_pending and len(h.commands) == n
-    h.publish({"odom"})
-    assert spin_until(rig.executor, lambda: len(h.commands) > n)
-    assert node.deferred == {**before, "odom": before["odom"] + 1}
-    # A goal that comes as a stream (the guide node's points, one per tick) is waited for too.
-    rig.run(0.45)
-    before = dict(node.deferred)
-    n = tick_without_data()
-    h.publish(h.streams - {"clock", "goal"})
-    for _ in range(20):
-        rig.executor.spin_once(timeout_sec=0.005)
-    assert node._tick_pending and len(h.commands) == n
-    h.publish({"goal"})
-    assert spin_until(rig.executor, lambda: len(h.commands) > n)
-    assert node.deferred == {**before, "goal": before["goal"] + 1}
+    # All but the velocity input, or all but a goal that comes as a stream (the guide node's
+    # points, one per tick): still waiting, until that one comes.
+    for last in ("odom", "goal"):
+        rig.run(0.45)
+        before = dict(node.deferred)
+        n = tick_without_data()
+        h.publish(h.streams - {"clock", last})
+        for _ in range(20):
+            rig.executor.spin_once(timeout_sec=0.005)
+        assert node._tick_pending and len(h.commands) == n
+        h.publish({last})
+        assert spin_until(rig.executor, lambda n=n: len(h.commands) > n)
+        assert node.deferred == {**before, last: before[last] + 1}
     rig.run(0.45)
     before = dict(node.deferred)
     n = tick_without_data()  # this time the data never comes: the timeout releases the tick
