@@ -201,7 +201,8 @@ def _scans(rig: ScanRig) -> dict[str, Any]:
         circles = np.column_stack([np.delete(pos, i, axis=0), np.full(2, SPEC.radius)])
         f = emulate_rplidar_scan(pos[i], 0.0, rig.obstacles, circles=circles, n=720)
         msg = scan_msg(f["ranges"], angle_min=f["angle_min"], angle_increment=f["angle_increment"])
-        msg.angle_max, msg.range_min, msg.range_max = f["angle_max"], f["range_min"], f["range_max"]
+        msg.angle_max, msg.range_min, msg.range_max = \
+            f["angle_max"], f["range_min"], f["range_max"]
         out[name] = msg
     return out
 

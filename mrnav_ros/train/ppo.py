@@ -1002,8 +1002,9 @@ class PPOTrainer:
 
         With ``team_sizes`` the other sizes are validated too, behind the filter
         (``val_n{N}_*``, validation200's scenes drawn for that N): the selection key averages
-        success over all of them, and each size must meet the connectivity floor. Keeps ``best.pt`` (a full checkpoint) when the key
-        improves. Validation time is not counted in ``elapsed`` (the training budget).
+        success over all of them, and each size must meet the connectivity floor. Keeps
+        ``best.pt`` (a full checkpoint) when the key improves. Validation time is not counted
+        in ``elapsed`` (the training budget).
         """
         escape = self.cfg.escape()
         row = validate(self.policy, self.spec, self.safety, prefix="val", escape=escape)
