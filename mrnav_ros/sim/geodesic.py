@@ -38,7 +38,6 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Callable
-from heapq import heapify, heappop, heappush
 
 import numba as nb
 import numpy as np
@@ -67,9 +66,67 @@ STEP_TABLE = np.array([(di, dj, length, *(beside[0] if beside else (0, 0)),
 
 
 @nb.njit(cache=True, fastmath=False)
-def _free_at(free, i, j):  # pragma: no cover - numba
-    m, n = free.shape
-    return 0 <= i < m and 0 <= j < n and free[i, j]
+def _sift_up(heap, where, key, s):  # pragma: no cover - numba
+    """Move heap entry ``s`` up while it orders before its parent (by ``key``, then cell)."""
+    c = heap[s]
+    while s > 0:
+        p = (s - 1) >> 1
+        q = heap[p]
+        if key[q] < key[c] or (key[q] == key[c] and q < c):
+            break
+        heap[s] = q
+        where[q] = s
+        s = p
+    heap[s] = c
+    where[c] = s
+
+
+@nb.njit(cache=True, fastmath=False)
+def _pop(heap, where, key, size):  # pragma: no cover - numba
+    """Remove and return the first cell of the heap of ``size`` entries (by ``key``, then cell).
+
+    An indexed binary heap over flat cell numbers: ``where[cell]`` is the cell's entry (-1:
+    not in the heap), so a cell is held once and lowering its key moves it up
+    (:func:`_sift_up`). The order is total, so the cells leave in the order of Python's
+    ``heapq`` on ``(key, i, j)`` tuples.
+    """
+    top = heap[0]
+    where[top] = -1
+    size -= 1
+    if size == 0:
+        return top
+    c = heap[size]
+    s = 0
+    while True:
+        child = 2 * s + 1
+        if child >= size:
+            break
+        r = child + 1
+        if r < size and (key[heap[r]] < key[heap[child]]
+                         or (key[heap[r]] == key[heap[child]] and heap[r] < heap[child])):
+            child = r
+        q = heap[child]
+        if key[c] < key[q] or (key[c] == key[q] and c < q):
+            break
+        heap[s] = q
+        where[q] = s
+        s = child
+    heap[s] = c
+    where[c] = s
+    return top
+
+
+@nb.njit(cache=True, fastmath=False)
+def _offsets(steps):  # pragma: no cover - numba
+    """``steps`` (:data:`STEP_TABLE`) as int64 rows: di, dj, beside count, beside cells."""
+    off = np.empty((steps.shape[0], 7), np.int64)
+    for k in range(steps.shape[0]):
+        off[k, 0] = int(steps[k, 0])
+        off[k, 1] = int(steps[k, 1])
+        off[k, 2] = int(steps[k, 7])
+        for q in range(4):
+            off[k, 3 + q] = int(steps[k, 3 + q])
+    return off
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -77,32 +134,55 @@ def weighted_dijkstra(free, gi, gj, res, steps, weight, cost):  # pragma: no cov
     """Shortest path costs [m] to (gi, gj) over free cells into ``cost`` (inf-filled).
 
     A step costs its length times the mean ``weight`` of the two cells it joins (all ones:
-    plain path length).
+    plain path length). Steps cost more than nothing, so every cell's cost is the least,
+    over its neighbours of lower cost, of theirs plus the step: the answer does not depend
+    on the order in which cells of equal cost are settled.
     """
     m, n = free.shape
-    done = np.zeros((m, n), np.bool_)
-    heap = [(0.0, gi, gj)]
-    cost[gi, gj] = 0.0
-    while len(heap) > 0:
-        c, i, j = heappop(heap)
-        if done[i, j]:
-            continue
-        done[i, j] = True
-        for k in range(steps.shape[0]):
-            di = int(steps[k, 0])
-            dj = int(steps[k, 1])
-            a = i + di
-            b = j + dj
-            if not _free_at(free, a, b) or done[a, b]:
+    off = _offsets(steps)
+    half = np.empty(off.shape[0])
+    for k in range(off.shape[0]):
+        half[k] = steps[k, 2] * res * 0.5
+    ok = free.ravel()
+    w = weight.ravel()
+    flat = cost.reshape(m * n)
+    done = np.zeros(m * n, np.bool_)
+    heap = np.empty(m * n, np.int64)
+    where = np.full(m * n, -1, np.int64)
+    size = 1
+    heap[0] = gi * n + gj
+    where[gi * n + gj] = 0
+    flat[gi * n + gj] = 0.0
+    while size > 0:
+        u = _pop(heap, where, flat, size)
+        size -= 1
+        done[u] = True
+        i = u // n
+        j = u - i * n
+        c = flat[u]
+        for k in range(off.shape[0]):
+            a = i + off[k, 0]
+            b = j + off[k, 1]
+            if a < 0 or a >= m or b < 0 or b >= n:
                 continue
-            if steps[k, 7] > 0 and not (
-                    _free_at(free, i + int(steps[k, 3]), j + int(steps[k, 4]))
-                    and _free_at(free, i + int(steps[k, 5]), j + int(steps[k, 6]))):
+            v = a * n + b
+            if not ok[v] or done[v]:
                 continue
-            nc = c + steps[k, 2] * res * 0.5 * (weight[i, j] + weight[a, b])
-            if nc < cost[a, b]:
-                cost[a, b] = nc
-                heappush(heap, (nc, a, b))
+            if off[k, 2] > 0:
+                a1, b1 = i + off[k, 3], j + off[k, 4]
+                a2, b2 = i + off[k, 5], j + off[k, 6]
+                if not (0 <= a1 < m and 0 <= b1 < n and ok[a1 * n + b1]
+                        and 0 <= a2 < m and 0 <= b2 < n and ok[a2 * n + b2]):
+                    continue
+            nc = c + half[k] * (w[u] + w[v])
+            if nc < flat[v]:
+                flat[v] = nc
+                if where[v] < 0:
+                    heap[size] = v
+                    size += 1
+                    _sift_up(heap, where, flat, size - 1)
+                else:
+                    _sift_up(heap, where, flat, where[v])
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -111,41 +191,60 @@ def fill_unfree(free, res, steps, cost):  # pragma: no cover - numba
 
     Nearest by grid distance over the 16-neighbourhood, through non-free cells only. A cell
     takes the nearest free cell's cost, not the cheapest, so the band in front of a gap that a
-    robot cannot pass never takes its cost from the far side of the gap.
+    robot cannot pass never takes its cost from the far side of the gap. Of free cells at the
+    same distance the one reached first wins, cells leaving the search by distance, then row,
+    then column.
     """
     m, n = free.shape
-    heap = [(0.0, 0, 0, 0.0)]
-    heap.pop()
+    off = _offsets(steps)
+    flat = cost.reshape(m * n)
+    dist = np.full(m * n, np.inf)
+    base = np.zeros(m * n)
+    heap = np.empty(m * n, np.int64)
+    where = np.full(m * n, -1, np.int64)
+    size = 0
     for i in range(m):
         for j in range(n):
             if not (free[i, j] and cost[i, j] < np.inf):
                 continue
             # Only free cells with a non-free neighbour can be a nearest free cell.
-            for k in range(steps.shape[0]):
-                a = i + int(steps[k, 0])
-                b = j + int(steps[k, 1])
+            for k in range(off.shape[0]):
+                a = i + off[k, 0]
+                b = j + off[k, 1]
                 if 0 <= a < m and 0 <= b < n and not free[a, b]:
-                    heap.append((0.0, i, j, cost[i, j]))
+                    u = i * n + j
+                    dist[u] = 0.0
+                    base[u] = cost[i, j]
+                    heap[size] = u
+                    size += 1
+                    _sift_up(heap, where, dist, size - 1)
                     break
-    heapify(heap)
-    done = free.copy()
-    dist = np.full((m, n), np.inf)
-    while len(heap) > 0:
-        d, i, j, base = heappop(heap)
+    done = free.copy().reshape(m * n)
+    while size > 0:
+        u = _pop(heap, where, dist, size)
+        size -= 1
+        i = u // n
+        j = u - i * n
+        d = dist[u]
         if not free[i, j]:
-            if done[i, j]:
-                continue
-            done[i, j] = True
-            cost[i, j] = base + d
-        for k in range(steps.shape[0]):
-            a = i + int(steps[k, 0])
-            b = j + int(steps[k, 1])
-            if a < 0 or a >= m or b < 0 or b >= n or done[a, b]:
+            done[u] = True
+            flat[u] = base[u] + d
+        for k in range(off.shape[0]):
+            a = i + off[k, 0]
+            b = j + off[k, 1]
+            if a < 0 or a >= m or b < 0 or b >= n or done[a * n + b]:
                 continue
             nd = d + steps[k, 2] * res
-            if nd < dist[a, b]:
-                dist[a, b] = nd
-                heappush(heap, (nd, a, b, base))
+            v = a * n + b
+            if nd < dist[v]:
+                dist[v] = nd
+                base[v] = base[u]
+                if where[v] < 0:
+                    heap[size] = v
+                    size += 1
+                    _sift_up(heap, where, dist, size - 1)
+                else:
+                    _sift_up(heap, where, dist, where[v])
 
 
 def free_cells(scenario: Scenario, spec: TeamSpec, resolution: float = RESOLUTION) -> np.ndarray:
