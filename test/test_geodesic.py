@@ -208,3 +208,49 @@ def test_with_progress_decides_the_goal_like_team_reward_at_the_boundary():
     at_goal = terms.goal == np.float32(SPEC.w_g * SPEC.r_goal)
     assert 0 < at_goal.sum() < k  # both sides of the boundary are drawn
     np.testing.assert_array_equal(new.goal == np.float32(SPEC.w_g * SPEC.r_goal), at_goal)
+
+
+def _reference_dijkstra(free, gi, gj, res, steps, weight):
+    """The textbook search with Python's heapq on (cost, i, j) tuples, stale entries skipped."""
+    import heapq
+
+    m, n = free.shape
+    cost = np.full((m, n), np.inf)
+    cost[gi, gj] = 0.0
+    done = np.zeros((m, n), bool)
+    heap = [(0.0, gi, gj)]
+
+    def ok(a, b):
+        return 0 <= a < m and 0 <= b < n and free[a, b]
+
+    while heap:
+        c, i, j = heapq.heappop(heap)
+        if done[i, j]:
+            continue
+        done[i, j] = True
+        for di, dj, length, a1, b1, a2, b2, beside in steps:
+            a, b = i + int(di), j + int(dj)
+            if not ok(a, b) or done[a, b]:
+                continue
+            if beside > 0 and not (ok(i + int(a1), j + int(b1)) and ok(i + int(a2), j + int(b2))):
+                continue
+            nc = c + length * res * 0.5 * (weight[i, j] + weight[a, b])
+            if nc < cost[a, b]:
+                cost[a, b] = nc
+                heapq.heappush(heap, (nc, a, b))
+    return cost
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_dijkstra_equals_the_textbook_search(seed):
+    from mrnav_ros.sim.geodesic import STEP_TABLE, weighted_dijkstra
+
+    rng = np.random.default_rng(seed)
+    free = rng.random((23, 31)) > 0.25
+    weight = np.where(rng.random(free.shape) < 0.5, 1.0, rng.uniform(1.0, 3.0, free.shape))
+    gi, gj = map(int, np.argwhere(free)[seed])
+    cost = np.full(free.shape, np.inf)
+    weighted_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight, cost)
+    want = _reference_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight)
+    np.testing.assert_array_equal(cost, want)
+    assert np.isfinite(cost).sum() > 1
