@@ -33,8 +33,9 @@ stops the node at start-up with a clear message (exit code 2).
 ``status`` (diagnostic_msgs/DiagnosticArray) reports the state every tick with the inference and
 processing latencies, and the age of the scan and of the oldest mocap pose that the tick's
 observation used (``scan_age_ms``, ``pose_age_ms``: tick time minus the messages' stamps, in the
-node's clock). With ``tick_sync`` a tick waits for a scan, mocap pose or (with
-``velocity_source: odom``) odometry message that is overdue (:mod:`mrnav_ros.nodes.tick_sync`;
+node's clock). With ``tick_sync`` a tick waits for a scan, mocap pose, (with
+``velocity_source: odom``) odometry message or goal stream (the guide node's points with its
+``tick_sync``; a latched goal never waits) that is overdue (:mod:`mrnav_ros.nodes.tick_sync`;
 the sim-in-the-loop evaluation sets it; ``tick_sync_released`` in the status counts what
 released the deferred ticks). Runtime
 imports: rclpy, message packages, numpy, onnxruntime (via the runtime module) and the numpy-only
