@@ -151,6 +151,15 @@ def test_scan_freshness_defers_only_a_late_scan() -> None:
     h.scan(1.0)
     h.tick_age(0.0)
     assert not h.overdue(1.0) and h.usual_age == 0.0
+    # A stream stamped with its tick (the guide points): a tick that ran on the previous
+    # point does not teach it that age, and the next late point is still waited for.
+    for fixed, waits in ((None, False), (0.0, True)):
+        goal = ScanFreshness(usual_age=fixed)
+        for k in range(1, 4):
+            goal.scan(0.5 * k)  # points of the ticks 0.5 .. 1.5
+        goal.tick_age(0.5)  # the tick of 2.0 ran on the point of 1.5
+        goal.scan(2.0)
+        assert goal.overdue(2.5) is waits
 
 
 def test_lockstep_policy_nodes_sync_their_ticks_and_keep_the_goal() -> None:

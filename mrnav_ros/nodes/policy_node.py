@@ -151,9 +151,9 @@ class PolicyNode(Node):
                           **{f"pose {name}": ScanFreshness() for name in team}}
         if self.velocity_source == "odom":  # o_v comes from odometry: a late one counts too
             self.freshness["odom"] = ScanFreshness()
-        # A goal stream (the guide node's points, one per tick with its tick_sync) counts too;
-        # a latched goal has one stamp and is never overdue.
-        self.freshness["goal"] = ScanFreshness()
+        # A goal stream (the guide node's points, one per tick with its tick_sync, stamped
+        # with the tick: age 0) counts too; a latched goal has one stamp and is never overdue.
+        self.freshness["goal"] = ScanFreshness(usual_age=0.0)
         self._odom_stamp = math.nan
         self._goal_stamp = math.nan
         self._tick_pending = False

@@ -32,9 +32,16 @@ OVERDUE_FRACTION = 0.5
 class ScanFreshness:
     """Stamps of a periodic stream and the ages seen at ticks: is the next one overdue."""
 
-    def __init__(self, window: int = 10) -> None:
-        """Estimate the period and the usual age from the last ``window`` samples."""
+    def __init__(self, window: int = 10, usual_age: float | None = None) -> None:
+        """Estimate the period and the usual age from the last ``window`` samples.
+
+        ``usual_age``: the stream's known age at a tick, for a stream stamped with the tick
+        it belongs to (the guide node's points with its ``tick_sync``: 0). Learnt from the
+        ticks it would otherwise be, and a tick that ran on the previous message before the
+        estimate was settled would teach it that age and never wait again.
+        """
         self.newest = math.nan
+        self._fixed_age = usual_age
         self._intervals: deque[float] = deque(maxlen=window)
         self._ages: deque[float] = deque(maxlen=window)
 
@@ -64,7 +71,9 @@ class ScanFreshness:
 
     @property
     def usual_age(self) -> float:
-        """The smallest age of the recent ticks (0 before the first)."""
+        """The smallest age of the recent ticks (0 before the first), or the one given."""
+        if self._fixed_age is not None:
+            return self._fixed_age
         return min(self._ages) if self._ages else 0.0
 
     def overdue(self, now: float) -> bool:
