@@ -254,3 +254,82 @@ def test_the_compiled_dijkstra_equals_the_textbook_search(seed):
     want = _reference_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight)
     np.testing.assert_array_equal(cost, want)
     assert np.isfinite(cost).sum() > 1
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_search_stopped_at_a_cell_has_settled_every_cheaper_cell(seed):
+    from mrnav_ros.sim.geodesic import STEP_TABLE, weighted_dijkstra
+
+    rng = np.random.default_rng(seed)
+    free = rng.random((23, 31)) > 0.1
+    weight = rng.uniform(1.0, 3.0, free.shape)
+    gi, gj = map(int, np.argwhere(free)[seed])
+    full = np.full(free.shape, np.inf)
+    assert not weighted_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight, full)
+    reached = np.argwhere(np.isfinite(full))
+    assert len(reached) > 100
+    si, sj = reached[np.argsort(full[np.isfinite(full)])[len(reached) // 2]]
+    part = np.full(free.shape, np.inf)
+    assert weighted_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight, part,
+                             int(si) * free.shape[1] + int(sj))
+    cheaper = full < full[si, sj]
+    np.testing.assert_array_equal(part[cheaper], full[cheaper])
+    assert part[si, sj] == full[si, sj]
+    assert np.all(part[~cheaper] >= full[si, sj])  # unsettled: inf or not yet final
+    assert np.isinf(part).sum() > np.isinf(full).sum()  # it did stop early
+    # A cell that does not connect to the goal never stops the search.
+    (ui, uj), = np.argwhere(~free)[:1]
+    again = np.full(free.shape, np.inf)
+    assert not weighted_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight, again,
+                                 int(ui) * free.shape[1] + int(uj))
+    np.testing.assert_array_equal(again, full)
+
+
+def _reference_fill_unfree(free, cost, res, steps):
+    """Each non-free cell: the cost of the grid-nearest free cell of finite cost, plus the
+    grid distance, searched through non-free cells in (distance, row, column) order."""
+    import heapq
+
+    m, n = free.shape
+    out = cost.copy()
+    dist = np.full((m, n), np.inf)
+    base = np.zeros((m, n))
+    heap = []
+    for i, j in np.argwhere(free & np.isfinite(cost)):
+        if any(0 <= i + int(s[0]) < m and 0 <= j + int(s[1]) < n
+               and not free[i + int(s[0]), j + int(s[1])] for s in steps):
+            dist[i, j], base[i, j] = 0.0, cost[i, j]
+            heap.append((0.0, int(i), int(j)))
+    heapq.heapify(heap)
+    done = free.copy()
+    while heap:
+        d, i, j = heapq.heappop(heap)
+        if d > dist[i, j] or (not free[i, j] and np.isfinite(out[i, j])):
+            continue
+        if not free[i, j]:
+            done[i, j] = True
+            out[i, j] = base[i, j] + d
+        for s in steps:
+            a, b = i + int(s[0]), j + int(s[1])
+            if not (0 <= a < m and 0 <= b < n) or done[a, b]:
+                continue
+            nd = d + s[2] * res
+            if nd < dist[a, b]:
+                dist[a, b], base[a, b] = nd, base[i, j]
+                heapq.heappush(heap, (nd, a, b))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fill_unfree_gives_each_blocked_cell_its_nearest_free_cells_cost(seed):
+    from mrnav_ros.sim.geodesic import STEP_TABLE, fill_unfree, weighted_dijkstra
+
+    rng = np.random.default_rng(seed)
+    free = rng.random((23, 31)) > 0.35
+    gi, gj = map(int, np.argwhere(free)[seed])
+    cost = np.full(free.shape, np.inf)
+    weighted_dijkstra(free, gi, gj, 0.1, STEP_TABLE, np.ones(free.shape), cost)
+    want = _reference_fill_unfree(free, cost, 0.1, STEP_TABLE)
+    fill_unfree(free, 0.1, STEP_TABLE, cost)
+    np.testing.assert_array_equal(cost, want)
+    assert np.isfinite(cost[~free]).any()

@@ -176,3 +176,78 @@ def test_sensed_teacher_reaches_the_goal_round_a_wall_it_discovers() -> None:
     assert result.record.steps > straight + 2  # it had to go round what it found
     with pytest.raises(ValueError, match="sensing"):
         SensedTeacherController(SPEC, sensing="map")
+
+
+@pytest.mark.parametrize("limit", [math.inf, 3.8, 0.4])
+def test_route_distance_is_the_distance_to_the_nearest_route_sample(limit: float) -> None:
+    from mrnav_ros.sim.teacher_fields import polyline_distance
+
+    rng = np.random.default_rng(7)
+    centres = (np.arange(40) + 0.5) * 0.25
+    x, y = np.meshgrid(centres, centres, indexing="ij")
+    routes = [rng.uniform(0, 10, (12, 2)),
+              5.0 + np.cumsum(rng.choice([-0.25, 0.0, 0.25], (30, 2)), axis=0),  # grid steps
+              np.repeat(rng.uniform(0, 10, (4, 2)), 2, axis=0),  # repeated points
+              np.array([[3.0, 3.0], [3.0, 7.0]]), np.array([[1.0, 2.0]])]
+    for route in routes:
+        samples = [route[:1]]
+        for a, b in zip(route[:-1], route[1:]):
+            k = max(1, math.ceil(np.hypot(*(b - a)) / 0.1))
+            samples.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+        want = np.full(x.shape, limit)
+        for p in np.vstack(samples):
+            want = np.minimum(want, np.hypot(x - p[0], y - p[1]))
+        got = polyline_distance(centres, route, 0.1, limit)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        assert (got < limit).any()
+
+
+def test_fields_are_those_of_full_searches_for_each_place(scenes: list[Scenario]) -> None:
+    """The route search stops at the start and the places share one nearest-free search;
+    neither changes a field."""
+    from mrnav_ros.sim.geodesic import STEP_TABLE, fill_unfree, weighted_dijkstra
+    from mrnav_ros.sim.teacher import descend
+    from mrnav_ros.sim.teacher_fields import _nearest_cell, plan_fields, team_route
+
+    cfg = TeacherConfig()
+    res = cfg.resolution
+    rng = np.random.default_rng(3)
+    for scene in scenes:
+        clear = clearance_grid(scene, SPEC, res)
+        clear[rng.random(clear.shape) < 0.2] = 3.0  # a partly sensed map
+        weight = 1.0 + rng.uniform(0.0, 2.0, clear.shape)
+        m = clear.shape[0]
+        free = clear >= 0.0
+        gi, gj = np.clip(np.floor(scene.goal / res).astype(int), 0, m - 1)
+        free[gi, gj] = True
+        cost = np.full((m, m), np.inf)
+        weighted_dijkstra(free, int(gi), int(gj), res, STEP_TABLE, weight, cost)
+        near = _nearest_cell(np.isfinite(cost), scene.start_centroid, res)
+        path = np.empty((m * m, 2))
+        count, _ = descend(cost, clear, STEP_TABLE, (near[0] + 0.5) * res, (near[1] + 0.5) * res,
+                           float(scene.goal[0]), float(scene.goal[1]), res, np.inf, path)
+        route = team_route(scene.start_centroid, scene.goal, clear, weight, res)
+        np.testing.assert_array_equal(route[1:], path[:count])
+        np.testing.assert_array_equal(route[0], (near + 0.5) * res)
+
+        fields = plan_fields(clear, scene.goal, scene.start_centroid, SPEC, cfg)
+        assert len(fields.slots) == SPEC.n_robots
+        for k, slot in enumerate(fields.slots):
+            free = clear >= 0.0
+            si, sj = np.clip(np.floor(slot / res).astype(int), 0, m - 1)
+            free[si, sj] = True
+            alone = np.full((m, m), np.inf)
+            weighted_dijkstra(free, int(si), int(sj), res, STEP_TABLE,
+                              _route_weight(clear, fields.route, cfg), alone)
+            fill_unfree(free, res, STEP_TABLE, alone)
+            np.testing.assert_array_equal(fields.cost[k], alone.astype(np.float32))
+
+
+def _route_weight(clear: np.ndarray, route: np.ndarray, cfg: TeacherConfig) -> np.ndarray:
+    from mrnav_ros.sim.teacher_fields import polyline_distance
+
+    air = np.clip(clear / cfg.clearance_pref, 0.0, 1.0)
+    weight = 1.0 + cfg.clearance_weight * (1.0 - air) ** 2
+    centres = (np.arange(clear.shape[0]) + 0.5) * cfg.resolution
+    away = polyline_distance(centres, route, 0.5 * cfg.resolution, cfg.route_width + cfg.route_cap)
+    return weight * (1.0 + cfg.route_weight * np.clip(away - cfg.route_width, 0.0, cfg.route_cap))

@@ -47,8 +47,9 @@ from mrnav_ros.core.guide import STEPS
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
 
-__all__ = ["PROGRESS_KINDS", "STEP_TABLE", "GeodesicFields", "field_from_free", "fill_unfree",
-           "free_cells", "goal_field", "weighted_dijkstra"]
+__all__ = ["PROGRESS_KINDS", "STEP_TABLE", "GeodesicFields", "field_from_free",
+           "fill_from_nearest", "fill_unfree", "free_cells", "goal_field", "nearest_free",
+           "weighted_dijkstra"]
 
 PROGRESS_KINDS = ("euclidean", "geodesic")
 """What the goal term's progress measures: the paper's straight line, or the shortest path."""
@@ -130,13 +131,20 @@ def _offsets(steps):  # pragma: no cover - numba
 
 
 @nb.njit(cache=True, fastmath=False)
-def weighted_dijkstra(free, gi, gj, res, steps, weight, cost):  # pragma: no cover - numba
+def weighted_dijkstra(free, gi, gj, res, steps, weight, cost,
+                      stop=-1):  # pragma: no cover - numba
     """Shortest path costs [m] to (gi, gj) over free cells into ``cost`` (inf-filled).
 
     A step costs its length times the mean ``weight`` of the two cells it joins (all ones:
     plain path length). Steps cost more than nothing, so every cell's cost is the least,
     over its neighbours of lower cost, of theirs plus the step: the answer does not depend
     on the order in which cells of equal cost are settled.
+
+    ``stop`` (a flat cell number ``i * n + j``, -1: none) ends the search once that cell is
+    settled. Every cell cheaper than it is then final and every other cell holds inf or more
+    than its final cost, at least the stop cell's: a greedy descent from the stop cell
+    (:func:`mrnav_ros.sim.teacher.descend`) takes the same path as on the whole field.
+    Returns whether the search ended there.
     """
     m, n = free.shape
     off = _offsets(steps)
@@ -157,6 +165,8 @@ def weighted_dijkstra(free, gi, gj, res, steps, weight, cost):  # pragma: no cov
         u = _pop(heap, where, flat, size)
         size -= 1
         done[u] = True
+        if u == stop:
+            return True
         i = u // n
         j = u - i * n
         c = flat[u]
@@ -183,29 +193,52 @@ def weighted_dijkstra(free, gi, gj, res, steps, weight, cost):  # pragma: no cov
                     _sift_up(heap, where, flat, size - 1)
                 else:
                     _sift_up(heap, where, flat, where[v])
+    return False
 
 
 @nb.njit(cache=True, fastmath=False)
 def fill_unfree(free, res, steps, cost):  # pragma: no cover - numba
     """Give each non-free cell the cost of its nearest free cell plus the distance to it.
 
-    Nearest by grid distance over the 16-neighbourhood, through non-free cells only. A cell
-    takes the nearest free cell's cost, not the cheapest, so the band in front of a gap that a
-    robot cannot pass never takes its cost from the far side of the gap. Of free cells at the
-    same distance the one reached first wins, cells leaving the search by distance, then row,
-    then column.
+    Nearest by grid distance over the 16-neighbourhood, through non-free cells only, among
+    the free cells of finite cost. A cell takes the nearest free cell's cost, not the
+    cheapest, so the band in front of a gap that a robot cannot pass never takes its cost from
+    the far side of the gap. Of free cells at the same distance the one reached first wins,
+    cells leaving the search by distance, then row, then column.
+    """
+    source, dist = nearest_free(free, free & (cost < np.inf), res, steps)
+    fill_from_nearest(source, dist, cost)
+
+
+@nb.njit(cache=True, fastmath=False)
+def fill_from_nearest(source, dist, cost):  # pragma: no cover - numba
+    """``cost`` of each cell with a ``source`` (>= 0) = the source's cost plus ``dist``."""
+    flat = cost.reshape(cost.size)
+    for u in range(flat.shape[0]):
+        if source[u] >= 0:
+            flat[u] = flat[source[u]] + dist[u]
+
+
+@nb.njit(cache=True, fastmath=False)
+def nearest_free(free, seeds, res, steps):  # pragma: no cover - numba
+    """The search of :func:`fill_unfree`: for each non-free cell its nearest ``seeds`` cell.
+
+    Returns ``(source, dist)``, both flat ``(m * n,)``: the nearest seed's flat cell number
+    (-1 for free cells and for cells no seed reaches) and the grid distance to it [m]. It
+    depends on ``free`` and ``seeds`` only, so the fields of several goals over the same free
+    and reachable cells share it (:func:`mrnav_ros.sim.teacher_fields.plan_fields`).
     """
     m, n = free.shape
     off = _offsets(steps)
-    flat = cost.reshape(m * n)
     dist = np.full(m * n, np.inf)
-    base = np.zeros(m * n)
+    base = np.full(m * n, -1, np.int64)
+    source = np.full(m * n, -1, np.int64)
     heap = np.empty(m * n, np.int64)
     where = np.full(m * n, -1, np.int64)
     size = 0
     for i in range(m):
         for j in range(n):
-            if not (free[i, j] and cost[i, j] < np.inf):
+            if not seeds[i, j]:
                 continue
             # Only free cells with a non-free neighbour can be a nearest free cell.
             for k in range(off.shape[0]):
@@ -214,7 +247,7 @@ def fill_unfree(free, res, steps, cost):  # pragma: no cover - numba
                 if 0 <= a < m and 0 <= b < n and not free[a, b]:
                     u = i * n + j
                     dist[u] = 0.0
-                    base[u] = cost[i, j]
+                    base[u] = u
                     heap[size] = u
                     size += 1
                     _sift_up(heap, where, dist, size - 1)
@@ -228,7 +261,7 @@ def fill_unfree(free, res, steps, cost):  # pragma: no cover - numba
         d = dist[u]
         if not free[i, j]:
             done[u] = True
-            flat[u] = base[u] + d
+            source[u] = base[u]
         for k in range(off.shape[0]):
             a = i + off[k, 0]
             b = j + off[k, 1]
@@ -245,6 +278,7 @@ def fill_unfree(free, res, steps, cost):  # pragma: no cover - numba
                     _sift_up(heap, where, dist, size - 1)
                 else:
                     _sift_up(heap, where, dist, where[v])
+    return source, dist
 
 
 def free_cells(scenario: Scenario, spec: TeamSpec, resolution: float = RESOLUTION) -> np.ndarray:

@@ -35,7 +35,7 @@ from mrnav_ros.core.collision import point_polygon_distance
 from mrnav_ros.core.formations import goal_formations
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
-from mrnav_ros.sim.geodesic import STEP_TABLE, fill_unfree, weighted_dijkstra
+from mrnav_ros.sim.geodesic import STEP_TABLE, fill_from_nearest, nearest_free, weighted_dijkstra
 from mrnav_ros.sim.teacher import TeacherConfig, descend, teacher_actions
 
 __all__ = ["SceneFields", "TeacherFields", "clearance_grid", "goal_placement", "plan_fields",
@@ -128,12 +128,18 @@ def plan_fields(clear: np.ndarray, goal: np.ndarray, start: np.ndarray, spec: Te
                     - cfg.route_width, 0.0, cfg.route_cap))
     weights = [by_route[id(route)] for route in routes]
     cost = np.full((len(slots), m, m), np.inf)
+    nearest = None  # (free, reachable, source, dist): slots in one free region share it
     for k, slot in enumerate(slots):
         free = clear >= 0.0
         gi, gj = np.clip(np.floor(slot / res).astype(int), 0, m - 1)
         free[gi, gj] = True
         weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weights[k], cost[k])
-        fill_unfree(free, float(res), STEP_TABLE, cost[k])
+        reachable = free & np.isfinite(cost[k])
+        if nearest is None or not (np.array_equal(free, nearest[0])
+                                   and np.array_equal(reachable, nearest[1])):
+            nearest = (free, reachable,
+                       *nearest_free(free, reachable, float(res), STEP_TABLE))
+        fill_from_nearest(nearest[2], nearest[3], cost[k])
     return SceneFields(cost.astype(np.float32), clear.astype(np.float32), np.array(slots),
                        plan is not None, routes[0])
 
@@ -149,9 +155,15 @@ def team_route(start: np.ndarray, goal: np.ndarray, clear: np.ndarray, weight: n
     gi, gj = np.clip(np.floor(goal / res).astype(int), 0, m - 1)
     free[gi, gj] = True
     cost = np.full((m, m), np.inf)
-    weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weight, cost)
+    # The search may end at the free cell nearest the start: if it connects to the goal it is
+    # also the connected cell nearest the start, and the descent from it only reads cells the
+    # search has settled (weighted_dijkstra's ``stop``).
+    near = _nearest_cell(free, start, res)
+    stop = -1 if near is None else int(near[0]) * m + int(near[1])
+    if not weighted_dijkstra(free, int(gi), int(gj), float(res), STEP_TABLE, weight, cost,
+                             stop):
+        near = _nearest_cell(np.isfinite(cost), start, res)
     centres = (np.arange(m) + 0.5) * res
-    near = _nearest_cell(np.isfinite(cost), start, res)
     if near is None:
         return np.asarray(goal, dtype=np.float64)[None]
     path = np.empty((m * m, 2))
@@ -168,38 +180,85 @@ def polyline_distance(centres: np.ndarray, route: np.ndarray, step: float = 0.05
     sample. Distances of ``limit`` or more read ``limit`` (the route cost clips them there).
     """
     route = np.asarray(route, dtype=np.float64)
-    pts = [route[:1]]
-    for a, b in zip(route[:-1], route[1:]):
-        k = max(1, int(math.ceil(np.hypot(*(b - a)) / step)))
-        pts.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
-    dense = np.ascontiguousarray(np.vstack(pts))
-    gaps = np.hypot(*np.diff(dense, axis=0).T) if len(dense) > 1 else np.zeros(1)
-    spacing = float(gaps.max()) * (1.0 + 1e-9) + 1e-12
+    a, delta = route[:-1], np.diff(route, axis=0)
+    k = np.maximum(1, np.ceil(np.hypot(delta[:, 0], delta[:, 1]) / step)).astype(np.int64)
+    seg = np.repeat(np.arange(len(k)), k)  # sample s lies on segment seg[s], at n[s] / k
+    n = np.arange(len(seg)) - np.repeat(np.cumsum(k) - k, k) + 1
+    dense = np.vstack([route[:1], a[seg] + delta[seg] * (n / k[seg])[:, None]])
+    dense = np.ascontiguousarray(dense[np.argsort(dense[:, 1], kind="stable")])
     dist = np.full((len(centres), len(centres)), float(limit))
-    _nearest_point_distance(np.asarray(centres, np.float64), dense, spacing, dist)
+    _nearest_point_distance(np.asarray(centres, np.float64), dense, float(limit), dist)
     return dist
 
 
 @nb.njit(cache=True, fastmath=False)
-def _nearest_point_distance(centres, points, spacing, dist):  # pragma: no cover - numba
-    """``dist[i, j]`` = least of itself and the distances from the cell to ``points``.
+def _nearest_point_distance(centres, points, limit, dist):  # pragma: no cover - numba
+    """``dist[i, j]`` = least of ``limit`` and the distances from the cell to ``points``.
 
-    The cell's centre is (centres[i], centres[j]); consecutive points lie at most
-    ``spacing`` apart, so their distances from a cell differ by at most ``spacing`` (triangle
-    inequality): after a point at distance d the next ``(d - best) / spacing`` points cannot
-    come nearer than the best so far and are skipped. Exact, and far cells cost a few points.
+    The cell's centre is (centres[i], centres[j]); ``points`` are sorted by y. Along one grid
+    row (x fixed) the squared distance to point k is the parabola ``(y - y_k)^2 + (x -
+    x_k)^2`` in y, so the nearest point at each cell of the row is the parabola on the lower
+    envelope there (the 1-D distance transform of Felzenszwalb and Huttenlocher, with the
+    parabolas' vertices anywhere): O(K + m) per row instead of O(K m). The envelope's pick and
+    its two neighbours are measured with ``math.hypot``, so rounding in the envelope's
+    crossings cannot change the result beyond the last bit of a near tie.
     """
-    for i in range(centres.shape[0]):
-        for j in range(centres.shape[0]):
+    m = centres.shape[0]
+    n = points.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    offset = np.empty(n)
+    env = np.empty(n, dtype=np.int64)
+    cross = np.empty(n + 1)
+    for i in range(m):
+        x = centres[i]
+        count = 0
+        for k in range(n):  # a point beyond the limit in x cannot beat it anywhere on the row
+            dx = x - points[k, 0]
+            if abs(dx) < limit:
+                keep[count] = k
+                offset[k] = dx * dx
+                count += 1
+        if count == 0:
+            continue
+        top = 0
+        env[0] = keep[0]
+        cross[0] = -np.inf
+        cross[1] = np.inf
+        for c in range(1, count):
+            q = keep[c]
+            yq = points[q, 1]
+            fq = offset[q] + yq * yq
+            while True:
+                v = env[top]
+                yv = points[v, 1]
+                if yq == yv:  # the same vertex: the lower parabola wins everywhere
+                    if offset[q] < offset[v]:
+                        if top == 0:
+                            env[0] = q
+                            break
+                        top -= 1
+                        continue
+                    break
+                s = (fq - (offset[v] + yv * yv)) / (2.0 * (yq - yv))
+                if s <= cross[top] and top > 0:
+                    top -= 1
+                    continue
+                top += 1
+                env[top] = q
+                cross[top] = s
+                cross[top + 1] = np.inf
+                break
+        e = 0
+        for j in range(m):
+            y = centres[j]
+            while cross[e + 1] < y:
+                e += 1
             best = dist[i, j]
-            k = 0
-            while k < points.shape[0]:
-                d = math.hypot(centres[i] - points[k, 0], centres[j] - points[k, 1])
+            for f in range(max(e - 1, 0), min(e + 2, top + 1)):
+                k = env[f]
+                d = math.hypot(x - points[k, 0], y - points[k, 1])
                 if d < best:
                     best = d
-                    k += 1
-                else:
-                    k += 1 + int((d - best) / spacing)
             dist[i, j] = best
 
 
