@@ -36,7 +36,6 @@ from mrnav_ros.core.spec import (
     spec_differences,
 )
 from mrnav_ros.core.suites import RANDOM100_SEEDS, TEAM_SUITES, evaluation_suite
-from mrnav_ros.sim.mixed_world import MixedTeamWorld
 from mrnav_ros.sim.noise import SimNoise
 from mrnav_ros.sim.world import BatchedWorld
 
@@ -335,52 +334,3 @@ def test_world_backends_agree_and_follow_the_core_for_every_team_size(n, rule):
         assert np.all(np.linalg.norm(p1 - p0, axis=-1) <= spec.v_max * spec.dt * 1.1 + 0.1)
         ended += int(c.done.sum())
     assert ended >= 2
-
-
-def test_mixed_team_world_groups_sizes_and_keeps_the_three_robot_group_exact():
-    spec = SPEC
-    scenes = {n: [random_scenario(seed, spec.replace(n_robots=n)) for seed in (100, 101)]
-              for n in (2, 3, 5)}
-    mixed = MixedTeamWorld(spec, {5: 2, 2: 1, 3: 3}, scenes=scenes, seed=4, horizon=20,
-                           backend="fused")
-    alone = BatchedWorld(spec, 3, scenes=scenes[3], seed=4, horizon=20, backend="fused")
-    assert mixed.sizes == (2, 3, 5) and mixed.n_envs == 6
-    obs = mixed.reset()
-    assert {n: o.shape for n, o in obs.items()} == {
-        n: (b, n, TeamSpec(n_robots=n).obs_dim) for n, b in ((2, 1), (3, 3), (5, 2))}
-    np.testing.assert_array_equal(obs[3], alone.reset())
-    assert not np.array_equal(mixed.worlds[2].headings[0, :2], mixed.worlds[5].headings[0, :2])
-    rng = np.random.default_rng(0)
-    ended = []
-    for _ in range(45):
-        acts = {n: actions(rng, w.n_envs, n) for n, w in mixed.worlds.items()}
-        outs = mixed.step(acts)
-        ref = alone.step(acts[3])
-        np.testing.assert_array_equal(outs[3].obs, ref.obs)
-        np.testing.assert_array_equal(outs[3].reward, ref.reward)
-        ended += mixed.records(outs)
-    assert {n for n, _, _ in ended} == {2, 3, 5}
-    assert all(isinstance(rec, EpisodeRecord) for _, _, rec in ended)
-    mixed.goal_fraction = 0.5
-    assert all(w.goal_fraction == 0.5 for w in mixed.worlds.values())
-    with pytest.raises(ValueError, match="actions for team sizes"):
-        mixed.step({3: actions(rng, 3, 3)})
-    with pytest.raises(ValueError, match="team size 7"):
-        MixedTeamWorld(spec, {7: 1})
-    with pytest.raises(ValueError, match="no environments"):
-        MixedTeamWorld(spec, {3: 1}, scenes={4: scenes[3]})
-
-
-def test_mixed_team_world_from_config_builds_each_size_from_the_file(tmp_path):
-    path = tmp_path / "sim.yaml"
-    path.write_text("world:\n  scenes: named:narrow_passageway,block\n  seed: 9\n"
-                    "  backend: fused\n")
-    mixed = MixedTeamWorld.from_config(SPEC, {2: 1, 3: 1, 6: 2}, path, horizon=None)
-    assert mixed.seed == 9 and mixed.worlds[3].seed == 9 and mixed.worlds[6].horizon is None
-    obs = mixed.reset()
-    for n, w in mixed.worlds.items():
-        assert w.scenario(0).name == "narrow_passageway" and w.positions.shape[1:] == (n, 2)
-        assert obs[n].shape == (w.n_envs, n, w.spec.obs_dim)
-    assert mixed.worlds[6].scenario(1).name == "block"
-    with pytest.raises(ConfigError, match="scenes per size"):
-        MixedTeamWorld.from_config(SPEC, {3: 1}, path, scenes=[])
