@@ -242,12 +242,13 @@ def _reference_dijkstra(free, gi, gj, res, steps, weight):
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_the_compiled_dijkstra_equals_the_textbook_search(seed):
+@pytest.mark.parametrize("spread", [3.0, 1e7])  # the bucket queue; weights too spread for it
+def test_the_compiled_dijkstra_equals_the_textbook_search(seed, spread):
     from mrnav_ros.sim.geodesic import STEP_TABLE, weighted_dijkstra
 
     rng = np.random.default_rng(seed)
     free = rng.random((23, 31)) > 0.25
-    weight = np.where(rng.random(free.shape) < 0.5, 1.0, rng.uniform(1.0, 3.0, free.shape))
+    weight = np.where(rng.random(free.shape) < 0.5, 1.0, rng.uniform(1.0, spread, free.shape))
     gi, gj = map(int, np.argwhere(free)[seed])
     cost = np.full(free.shape, np.inf)
     weighted_dijkstra(free, gi, gj, 0.1, STEP_TABLE, weight, cost)

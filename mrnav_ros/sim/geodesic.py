@@ -130,6 +130,10 @@ def _offsets(steps):  # pragma: no cover - numba
     return off
 
 
+BUCKETS_MAX = 1 << 20
+"""Most buckets :func:`weighted_dijkstra` keeps; weights spread wider use the heap."""
+
+
 @nb.njit(cache=True, fastmath=False)
 def weighted_dijkstra(free, gi, gj, res, steps, weight, cost,
                       stop=-1):  # pragma: no cover - numba
@@ -139,6 +143,12 @@ def weighted_dijkstra(free, gi, gj, res, steps, weight, cost,
     plain path length). Steps cost more than nothing, so every cell's cost is the least,
     over its neighbours of lower cost, of theirs plus the step: the answer does not depend
     on the order in which cells of equal cost are settled.
+
+    The queue is Dial's bucket queue: buckets half the cheapest step wide, so a step always
+    lands at least one bucket on (rounding included), every cell of the lowest bucket is final
+    and may leave in any order, and a cell goes in and out in O(1). Weights that are not
+    positive and finite, or spread over more than :data:`BUCKETS_MAX` buckets, use the
+    indexed heap (:func:`_pop`) instead; both give the same costs.
 
     ``stop`` (a flat cell number ``i * n + j``, -1: none) ends the search once that cell is
     settled. Every cell cheaper than it is then final and every other cell holds inf or more
@@ -155,15 +165,46 @@ def weighted_dijkstra(free, gi, gj, res, steps, weight, cost,
     w = weight.ravel()
     flat = cost.reshape(m * n)
     done = np.zeros(m * n, np.bool_)
-    heap = np.empty(m * n, np.int64)
-    where = np.full(m * n, -1, np.int64)
-    size = 1
-    heap[0] = gi * n + gj
-    where[gi * n + gj] = 0
-    flat[gi * n + gj] = 0.0
-    while size > 0:
-        u = _pop(heap, where, flat, size)
-        size -= 1
+    # The bucket width: half the cheapest step between free cells.
+    low, high = np.inf, 0.0
+    for u in range(m * n):
+        if ok[u]:
+            low = min(low, w[u])
+            high = max(high, w[u])
+    step_low, step_high = np.inf, 0.0
+    for k in range(off.shape[0]):
+        step_low = min(step_low, 2.0 * half[k])
+        step_high = max(step_high, 2.0 * half[k])
+    width = 0.5 * step_low * low
+    span = step_high * high / width if width > 0 else np.inf
+    buckets = width > 0 and math.isfinite(width) and span < BUCKETS_MAX
+    count = int(span) + 2 if buckets else 1
+    head = np.full(count, -1, np.int64)  # bucket queue: a list of entries per bucket
+    cell = np.empty(16 * m * n + 1 if buckets else 1, np.int64)
+    after = np.empty(cell.shape[0], np.int64)
+    heap = np.empty(1 if buckets else m * n, np.int64)  # or the indexed heap
+    where = np.full(heap.shape[0], -1, np.int64)
+    start = gi * n + gj
+    flat[start] = 0.0
+    cell[0], after[0], head[0] = start, -1, 0
+    heap[0] = start
+    if not buckets:
+        where[start] = 0
+    queued, used, bucket = 1, 1, 0
+    while queued > 0:
+        if buckets:
+            entry = head[bucket % count]
+            if entry < 0:
+                bucket += 1
+                continue
+            head[bucket % count] = after[entry]
+            queued -= 1
+            u = cell[entry]
+            if done[u]:  # an entry left behind when the cell moved to a lower bucket
+                continue
+        else:
+            u = _pop(heap, where, flat, queued)
+            queued -= 1
         done[u] = True
         if u == stop:
             return True
@@ -187,10 +228,15 @@ def weighted_dijkstra(free, gi, gj, res, steps, weight, cost,
             nc = c + half[k] * (w[u] + w[v])
             if nc < flat[v]:
                 flat[v] = nc
-                if where[v] < 0:
-                    heap[size] = v
-                    size += 1
-                    _sift_up(heap, where, flat, size - 1)
+                if buckets:
+                    slot = int(nc / width) % count
+                    cell[used], after[used], head[slot] = v, head[slot], used
+                    used += 1
+                    queued += 1
+                elif where[v] < 0:
+                    heap[queued] = v
+                    queued += 1
+                    _sift_up(heap, where, flat, queued - 1)
                 else:
                     _sift_up(heap, where, flat, where[v])
     return False
