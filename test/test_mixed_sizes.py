@@ -28,8 +28,9 @@ from mrnav_ros.runtime.policy import ModelError, OnnxPolicy  # noqa: E402
 from mrnav_ros.train.checkpoints import CHECKPOINT_NAME, load_checkpoint  # noqa: E402
 from mrnav_ros.train.config import PPOConfig  # noqa: E402
 from mrnav_ros.train.export import export_checkpoint  # noqa: E402
+from mrnav_ros.train.lanes import lane_specs  # noqa: E402
 from mrnav_ros.train.networks import RobotPolicy, TeamValue  # noqa: E402
-from mrnav_ros.train.ppo import PPOTrainer, lane_specs  # noqa: E402
+from mrnav_ros.train.ppo import PPOTrainer  # noqa: E402
 from mrnav_ros.train.run_log import LOG_KEYS  # noqa: E402
 
 SPEC = TeamSpec()

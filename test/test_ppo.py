@@ -12,7 +12,8 @@ from mrnav_ros.core.spec import ConfigError, TeamSpec
 from mrnav_ros.resources import config_path
 from mrnav_ros.train.config import MODES, PPOConfig, config_field_docs
 from mrnav_ros.train.networks import RobotPolicy, TeamValue, gaussian_entropy, gaussian_log_prob
-from mrnav_ros.train.ppo import PPOTrainer, compute_gae, explained_variance, ppo_loss
+from mrnav_ros.train.objectives import compute_gae, explained_variance, ppo_loss
+from mrnav_ros.train.ppo import PPOTrainer
 
 # --- GAE --------------------------------------------------------------------------------------
 

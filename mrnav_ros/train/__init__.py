@@ -2,7 +2,9 @@
 
 - :mod:`mrnav_ros.train.networks`: robot-level policy and (centralized or per-robot) value.
 - :mod:`mrnav_ros.train.config`: ``PPOConfig``, every training constant with its source.
-- :mod:`mrnav_ros.train.ppo`: GAE, the losses, the rollout buffer and the training loop.
+- :mod:`mrnav_ros.train.objectives`: GAE and the clipped losses of the three modes.
+- :mod:`mrnav_ros.train.lanes`: the rollout buffer and one lane of worlds per team size.
+- :mod:`mrnav_ros.train.ppo`: the training loop.
 - :mod:`mrnav_ros.train.anchor`: the teacher anchor of PPO fine-tuning.
 - :mod:`mrnav_ros.train.validation`: validation200, which selects ``best.pt``.
 - :mod:`mrnav_ros.train.run_log`: ``progress.csv`` and TensorBoard.

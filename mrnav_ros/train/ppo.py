@@ -1,8 +1,9 @@
 """PPO for the robot team (paper Sec. III-C, Algorithm 1), in three modes, read top to bottom.
 
-Order of this file is the order things run: GAE (:func:`compute_gae`), the clipped losses of
-the three modes (:func:`ppo_loss`), the rollout buffer, and the training loop
-(:class:`PPOTrainer`: collect -> GAE -> update -> validate -> log -> checkpoint). The config
+This file is the training loop, in the order things run (:class:`PPOTrainer`: collect -> GAE
+-> update -> validate -> log -> checkpoint). GAE and the clipped losses of the three modes are
+:mod:`mrnav_ros.train.objectives`, the rollout buffer and the per-team-size lanes
+:mod:`mrnav_ros.train.lanes`. The config
 is :class:`mrnav_ros.train.config.PPOConfig`, the log :mod:`mrnav_ros.train.run_log`, the
 networks and their Gaussian helpers :mod:`mrnav_ros.train.networks`; fine-tuning from a
 distilled policy adds the teacher anchor (:mod:`mrnav_ros.train.anchor`) and the value
@@ -18,11 +19,11 @@ the rollout's first step (:meth:`PPOTrainer._minibatches`, :meth:`PPOTrainer._me
 CleanRL's ``ppo_atari_lstm``). The losses, GAE and the value are the same code for both.
 
 With ``team_sizes`` the run trains one policy on teams of several sizes: one
-:class:`TeamLane` (worlds, buffer, recurrent state, escape) per size, stepped in turn with the
-shared policy; both networks read the largest team's layout, smaller teams padded with their
-empty teammate slots masked, and each update step sums one minibatch of every lane, weighted by
-its share of the worlds. Without it there is one lane, the team spec's N, and everything is as
-before.
+:class:`~mrnav_ros.train.lanes.TeamLane` (worlds, buffer, recurrent state, escape) per size,
+stepped in turn with the shared policy; both networks read the largest team's layout, smaller
+teams padded with their empty teammate slots masked, and each update step sums one minibatch
+of every lane, weighted by its share of the worlds. Without it there is one lane, the team
+spec's N, and everything is as before.
 
 Modes (``--mode``), all with the same shared robot-level policy pi_hat (parameter sharing):
 
@@ -78,12 +79,11 @@ import torch
 from mrnav_ros.core.escape import StallEscape
 from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.metrics import EpisodeStatus
-from mrnav_ros.core.observation import clip_action, pad_teammates
+from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.spec import (
     SPEC_FIELDS_CHECKED,
     ConfigError,
     TeamSpec,
-    default_connectivity,
     load_yaml_mapping,
     spec_differences,
 )
@@ -95,7 +95,8 @@ from mrnav_ros.train.checkpoints import (
     config_hidden,
     load_checkpoint,
 )
-from mrnav_ros.train.config import MODES, PPOConfig
+from mrnav_ros.train.config import PPOConfig
+from mrnav_ros.train.lanes import RolloutBuffer, TeamLane, lane_specs
 from mrnav_ros.train.networks import (
     TeamValue,
     gaussian_entropy,
@@ -103,242 +104,9 @@ from mrnav_ros.train.networks import (
     make_policy,
     numpy_obs,
 )
+from mrnav_ros.train.objectives import compute_gae, explained_variance, ppo_loss
 from mrnav_ros.train.run_log import REWARD_TERMS, RunLogger, git_revision
 from mrnav_ros.train.validation import NO_SELECTION, selection_key, stored_selection, validate
-
-
-# --------------------------------------------------------------------------------------------
-# GAE and the clipped losses
-# --------------------------------------------------------------------------------------------
-def compute_gae(
-    rewards: torch.Tensor,
-    values: torch.Tensor,
-    dones: torch.Tensor,
-    truncated: torch.Tensor,
-    terminal_values: torch.Tensor,
-    last_value: torch.Tensor,
-    gamma: float,
-    gae_lambda: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Generalized advantage estimation (Schulman et al. 2016) with episode ends.
-
-    Args:
-        rewards: ``(T, W)`` team reward r_t of the transition o_t -> o_{t+1}.
-        values: ``(T, W)`` V(o_t), or ``(T, W, N)`` per-robot values (IPPO).
-        dones: ``(T, W)`` the episode ended at step t (any reason); o_{t+1} is then the
-            first observation of the next episode.
-        truncated: ``(T, W)`` the episode ended at step t and is bootstrapped from its terminal
-            observation (TIMEOUT; and COLLISION with ``PPOConfig.collision_bootstrap``).
-        terminal_values: same shape as ``values``: V(terminal_obs_t), read where truncated.
-        last_value: ``(W)`` or ``(W, N)``: V(o_T) after the last step.
-
-    Returns ``(advantages, returns)`` shaped like ``values``; returns = advantages + values.
-    The one-step target is ``r_t + gamma * V(o_{t+1})`` while running,
-    ``r_t + gamma * V(terminal_obs_t)`` where truncated and ``r_t`` at other ends (SUCCESS);
-    the lambda-recursion never crosses an episode end.
-    """
-    extra = values.dim() - rewards.dim()
-    if extra not in (0, 1) or values.shape[:2] != rewards.shape:
-        raise ValueError(f"values {tuple(values.shape)} must be rewards' shape "
-                         f"{tuple(rewards.shape)} (+ a robot axis)")
-    if truncated.shape != dones.shape or dones.shape != rewards.shape:
-        raise ValueError("rewards, dones and truncated must have the same shape")
-    if bool((truncated.bool() & ~dones.bool()).any()):
-        raise ValueError("truncated must imply done")
-
-    def per_value(x: torch.Tensor) -> torch.Tensor:
-        x = x.to(values.dtype)
-        return x.unsqueeze(-1) if extra else x
-
-    r, d, tr = per_value(rewards), per_value(dones), per_value(truncated)
-    n_steps = rewards.shape[0]
-    advantages = torch.zeros_like(values)
-    last_gae = torch.zeros_like(last_value, dtype=values.dtype)
-    for t in reversed(range(n_steps)):
-        next_value = last_value if t == n_steps - 1 else values[t + 1]
-        # Where done: bootstrap from the terminal observation only where truncated.
-        next_value = torch.where(d[t] > 0, tr[t] * terminal_values[t], next_value)
-        delta = r[t] + gamma * next_value - values[t]
-        last_gae = delta + gamma * gae_lambda * (1.0 - d[t]) * last_gae
-        advantages[t] = last_gae
-    return advantages, advantages + values
-
-
-class LossTerms(NamedTuple):
-    """The PPO loss of one minibatch and its diagnostics (all scalar tensors)."""
-
-    loss: torch.Tensor
-    pg_loss: torch.Tensor
-    v_loss: torch.Tensor
-    entropy: torch.Tensor
-    approx_kl: torch.Tensor
-    clipfrac: torch.Tensor
-
-
-def ppo_loss(
-    mode: str,
-    new_logprob: torch.Tensor,
-    old_logprob: torch.Tensor,
-    advantages: torch.Tensor,
-    new_value: torch.Tensor,
-    returns: torch.Tensor,
-    entropy: torch.Tensor,
-    clip_coef: float,
-    vf_coef: float,
-    ent_coef: float,
-    norm_adv: bool,
-) -> LossTerms:
-    """Clipped surrogate + value loss for one minibatch of M team-steps of N robots.
-
-    Args:
-        mode: ``joint``, ``mappo`` or ``ippo``.
-        new_logprob, old_logprob: ``(M, N)`` per-robot log pi(a_i|o_i).
-        advantages: ``(M,)`` team advantages (joint, mappo) or ``(M, N)`` (ippo).
-        new_value, returns: ``(M,)`` (joint, mappo) or ``(M, N)`` (ippo).
-        entropy: scalar mean per-robot policy entropy (the bonus weight is ``ent_coef``).
-
-    joint: ``ratio (M,) = exp(sum_i logratio_i)``; mappo/ippo: ``ratio (M, N)`` with the
-    advantage broadcast over robots (mappo) or per robot (ippo); in all modes
-    ``pg_loss = mean(max(-A * ratio, -A * clip(ratio, 1 - eps, 1 + eps)))``,
-    ``v_loss = 0.5 * mean((V - R)^2)``, ``loss = pg - ent_coef * H + vf_coef * v_loss``.
-    approx_kl is the k3 estimator ``mean((ratio - 1) - log ratio)`` of the ratio the mode clips.
-    """
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if new_logprob.dim() != 2 or new_logprob.shape != old_logprob.shape:
-        raise ValueError("log-probs must be (M, N) and equal in shape")
-    want = new_logprob.shape if mode == "ippo" else new_logprob.shape[:1]
-    for name, x in (("advantages", advantages), ("new_value", new_value), ("returns", returns)):
-        if x.shape != want:
-            raise ValueError(f"{mode}: {name} must have shape {tuple(want)}, got {tuple(x.shape)}")
-    if norm_adv and advantages.numel() > 1:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-    logratio = new_logprob - old_logprob
-    if mode == "joint":
-        logratio = logratio.sum(dim=-1)
-    elif mode == "mappo":
-        advantages = advantages.unsqueeze(-1)
-    ratio = torch.exp(logratio)
-    clipped = torch.clamp(ratio, 1.0 - clip_coef, 1.0 + clip_coef)
-    pg_loss = torch.max(-advantages * ratio, -advantages * clipped).mean()
-    v_loss = 0.5 * ((new_value - returns) ** 2).mean()
-    loss = pg_loss - ent_coef * entropy + vf_coef * v_loss
-    with torch.no_grad():
-        approx_kl = ((ratio - 1.0) - logratio).mean()
-        clipfrac = ((ratio - 1.0).abs() > clip_coef).float().mean()
-    return LossTerms(loss, pg_loss, v_loss, entropy.detach(), approx_kl, clipfrac)
-
-
-def explained_variance(predicted: np.ndarray, target: np.ndarray) -> float:
-    """1 - Var(target - predicted) / Var(target); NaN when the target has no variance."""
-    var = float(np.var(target))
-    return float("nan") if var == 0 else 1.0 - float(np.var(target - predicted)) / var
-
-
-# --------------------------------------------------------------------------------------------
-# Rollout buffer
-# --------------------------------------------------------------------------------------------
-class RolloutBuffer:
-    """One iteration's data, (T, W, ...) torch tensors; values are filled in after collection."""
-
-    def __init__(self, cfg: PPOConfig, spec: TeamSpec, n_envs: int | None = None) -> None:
-        """Preallocate for T = num_steps, W = ``n_envs`` (default num_envs), N robots."""
-        t, n, d = cfg.num_steps, spec.n_robots, spec.obs_dim
-        w = cfg.num_envs if n_envs is None else int(n_envs)
-        self.obs = torch.zeros(t, w, n, d)
-        self.actions = torch.zeros(t, w, n, 2)
-        self.logprobs = torch.zeros(t, w, n)
-        self.rewards = torch.zeros(t, w)
-        self.dones = torch.zeros(t, w, dtype=torch.bool)
-        self.truncated = torch.zeros(t, w, dtype=torch.bool)
-        self.terminal_obs = torch.zeros(t, w, n, d)
-        """Pre-reset observations, stored only where truncated (for the TIMEOUT bootstrap)."""
-        self.last_obs = torch.zeros(w, n, d)
-        self.teacher = torch.zeros(t, w, n, 2)
-        """The teacher's action on every state (filled only with the teacher anchor on)."""
-        self.filtered_mean = torch.zeros(t, w, n, 2)
-        """The safety filter's version of the policy's mean on every state (filter anchor)."""
-        self.starts = torch.zeros(t, w, dtype=torch.bool)
-        """The step begins an episode: a recurrent policy's state is zeroed before it."""
-        self.h0 = torch.zeros(w, n, max(cfg.hidden, 1))
-        """A recurrent policy's state before the rollout's first step (zeroed where it starts)."""
-
-
-class TeamLane:
-    """The worlds of one team size and their rollout state (a run has one per size).
-
-    The worlds run the lane's own ``spec`` (its N and connectivity rule), and the buffer
-    holds their observations as they are. Policy and value read them in the run's layout
-    (:meth:`inputs`): a team smaller than the layout's is padded, its empty teammate slots
-    masked (``core.observation.pad_teammates``).
-    """
-
-    def __init__(self, cfg: PPOConfig, spec: TeamSpec, layout: TeamSpec, n_envs: int,
-                 world: Any) -> None:
-        """State for ``n_envs`` worlds of ``spec`` read in ``layout``'s observation layout."""
-        self.spec, self.layout, self.n_envs, self.world = spec, layout, int(n_envs), world
-        self.share = self.n_envs / cfg.num_envs
-        """The lane's share of the worlds: its weight in each update step."""
-        self.slots = layout.n_robots - 1
-        self.mask: torch.Tensor | None = None
-        """``(N, slots)``: which of the layout's teammate slots hold a teammate (None: all)."""
-        if spec.n_robots != layout.n_robots:
-            _, mask = pad_teammates(np.zeros((spec.n_robots, spec.obs_dim)), spec, self.slots)
-            self.mask = torch.from_numpy(mask)
-        self.buffer = RolloutBuffer(cfg, spec, self.n_envs)
-        self.escape: StallEscape | None = None
-        self.anchor: TeacherAnchor | None = None
-        self.next_obs = torch.zeros(self.n_envs, spec.n_robots, spec.obs_dim)
-        self.h = torch.zeros(self.n_envs, spec.n_robots, max(cfg.hidden, 1))
-        """A recurrent policy's state per robot, carried across steps and rollouts."""
-        self.starts = np.ones(self.n_envs, np.bool_)
-        """Per environment: the next observation begins an episode."""
-        self.episode_return = np.zeros(self.n_envs)
-        self.episode_length = np.zeros(self.n_envs, dtype=np.int64)
-        self.unfiltered = np.arange(self.n_envs) < round(cfg.unfiltered_fraction * self.n_envs)
-        """Per environment: stepped without the safety filter (``unfiltered_fraction``)."""
-
-    def inputs(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Observations ``(..., N, obs_dim)`` in the layout, and their mask (None: full team)."""
-        if self.mask is None:
-            return obs, None
-        padded, _ = pad_teammates(obs.numpy(), self.spec, self.slots)
-        return torch.from_numpy(padded), self.mask.expand(*obs.shape[:-1], self.slots)
-
-    def get_state(self) -> dict[str, Any]:
-        """What a checkpoint keeps of the lane (its world's state where the world has one)."""
-        get_state = getattr(self.world, "get_state", None)
-        return {"world_state": get_state() if callable(get_state) else None,
-                "next_obs": self.next_obs.clone(), "h": self.h.clone(),
-                "starts": self.starts.copy(), "episode_return": self.episode_return.copy(),
-                "episode_length": self.episode_length.copy()}
-
-    def set_state(self, state: dict[str, Any]) -> bool:
-        """Continue from :meth:`get_state`; False when the world cannot (it must be reset)."""
-        set_state = getattr(self.world, "set_state", None)
-        if state.get("world_state") is None or not callable(set_state):
-            return False
-        set_state(state["world_state"])
-        self.next_obs = state["next_obs"].clone()
-        if "h" in state:
-            self.h, self.starts = state["h"].clone(), state["starts"].copy()
-        self.episode_return = state["episode_return"].copy()
-        self.episode_length = state["episode_length"].copy()
-        return True
-
-
-def lane_specs(cfg: PPOConfig, spec: TeamSpec) -> list[tuple[TeamSpec, int]]:
-    """Each team size's spec and world count: ``num_envs`` split over ``cfg.sizes``.
-
-    The run's own N keeps the spec as given; the other sizes take the spec's constants with
-    their N and ``core.spec.default_connectivity``. Larger teams get the leftover worlds.
-    """
-    sizes = cfg.sizes(spec.n_robots)
-    counts = [len(part) for part in np.array_split(np.arange(cfg.num_envs), len(sizes))][::-1]
-    return [(spec if n == spec.n_robots else
-             spec.replace(n_robots=n, connectivity=default_connectivity(n)), count)
-            for n, count in zip(sizes, counts, strict=True)]
-
 
 # --------------------------------------------------------------------------------------------
 # Training loop
