@@ -46,6 +46,9 @@
     safety_filter: model          # lidar speed cap after the policy (not in the paper):
                                   #   model = as the model was trained (its sidecar), off,
                                   #   or a margin in metres (mrnav_ros.core.safety)
+    safety_filter_age: true       # the filter first takes off each clearance the way the robot
+                                  #   has covered towards it since the scan and poses of the
+                                  #   tick were stamped (their age x the command it is driving)
     stall_escape: model           # map-free stall escape before the policy (not in the paper):
                                   #   model = as the model's sidecar records, on, or off
                                   #   (mrnav_ros.core.escape)

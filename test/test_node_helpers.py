@@ -55,8 +55,8 @@ class EchoPolicy:
         self.action = np.asarray(action, dtype=np.float32)
         self.obs = None
 
-    def act(self, obs):
-        self.obs = obs
+    def act(self, obs, age=0.0, moving=None):
+        self.obs, self.age, self.moving = obs, age, moving
         return self.action
 
 
@@ -77,6 +77,11 @@ def test_policy_command_observes_and_clips() -> None:
     obs = policy.obs
     np.testing.assert_allclose(obs[:2], [0.1, 0.0], atol=1e-6)  # o_v is body frame
     assert obs.shape == (SPEC.obs_dim,)
+    assert policy.age == 0.0 and policy.moving is None  # fresh unless told
+    policy_command(policy, SPEC, *scan_args(ranges), 0.0, 1.0, (3.0, 3.0, 0.5), mates,
+                   np.array([0.1, 0.0]), np.array([8.0, 8.0]), 0.5, age=0.2,
+                   moving=np.array([0.3, 0.0]))
+    assert policy.age == 0.2 and policy.moving.tolist() == [0.3, 0.0]  # for the filter
 
 
 def test_policy_command_problems() -> None:

@@ -45,6 +45,8 @@ def test_booleans_come_back_as_the_on_off_text() -> None:
     (["stall_escape:=on"], None, "on"),
     (["stall_escape:=model"], None, None),
     (["safety_filter:=off", "stall_escape:=on"], "off", "on"),
+    (["safety_filter_age:=off"], None, None),
+    (["safety_filter_age:=on"], None, None),
 ])
 def test_policy_node_takes_its_documented_values(typed: list[str], safety: str | None,
                                                  escape: str | None) -> None:
@@ -61,6 +63,7 @@ def test_policy_node_takes_its_documented_values(typed: list[str], safety: str |
                 assert node.escape is None
             elif escape == "on":
                 assert node.escape is not None
+            assert node.safety_age == ("safety_filter_age:=off" not in typed)
         finally:
             node.destroy_node()
 

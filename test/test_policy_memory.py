@@ -20,7 +20,8 @@ class _Recurrent:
     hidden_size = 2
     last_nonfinite = np.zeros(1, bool)
 
-    def step(self, obs: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, obs: np.ndarray, state: np.ndarray, age: float = 0.0,
+             moving: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         return np.full((len(obs), 2), 0.1, np.float32), state + 1.0
 
 

@@ -221,6 +221,10 @@ def test_safety_filter_recorded_in_the_sidecar_is_applied_by_default(tmp_path):
     assert loaded.act(obs) == pytest.approx([0.3, 0.0], abs=1e-5)
     other = OnnxPolicy.load(path, SPEC, safety=SafetyFilter(margin=0.15))
     assert other.act(obs)[0] == pytest.approx(0.1, abs=1e-5)
+    # Scanned 0.25 s ago while holding 0.4 m/s towards the wall: 0.1 m less room.
+    assert loaded.act(obs, age=0.25, moving=[0.4, 0.0]) == pytest.approx([0.1, 0.0], abs=1e-5)
+    step, _ = loaded.step(obs[None], age=0.25, moving=[[0.4, 0.0]])
+    assert step[0] == pytest.approx([0.1, 0.0], abs=1e-5)
     # Models exported without one (every older sidecar) run unfiltered.
     plain = tmp_path / "plain.onnx"
     export_policy(make_policy(), SPEC, plain, {"note": "test"})

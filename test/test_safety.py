@@ -89,6 +89,35 @@ def test_teammate_gap_is_shared_between_the_two_robots():
     np.testing.assert_allclose(off, [0.6, 0.0], atol=1e-6)
 
 
+def test_an_old_observation_leaves_room_for_the_way_covered_since():
+    # Wall 1.0 m ahead on beam 0; the robot has held 0.4 m/s towards it for 0.2 s since the
+    # scan: (1.0 - 0.5 - 0.05 - 0.4 * 0.2) / 0.5 = 0.74 m/s is left of the 0.9 m/s allowed fresh.
+    f = SafetyFilter(margin=0.05, teammates=True)
+    obs = obs_with({0: 1.0}, mates=((1.35, 0.0), (0.0, 3.0)))
+    _, fresh = f.limits(obs, SPEC)
+    _, old = f.limits(obs, SPEC, age=0.2, moving=[0.4, 0.0])
+    assert fresh[0] == pytest.approx(0.9) and old[0] == pytest.approx(0.74)
+    # Towards the teammate 1.35 m ahead it has used 0.08 m of its half of the 0.3 m gap.
+    assert fresh[SPEC.n_beams] == pytest.approx(0.3) and old[SPEC.n_beams] == pytest.approx(0.14)
+    # Moving away, sideways or standing still changes nothing; neither does age 0.
+    for moving, age in (([-0.4, 0.0], 0.2), ([0.0, 0.0], 0.2), ([0.4, 0.0], 0.0)):
+        np.testing.assert_array_equal(f.limits(obs, SPEC, age=age, moving=moving)[1][:1],
+                                      fresh[:1])
+    # The default velocity is the observation's own o_v; a batch takes one age per row.
+    obs[LAY.vel] = [0.4, 0.0]
+    np.testing.assert_allclose(f.limits(obs, SPEC, age=0.2)[1], old, rtol=0, atol=1e-7)
+    batch = np.stack([obs, obs])
+    out = f.limits(batch, SPEC, age=np.array([0.0, 0.2]))[1]
+    np.testing.assert_allclose(out[1], old, rtol=0, atol=1e-7)
+    assert out[0][0] == pytest.approx(0.9)
+    cmd = f.apply(np.float32([0.7, 0.0]), obs, SPEC, age=0.2)
+    assert cmd[0] == pytest.approx(0.14, abs=1e-6)  # the teammate's allowance binds
+    with pytest.raises(SafetyFilterError, match="age"):
+        f.limits(obs, SPEC, age=-0.1)
+    with pytest.raises(SafetyFilterError, match="age"):
+        f.limits(obs, SPEC, age=np.nan)
+
+
 def test_nonfinite_inputs_give_a_safe_command():
     f = SafetyFilter(margin=0.05, teammates=True)
     np.testing.assert_array_equal(f.apply(np.float32([np.nan, 0.2]), obs_with(), SPEC), [0, 0])

@@ -85,24 +85,38 @@ class SafetyFilter:
         return optional_dataclass(cls, data, "safety filter", SafetyFilterError)
 
     # ------------------------------------------------------------------------------------
-    def limits(self, obs: Any, spec: TeamSpec) -> tuple[np.ndarray, np.ndarray]:
+    def limits(self, obs: Any, spec: TeamSpec, age: Any = 0.0,
+               moving: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """The constraints of observations ``(..., obs_dim)``: directions and allowances.
 
         Returns ``(u, allow)``: ``u (..., C, 2)`` unit body-frame directions and
         ``allow (..., C)`` the most speed [m/s] the command may have along each (``inf``:
         no limit). ``C = n_beams`` (+ ``N - 1`` with ``teammates``).
+
+        ``age`` (seconds, scalar or ``(...,)``): how old the observation is when the command
+        starts. Meanwhile the robot has kept moving at ``moving (..., 2)`` (body frame; default
+        the observation's own velocity o_v), so each constraint's clearance is first reduced
+        by the distance covered towards it, ``max(0, moving . u) * age``; towards a teammate
+        that comes out of this robot's half of the gap (the teammate accounts for its own).
+        At ``age`` 0 the limits are exactly those without it.
         """
         o = np.asarray(obs, dtype=np.float64)
         if o.ndim < 1 or o.shape[-1] != spec.obs_dim:
             raise SafetyFilterError(f"safety filter: observations must end in obs_dim = "
                                     f"{spec.obs_dim}, got shape {o.shape}")
         lay = obs_slices(spec)
+        age = np.asarray(age, dtype=np.float64)
+        if not (np.isfinite(age).all() and (age >= 0).all()):
+            raise SafetyFilterError(f"safety filter: age must be finite and >= 0, got {age!r}")
+        vel = o[..., lay.vel] if moving is None else np.asarray(moving, dtype=np.float64)
+        vel = np.where(np.isfinite(vel), vel, 0.0)
         ranges = o[..., lay.lidar]
         ranges = np.where(np.isfinite(ranges), ranges, 0.0)
         ang = spec.beam_angles()
         u = np.broadcast_to(np.stack([np.cos(ang), np.sin(ang)], axis=-1),
                             (*o.shape[:-1], spec.n_beams, 2))
-        allow = np.maximum(0.0, ranges - spec.radius - self.margin) / spec.dt
+        covered = np.maximum(0.0, np.einsum("...ci,...i->...c", u, vel)) * age[..., None]
+        allow = np.maximum(0.0, ranges - spec.radius - self.margin - covered) / spec.dt
         allow = np.where(ranges >= spec.lidar_range, np.inf, allow)
         if self.teammates and spec.n_robots > 1:
             rel = o[..., lay.mates].reshape(*o.shape[:-1], spec.n_robots - 1, 2)
@@ -111,21 +125,26 @@ class SafetyFilter:
             # A teammate exactly on top gives no direction: block nothing along a made-up one.
             safe = np.maximum(dist, 1e-9)[..., None]
             u_m = np.where(dist[..., None] > 1e-9, rel / safe, 0.0)
-            allow_m = np.maximum(0.0, dist - 2.0 * spec.radius - self.margin) / (2.0 * spec.dt)
+            covered_m = np.maximum(0.0, np.einsum("...ci,...i->...c", u_m, vel)) \
+                * age[..., None]
+            allow_m = np.maximum(0.0, dist - 2.0 * spec.radius - self.margin
+                                 - 2.0 * covered_m) / (2.0 * spec.dt)
             u = np.concatenate([u, u_m], axis=-2)
             allow = np.concatenate([allow, allow_m], axis=-1)
         return u, allow
 
-    def apply(self, actions: Any, obs: Any, spec: TeamSpec) -> np.ndarray:
+    def apply(self, actions: Any, obs: Any, spec: TeamSpec, age: Any = 0.0,
+              moving: Any = None) -> np.ndarray:
         """Filter body-frame commands ``(..., 2)`` given the same robots' observations.
 
         ``obs`` is ``(..., obs_dim)`` with the same leading shape. The result keeps float32
-        for float32 actions (else float64) and meets every constraint of :meth:`limits`.
+        for float32 actions (else float64) and meets every constraint of :meth:`limits`
+        (``age`` and ``moving`` as there).
         """
         a_in = np.asarray(actions)
         if a_in.ndim < 1 or a_in.shape[-1] != 2:
             raise SafetyFilterError(f"safety filter: actions must end in 2, got {a_in.shape}")
-        u, allow = self.limits(obs, spec)
+        u, allow = self.limits(obs, spec, age, moving)
         if u.shape[:-2] != a_in.shape[:-1]:
             raise SafetyFilterError(f"safety filter: actions {a_in.shape} and observations "
                                     f"(leading shape {u.shape[:-2]}) do not match")

@@ -15,7 +15,10 @@ Each control tick (``control_rate``, default 2 Hz = the trained dt) it
    team goal (PointStamped or PoseStamped, reliable + transient-local);
 3. runs the ONNX policy (:class:`mrnav_ros.runtime.policy.OnnxPolicy`), then the lidar safety
    filter (:mod:`mrnav_ros.core.safety`; not in the paper) if the model was trained behind
-   one, or as parameter ``safety_filter`` says (``model`` | ``off`` | a margin in metres).
+   one, or as parameter ``safety_filter`` says (``model`` | ``off`` | a margin in metres);
+   with ``safety_filter_age`` (on by default) the filter first takes off each clearance the
+   way the robot has covered towards it, at the command it is driving, since the tick's scan
+   and oldest pose were stamped.
    Before it, the map-free stall escape (:mod:`mrnav_ros.core.escape`; not in the paper), if
    the model's sidecar records one or parameter ``stall_escape`` (``model`` | ``on`` | ``off``)
    asks for it, aims the goal observation at a virtual goal while the team's progress stalls;
@@ -147,6 +150,7 @@ class PolicyNode(Node):
         self.world_frame = p["world_frame"]
         self.tick_on_scan = bool(p["tick_on_scan"])
         self.tick_sync = bool(p["tick_sync"])
+        self.safety_age = bool(p["safety_filter_age"])
         self.freshness = {"scan": ScanFreshness(),
                           **{f"pose {name}": ScanFreshness() for name in team}}
         if self.velocity_source == "odom":  # o_v comes from odometry: a late one counts too
@@ -270,6 +274,7 @@ class PolicyNode(Node):
             "tick_sync_timeout": 0.5,
             "warn_period": 2.0,
             "safety_filter": "model",
+            "safety_filter_age": True,
             "stall_escape": "model",
             "memory_reset_distance": RESET_DISTANCE,
             "memory_reset_jump": RESET_JUMP,
@@ -358,8 +363,12 @@ class PolicyNode(Node):
             reached = self.goal_latch.update(positions, self._goal)
         return decide(problems, reached)
 
-    def _compute_action(self) -> tuple[np.ndarray | None, InputProblem | None]:
-        """Resample, observe, infer (:func:`policy_command`): ``(action, problem)``."""
+    def _compute_action(self, age: float = 0.0
+                        ) -> tuple[np.ndarray | None, InputProblem | None]:
+        """Resample, observe, infer (:func:`policy_command`): ``(action, problem)``.
+
+        ``age``: how old the observation is [s], for the safety filter.
+        """
         scan = self._scan
         velocity = self._odom_vel if self.velocity_source == "odom" else \
             np.asarray(self._last_command)
@@ -378,7 +387,8 @@ class PolicyNode(Node):
                              scan.angle_increment, scan.range_min, scan.range_max,
                              self.mount_yaw, self.min_coverage, self._poses[self.robot_name],
                              mates, velocity, goal, self.v_max,
-                             self.memory.state if memory else None)
+                             self.memory.state if memory else None, age,
+                             np.asarray(self._last_command, dtype=np.float64))
         if out.state is not None:  # only a tick that commands the policy's action advances h
             self.memory.commit(out.state)
         self.last_beams = out.beams
@@ -404,12 +414,15 @@ class PolicyNode(Node):
         decision = self._decide(now)
         action = None
         if decision.drive:
-            start = time.perf_counter()
-            action, problem = self._compute_action()
-            self.processing.add(time.perf_counter() - start)
             scan_stamp = stamp_seconds(self._scan)
             self.observation_age = (now - scan_stamp, now - min(
                 self._pose_stamps.get(name, math.nan) for name in self.team))
+            # The filter allows for how far the robot has moved since its inputs were sensed.
+            age = max((a for a in self.observation_age if math.isfinite(a) and a > 0),
+                      default=0.0) if self.safety_age else 0.0
+            start = time.perf_counter()
+            action, problem = self._compute_action(age)
+            self.processing.add(time.perf_counter() - start)
             self.freshness["scan"].tick_age(self.observation_age[0])
             for name in self.team:
                 self.freshness["pose " + name].tick_age(

@@ -39,13 +39,16 @@ def policy_command(policy: Any, spec: TeamSpec, ranges: np.ndarray, angle_min: f
                    angle_increment: float, range_min: float, range_max: float,
                    mount_yaw: float, min_coverage: float, pose: tuple[float, float, float],
                    mates: np.ndarray, velocity_body: np.ndarray, goal: np.ndarray,
-                   v_max: float, state: np.ndarray | None = None) -> PolicyCommand:
+                   v_max: float, state: np.ndarray | None = None, age: float = 0.0,
+                   moving: np.ndarray | None = None) -> PolicyCommand:
     """Resample, observe, infer, clip.
 
     ``pose`` is the robot's ``(x, y, heading)``, ``mates`` the teammates' positions (M, 2) in
     team order, ``velocity_body`` the velocity for ``o_v`` in the body frame (odometry or the
     last command). ``state``: a recurrent policy's state ``(1, hidden)`` before the step; the
-    next one comes back in ``PolicyCommand.state`` only with a command.
+    next one comes back in ``PolicyCommand.state`` only with a command. ``age`` [s] and
+    ``moving`` (body frame, m/s): how old the observation is and the velocity the robot holds
+    meanwhile, for the safety filter (``OnnxPolicy.act``).
     """
     beams, why = beams_from_scan(np.asarray(ranges, dtype=np.float32), angle_min,
                                  angle_increment, range_min, range_max, spec, mount_yaw,
@@ -63,9 +66,9 @@ def policy_command(policy: Any, spec: TeamSpec, ranges: np.ndarray, angle_min: f
                              beams, None)
     start = time.perf_counter()
     if state is None:
-        action, next_state = policy.act(obs), None
+        action, next_state = policy.act(obs, age=age, moving=moving), None
     else:
-        action, next_state = policy.step(obs[None], state)
+        action, next_state = policy.step(obs[None], state, age=age, moving=moving)
     inference = time.perf_counter() - start
     if np.any(getattr(policy, "last_nonfinite", False)) or not np.isfinite(action).all():
         return PolicyCommand(None, InputProblem("policy", "invalid", None, "non-finite action"),

@@ -269,29 +269,32 @@ class OnnxPolicy:
         else:
             self.state[np.asarray(rows)] = 0.0
 
-    def act(self, obs: Any) -> np.ndarray:
+    def act(self, obs: Any, age: Any = 0.0, moving: Any = None) -> np.ndarray:
         """Actions float32 ``(2,)`` or ``(B, 2)`` [m/s, body frame], norm-clipped to v_max.
 
         ``obs`` is one raw SI observation ``(obs_dim,)`` or a batch ``(B, obs_dim)``. Rows whose
         network output is not finite become zero and are flagged in :attr:`last_nonfinite`.
         A recurrent model reads and advances :attr:`state` (one row per observation row;
-        zeros after :meth:`reset` or when the batch size changes).
+        zeros after :meth:`reset` or when the batch size changes). ``age`` and ``moving``: how
+        old the observation is and the velocity held meanwhile, for the safety filter
+        (:meth:`mrnav_ros.core.safety.SafetyFilter.limits`; 0: as fresh).
         """
         x = np.asarray(obs)
         rows = 1 if x.ndim == 1 else (x.shape[0] if x.ndim == 2 else -1)
         if self.state is None or self.state.shape[0] != rows:
             self.state = self.initial_state(max(rows, 0))
-        action, state = self.step(obs, self.state)
+        action, state = self.step(obs, self.state, age, moving)
         self.state = state
         return action
 
-    def step(self, obs: Any, state: np.ndarray | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, obs: Any, state: np.ndarray | None = None, age: Any = 0.0,
+             moving: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """``(action, next state)`` from ``obs`` and an explicit ``state (B, hidden)``.
 
         The stateless form of :meth:`act`: the caller keeps the state (the policy node does,
         so that a tick that publishes zero does not advance it). ``state`` None means zeros;
-        a reactive model's state is ``(B, 0)`` and comes back unchanged.
+        a reactive model's state is ``(B, 0)`` and comes back unchanged. ``age``, ``moving``:
+        as in :meth:`act`.
         """
         x = np.asarray(obs)
         if x.ndim not in (1, 2) or x.shape[-1] != self.obs_dim or x.dtype.kind not in "fiu":
@@ -326,7 +329,9 @@ class OnnxPolicy:
         action = clip_action(raw, self.v_max).astype(np.float32, copy=False)
         if self.safety is not None:
             commanded = action
-            action = self.safety.apply(action, batch, self.spec)
+            if moving is not None:
+                moving = np.asarray(moving, dtype=np.float64).reshape(-1, 2)
+            action = self.safety.apply(action, batch, self.spec, age, moving)
             self.last_intervened = interventions(commanded, action)
         else:
             self.last_intervened = np.zeros(n, dtype=bool)
