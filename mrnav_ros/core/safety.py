@@ -108,15 +108,17 @@ class SafetyFilter:
         age = np.asarray(age, dtype=np.float64)
         if not (np.isfinite(age).all() and (age >= 0).all()):
             raise SafetyFilterError(f"safety filter: age must be finite and >= 0, got {age!r}")
-        vel = o[..., lay.vel] if moving is None else np.asarray(moving, dtype=np.float64)
-        vel = np.where(np.isfinite(vel), vel, 0.0)
+        vel = None  # fresh inputs (the batched world, training): nothing to take off
+        if (age > 0).any():
+            vel = o[..., lay.vel] if moving is None else np.asarray(moving, dtype=np.float64)
+            vel = np.where(np.isfinite(vel), vel, 0.0)
         ranges = o[..., lay.lidar]
         ranges = np.where(np.isfinite(ranges), ranges, 0.0)
         ang = spec.beam_angles()
         u = np.broadcast_to(np.stack([np.cos(ang), np.sin(ang)], axis=-1),
                             (*o.shape[:-1], spec.n_beams, 2))
-        covered = np.maximum(0.0, np.einsum("...ci,...i->...c", u, vel)) * age[..., None]
-        allow = np.maximum(0.0, ranges - spec.radius - self.margin - covered) / spec.dt
+        allow = np.maximum(0.0, ranges - spec.radius - self.margin
+                            - _covered(u, vel, age)) / spec.dt
         allow = np.where(ranges >= spec.lidar_range, np.inf, allow)
         if self.teammates and spec.n_robots > 1:
             rel = o[..., lay.mates].reshape(*o.shape[:-1], spec.n_robots - 1, 2)
@@ -125,10 +127,8 @@ class SafetyFilter:
             # A teammate exactly on top gives no direction: block nothing along a made-up one.
             safe = np.maximum(dist, 1e-9)[..., None]
             u_m = np.where(dist[..., None] > 1e-9, rel / safe, 0.0)
-            covered_m = np.maximum(0.0, np.einsum("...ci,...i->...c", u_m, vel)) \
-                * age[..., None]
             allow_m = np.maximum(0.0, dist - 2.0 * spec.radius - self.margin
-                                 - 2.0 * covered_m) / (2.0 * spec.dt)
+                                 - 2.0 * _covered(u_m, vel, age)) / (2.0 * spec.dt)
             u = np.concatenate([u, u_m], axis=-2)
             allow = np.concatenate([allow, allow_m], axis=-1)
         return u, allow
@@ -164,6 +164,13 @@ class SafetyFilter:
             ratio = np.where(comp > allow, allow / np.where(comp > 0, comp, 1.0), 1.0)
         scale = np.clip(ratio.min(axis=-1, initial=1.0), 0.0, 1.0)
         return (a * scale[..., None]).astype(clipped.dtype)
+
+
+def _covered(dirs: np.ndarray, vel: np.ndarray | None, age: np.ndarray) -> Any:
+    """Way covered towards each direction ``dirs (..., C, 2)`` at ``vel`` during ``age``."""
+    if vel is None:
+        return 0.0
+    return np.maximum(0.0, np.einsum("...ci,...i->...c", dirs, vel)) * age[..., None]
 
 
 INTERVENTION = 0.05
