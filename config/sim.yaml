@@ -12,6 +12,8 @@ sim:
     pool_seed: 0          # which block of generator seeds the pool uses
     symmetries: true      # pool: add the square arena's 8 symmetries of every scene
     order: cycle          # list sources (suite:, named:): cycle | random
+    replay_failed: 0.0    # share of resets drawn from the scenes whose latest full-distance
+                          #   episode failed (failure replay; pool or order: random lists)
     lidar: true           # false: every beam reads lidar_range (benchmarks only)
     backend: core         # core (core numpy functions on the batch) | fused (one compiled
                           #   call per step; fastest for small B, tested equal to core)

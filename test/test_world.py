@@ -5,6 +5,7 @@ Oracles: ``core.observation`` (clip_action, body_to_world, observe_team), ``core
 (episode_status, EpisodeRecord); hand-built scenarios whose outcome is worked out by hand.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -606,6 +607,53 @@ def test_list_source_cycles_and_scene_index(scenes):
         w.reset_envs(np.array([True, True]), scene_index=[0])
 
 
+def test_failure_replay_draws_the_failed_scenes_more_often():
+    # Driving +x at v_max, scene 0's goal is reached at the first step and scene 1's is not
+    # reached in two (a timeout).
+    done = open_scene([[3.5, 5.0], [5.0, 5.0], [6.5, 5.0]], [5.3, 5.0])
+    far = open_scene([[1.0, 1.5], [2.5, 1.5], [4.0, 1.5]], [8.0, 8.0])
+    shares = {}
+    for replay in (0.0, 0.5):
+        src = dataclasses.replace(SceneSource.from_scenarios([done, far], order="random"),
+                                  replay_failed=replay)
+        w = BatchedWorld(SPEC, 64, scenes=src, horizon=2, seed=3)
+        w.reset()
+        in_far = []
+        ahead = np.zeros((64, 3, 2), np.float32)
+        ahead[..., 0] = SPEC.v_max
+        for _ in range(40):
+            w.step(ahead)
+            in_far.append(np.mean(w.scene_of == 1))
+        shares[replay] = float(np.mean(in_far[10:]))
+        failed = w._scenes.failed
+        assert failed.tolist() == ([False, False] if replay == 0 else [False, True])
+    # Uniform draws put a timeout episode (2 steps) against a success (1 step) at 2:1 of the
+    # environments; replaying the failed scene in half the resets raises its share.
+    assert shares[0.0] == pytest.approx(2 / 3, abs=0.05)
+    assert shares[0.5] == pytest.approx(6 / 7, abs=0.05)  # 3/4 of the resets, 2 steps each
+    sampler = w._scenes
+    sampler.record(np.array([1]), np.array([True]))
+    assert not sampler.failed.any()  # a success takes a scene out of the replay set
+
+
+def test_failure_replay_ignores_pulled_goals_and_checks_its_share(scenes):
+    src = dataclasses.replace(SceneSource.from_scenarios(scenes, order="random"),
+                              replay_failed=0.5)
+    w = BatchedWorld(SPEC, 8, scenes=src, horizon=2, seed=1)
+    w.goal_fraction = 0.5
+    w.reset()
+    for _ in range(6):
+        w.step(np.zeros((8, 3, 2), np.float32))
+    assert not w._scenes.failed.any()  # outcomes of pulled goals are not the scenes'
+    for bad in (1.0, -0.1, True):
+        with pytest.raises(ConfigError, match="replay_failed"):
+            SceneSource.pool(replay_failed=bad)
+    with pytest.raises(ConfigError, match="replay_failed needs"):
+        SceneSource(kind="list", scenarios=tuple(scenes), replay_failed=0.2)  # cycle order
+    with pytest.raises(ConfigError, match="replay_failed needs"):
+        SceneSource(kind="random", replay_failed=0.2)
+
+
 def test_fresh_random_scene_at_every_reset():
     w = BatchedWorld(SPEC, 2, scenes=SceneSource.random(), seed=4)
     w.reset()
@@ -682,6 +730,17 @@ def test_from_config(tmp_path, scenes):
     path.write_text("sim:\n  world:\n    horizn: 7\n")
     with pytest.raises(ConfigError, match="unknown world key"):
         BatchedWorld.from_config(SPEC, 1, path)
+    path.write_text("sim:\n  world:\n    scenes: suite:validation200\n    order: random\n"
+                    "    replay_failed: 0.25\n")
+    assert BatchedWorld.from_config(SPEC, 1, path).source.replay_failed == 0.25
+    assert BatchedWorld.from_config(SPEC, 1, "config/sim_train_replay.yaml").source == \
+        SceneSource.pool(replay_failed=0.25)
+    for text in ("scenes: random\n    replay_failed: 0.25\n",
+                 "scenes: pool\n    replay_failed: yes\n",
+                 "scenes: suite:validation200\n    replay_failed: 0.25\n"):  # cycle order
+        path.write_text("sim:\n  world:\n    " + text)
+        with pytest.raises(ConfigError, match="replay_failed"):
+            BatchedWorld.from_config(SPEC, 1, path)
     path.write_text("sim:\n  world:\n    scenes: maze\n")
     with pytest.raises(ConfigError, match="scenes"):
         BatchedWorld.from_config(SPEC, 1, path)

@@ -84,6 +84,13 @@ class SceneSource:
     - :meth:`random`: a newly generated random scene at every reset (~50 ms each).
     - :meth:`from_scenarios`: a fixed list, in ``order`` ``"cycle"`` (each reset takes the
       next one; deterministic evaluation) or ``"random"``.
+
+    ``replay_failed`` (pool and ``random``-order list only; 0 = off, uniform draws) is the
+    failure replay of training: that share of resets draws, uniformly, among the bank scenes
+    whose latest full-distance episode failed (a timeout or a collision), the rest uniformly
+    from the whole bank. A scene leaves the replay set when an episode in it succeeds. It
+    spends the rollout on the scenes the policy still fails (a simple form of prioritized
+    level replay, Jiang et al. 2021), where the random distribution holds few dead ends.
     """
 
     kind: str = "pool"
@@ -102,6 +109,8 @@ class SceneSource:
     """List only: ``cycle`` or ``random``."""
     cache: bool = True
     """Pool only: read and write the on-disk cache."""
+    replay_failed: float = 0.0
+    """Share of resets drawn from the scenes whose latest episode failed (class docstring)."""
 
     def __post_init__(self) -> None:
         """Reject unknown kinds and inconsistent fields."""
@@ -115,6 +124,14 @@ class SceneSource:
         if self.order not in ("cycle", "random"):
             raise ConfigError(f"scene source: order must be 'cycle' or 'random', "
                               f"got {self.order!r}")
+        replay = self.replay_failed
+        if isinstance(replay, bool) or not (0.0 <= float(replay) < 1.0):
+            raise ConfigError(f"scene source: replay_failed must be in [0, 1), got {replay!r}")
+        if replay and not (self.kind == "pool"
+                           or (self.kind == "list" and self.order == "random")):
+            raise ConfigError("scene source: replay_failed needs a pool or a random-order list "
+                              f"(kind {self.kind!r}, order {self.order!r})")
+        object.__setattr__(self, "replay_failed", float(replay))
         object.__setattr__(self, "scenarios", tuple(self.scenarios))
         for i, s in enumerate(self.scenarios):
             if not isinstance(s, Scenario):
@@ -123,10 +140,11 @@ class SceneSource:
 
     @classmethod
     def pool(cls, size: int = 1024, params: RandomSceneParams | None = None, seed: int = 0,
-             symmetries: bool = True, cache: bool = True) -> "SceneSource":
+             symmetries: bool = True, cache: bool = True,
+             replay_failed: float = 0.0) -> "SceneSource":
         """A pool of ``size`` random scenes (see the class docstring)."""
         return cls(kind="pool", params=params, size=int(size), seed=int(seed),
-                   symmetries=symmetries, cache=cache)
+                   symmetries=symmetries, cache=cache, replay_failed=replay_failed)
 
     @classmethod
     def random(cls, params: RandomSceneParams | None = None) -> "SceneSource":
@@ -156,23 +174,33 @@ class SceneSource:
         """Build from the ``scenes`` entry of ``config/sim.yaml``'s ``world`` section.
 
         ``scenes`` is ``pool``, ``random``, ``suite:<name>`` or ``named:<a>,<b>,...``;
-        ``pool_size``, ``pool_seed``, ``symmetries`` and ``order`` refine it.
+        ``pool_size``, ``pool_seed``, ``symmetries``, ``order`` and ``replay_failed`` refine it.
         """
         scenes = str(world.get("scenes", "pool"))
         order = str(world.get("order", "cycle"))
+        replay = world.get("replay_failed", 0.0)
+        if isinstance(replay, bool) or not isinstance(replay, (int, float)):
+            raise ConfigError(f"{source}: field 'replay_failed': expected a number in [0, 1), "
+                              f"got {replay!r}")
         if scenes == "pool":
             return cls.pool(size=int(world.get("pool_size", 1024)),
                             seed=int(world.get("pool_seed", 0)),
-                            symmetries=bool(world.get("symmetries", True)))
+                            symmetries=bool(world.get("symmetries", True)),
+                            replay_failed=float(replay))
+        if replay and (scenes == "random" or order != "random"):
+            raise ConfigError(f"{source}: field 'replay_failed' needs scenes: pool, or a list "
+                              f"with order: random (got scenes: {scenes}, order: {order})")
         if scenes == "random":
             return cls.random()
         if scenes.startswith("suite:"):
-            return cls.suite(scenes[len("suite:"):], spec, order=order)
-        if scenes.startswith("named:"):
+            src = cls.suite(scenes[len("suite:"):], spec, order=order)
+        elif scenes.startswith("named:"):
             names = [n.strip() for n in scenes[len("named:"):].split(",") if n.strip()]
-            return cls.named(names, spec, order=order)
-        raise ConfigError(f"{source}: field 'scenes': expected pool, random, suite:<name> or "
-                          f"named:<a>,<b>, got {scenes!r}")
+            src = cls.named(names, spec, order=order)
+        else:
+            raise ConfigError(f"{source}: field 'scenes': expected pool, random, suite:<name> "
+                              f"or named:<a>,<b>, got {scenes!r}")
+        return dataclasses.replace(src, replay_failed=float(replay))
 
 
 def obstacle_table(scenes: Sequence[Scenario], spec: TeamSpec) -> PackedScenes:
@@ -401,6 +429,17 @@ class SceneSampler:
             self.bank = build_pool(source, spec)
         else:
             self.bank = bank_from_scenarios(source.scenarios, spec)
+        self.failed = np.zeros(self.bank.n_scenes if source.kind != "random" else 0, bool)
+        """Failure replay: the bank scenes whose latest full-distance episode failed."""
+
+    def record(self, scenes: np.ndarray, succeeded: np.ndarray) -> None:
+        """Failure replay: the outcome of full-distance episodes that ended in ``scenes``.
+
+        Nothing is kept without ``replay_failed``, so the draws stay those of a plain source.
+        """
+        if not self.source.replay_failed:
+            return
+        self.failed[np.asarray(scenes, dtype=np.int64)] = ~np.asarray(succeeded, dtype=bool)
 
     def draw(self, idx: np.ndarray, scene_index: np.ndarray | None,
              rng: np.random.Generator) -> np.ndarray:
@@ -424,7 +463,13 @@ class SceneSampler:
             return scene_index
         kind = self.source.kind
         if kind == "pool" or (kind == "list" and self.source.order == "random"):
-            return rng.integers(0, bank.n_scenes, len(idx))
+            drawn = rng.integers(0, bank.n_scenes, len(idx))
+            if self.source.replay_failed:
+                failed = np.flatnonzero(self.failed)
+                replay = rng.random(len(idx)) < self.source.replay_failed
+                if len(failed) and replay.any():
+                    drawn[replay] = failed[rng.integers(0, len(failed), int(replay.sum()))]
+            return drawn
         if kind == "list":
             drawn = (self.cursor + np.arange(len(idx))) % bank.n_scenes
             self.cursor = (self.cursor + len(idx)) % bank.n_scenes

@@ -105,6 +105,7 @@ DEFAULT_HORIZON = 256
 """Episode length limit [steps] (128 s at dt = 0.5 s); see the module docstring."""
 
 _RUNNING = int(EpisodeStatus.RUNNING)
+_SUCCESS = int(EpisodeStatus.SUCCESS)
 _TIMEOUT = int(EpisodeStatus.TIMEOUT)
 _NO_HORIZON = int(np.iinfo(np.int32).max)  # t (int32) never reaches it: no timeout
 
@@ -514,6 +515,8 @@ class BatchedWorld:
             eff[idx] = episode_efficiency(start[idx], ep_len[idx], self.spec)
             if self.auto_reset:
                 terminal = obs.copy()
+                if self._goal_fraction == 1.0:
+                    self._scenes.record(self.scene_of[idx], status[idx] == _SUCCESS)
                 self._reset_envs(idx, None)
             else:
                 self._frozen[idx] = True
@@ -535,13 +538,13 @@ class BatchedWorld:
 
         The ``world`` section may set ``horizon`` (``null``: no timeout), ``lidar``,
         ``backend``, ``auto_reset``, ``seed`` and the scene source (``scenes``, ``pool_size``,
-        ``pool_seed``, ``symmetries``, ``order``); the ``noise`` section holds the
-        :class:`SimNoise` knobs.
+        ``pool_seed``, ``symmetries``, ``order``, ``replay_failed``); the ``noise`` section
+        holds the :class:`SimNoise` knobs.
         """
         config, source = load_sim_config(path)
         world = dict(config.get("world") or {})
         known = ("horizon", "lidar", "backend", "auto_reset", "seed", "scenes", "pool_size",
-                 "pool_seed", "symmetries", "order", "progress")
+                 "pool_seed", "symmetries", "order", "progress", "replay_failed")
         unknown = sorted(str(k) for k in world if k not in known)
         if unknown:
             raise ConfigError(f"{source}: unknown world key(s) {unknown}; known: {list(known)}")
