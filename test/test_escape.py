@@ -49,6 +49,25 @@ def test_a_stalled_team_heads_left_then_right_of_the_goal_direction() -> None:
     assert esc.escaping[0]
 
 
+def test_the_angle_turns_the_virtual_goal_and_growth_lengthens_later_escapes() -> None:
+    c = (2.0, 5.0)  # goal straight ahead along +x, so left is +y
+    a = math.radians(75.0)
+    esc = StallEscape(EscapeConfig(stall_steps=1, duration_steps=1, distance=2.0, angle=75.0,
+                                   growth=1.5))
+    out = run(esc, [c] * 7)[1:]  # after the first step, an escape at every step, both sides
+    reach = np.array([2.0, 2.0, 3.5, 3.5, 5.0, 5.0])  # + 1.5 m per earlier pair
+    side = np.array([1.0, -1.0] * 3)
+    want = np.array(c) + reach[:, None] * np.stack([np.full(6, math.cos(a)),
+                                                    side * math.sin(a)], axis=1)
+    np.testing.assert_allclose(out, want, rtol=0, atol=1e-12)
+    # more than 90 deg points back, away from the goal
+    back = run(StallEscape(EscapeConfig(stall_steps=1, duration_steps=1, angle=120.0)), [c] * 2)
+    assert back[1, 0] < c[0] and back[1, 1] > c[1]
+    # 90 deg and no growth is the plain perpendicular, to the last bit
+    plain = run(StallEscape(EscapeConfig(stall_steps=1, duration_steps=1)), [c] * 4)[1:]
+    assert plain.tolist() == [[2.0, 9.0], [2.0, 1.0], [2.0, 9.0]]
+
+
 def test_progress_must_beat_the_best_distance_by_the_threshold() -> None:
     esc = StallEscape(EscapeConfig(stall_steps=3, duration_steps=2, progress=0.5))
     # creeping 0.1 m per step is no progress; the 3rd stalled step starts the escape
@@ -79,6 +98,13 @@ def test_bad_inputs_and_settings_are_refused_by_name() -> None:
         EscapeConfig(stall_steps=0)
     with pytest.raises(EscapeConfigError, match="distance"):
         EscapeConfig(distance=math.nan)
+    with pytest.raises(EscapeConfigError, match=r"angle must be a finite number in \[0, 180\]"):
+        EscapeConfig(angle=200.0)
+    with pytest.raises(EscapeConfigError, match="growth"):
+        EscapeConfig(growth=-1.0)
+    # a sidecar written before angle and growth existed loads as the perpendicular escape
+    old = {k: v for k, v in EscapeConfig().to_dict().items() if k not in ("angle", "growth")}
+    assert EscapeConfig.from_dict(old) == EscapeConfig(angle=90.0, growth=0.0)
     with pytest.raises(EscapeConfigError, match=r"unknown settings key\(s\) \['stall'\]"):
         EscapeConfig.from_dict({"stall": 3})
     with pytest.raises(EscapeConfigError, match="'stall_steps' must be an integer"):
@@ -264,6 +290,12 @@ def test_a_run_trained_behind_the_escape_exports_and_evaluates_with_it(tmp_path)
         is None
     assert CheckpointController(run, SPEC).escape == EscapeConfig()
     assert CheckpointController(run, SPEC, escape=None).escape is None
+    turned = export_checkpoint(run, tmp_path / "t.onnx", escape_options=["angle=75", "growth=2"])
+    assert OnnxPolicy.load(turned, SPEC).escape == EscapeConfig(angle=75.0, growth=2.0)
+    with pytest.raises(EscapeConfigError, match="no stall escape"):
+        export_checkpoint(run, tmp_path / "n.onnx", None, escape_options=["angle=75"])
+    with pytest.raises(EscapeConfigError, match="angle"):
+        export_checkpoint(run, tmp_path / "n.onnx", escape_options=["angle=300"])
     plain = _escape_trainer(tmp_path / "plain", stall_escape=False)
     plain.save_checkpoint()
     assert OnnxPolicy.load(export_checkpoint(tmp_path / "plain" / "run", tmp_path / "c.onnx"),

@@ -58,6 +58,12 @@ class EscapeConfig:
     progress: float = 0.5
     """Decrease of the centroid's goal distance below its best so far that counts as progress
     [m]."""
+    angle: float = 90.0
+    """Direction of the virtual goal from the goal direction [deg]: 90 straight to the side,
+    more turns it back, away from the goal."""
+    growth: float = 0.0
+    """Added to ``distance`` for each earlier pair of escapes in the episode [m]: the third and
+    fourth escapes reach ``distance + growth``, and so on."""
 
     def __post_init__(self) -> None:
         """Reject unusable settings with a message naming the field."""
@@ -72,6 +78,12 @@ class EscapeConfig:
                     or v <= 0:
                 raise EscapeConfigError(f"stall escape: {name} must be a finite number > 0 "
                                         f"[m], got {v!r}")
+        for name, low, high in (("angle", 0.0, 180.0), ("growth", 0.0, math.inf)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or not low <= v <= high:
+                raise EscapeConfigError(f"stall escape: {name} must be a finite number in "
+                                        f"[{low:g}, {high:g}], got {v!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The sidecar / results form."""
@@ -186,7 +198,12 @@ class StallEscape:
             u = (g[start] - c[start]) / np.maximum(dist[start], 1e-9)[:, None]
             side = np.where(self.escapes[start] % 2 == 0, 1.0, -1.0)[:, None]
             left = np.stack([-u[:, 1], u[:, 0]], axis=1)
-            self.virtual[start] = c[start] + cfg.distance * side * left
+            # Exactly aside at 90 deg (cos(pi/2) is not 0 in floating point).
+            a = math.radians(cfg.angle)
+            back, aside = (0.0, 1.0) if cfg.angle == 90.0 else (math.cos(a), math.sin(a))
+            away = back * u + aside * side * left
+            reach = cfg.distance + cfg.growth * (self.escapes[start] // 2)
+            self.virtual[start] = c[start] + reach[:, None] * away
             out[start] = self.virtual[start]
             self.escapes[start] += 1
             self.remaining[start] = cfg.duration_steps - 1

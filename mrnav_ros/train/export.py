@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import os
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +36,10 @@ import torch
 from torch import nn
 
 from mrnav_ros.console import console_main
-from mrnav_ros.core.escape import EscapeConfig, parse_escape_choice
+from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
 from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter
-from mrnav_ros.core.spec import TeamSpec, parse_team_sizes
+from mrnav_ros.core.spec import TeamSpec, parse_overrides, parse_team_sizes
 from mrnav_ros.runtime.policy import (
     FORMAT_VERSION,
     INPUT_NAME,
@@ -153,11 +154,14 @@ behind it (``PPOConfig.stall_escape``), else none."""
 
 def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None,
                       escape: EscapeConfig | None | str = AS_TRAINED,
-                      team_sizes: tuple[int, int] | None = None) -> Path:
+                      team_sizes: tuple[int, int] | None = None,
+                      escape_options: Sequence[str] = ()) -> Path:
     """Export the policy stored in a training checkpoint (file or run directory).
 
     ``escape``: the stall escape to record in the sidecar; :data:`AS_TRAINED` (the default)
     records its default settings when the run trained behind it and none otherwise.
+    ``escape_options``: ``KEY=VALUE`` overrides of that escape's fields (an
+    :class:`EscapeConfigError` when there is no escape to set).
     ``team_sizes``: ``(min, max)`` robots the model is to serve (default: the sizes it was
     trained for, ``PPOConfig.team_sizes`` or the spec's N). The network's teammate layer is
     shared and averaged, so its weights fit any team; the graph reads the largest team's
@@ -182,7 +186,8 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         team_sizes = (lo, hi)
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     if "distill" in state:  # a mrnav-distill checkpoint: its student, trained without PPO
-        return _export_student(state, spec, out, escape, team_sizes)
+        return _export_student(state, spec, out, _escape(escape, checkpoint_config(state),
+                                                         escape_options), team_sizes)
     cfg = checkpoint_config(state)
     policy = make_policy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"],
                          hidden=config_hidden(cfg))
@@ -201,22 +206,34 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
         "action_std": torch.exp(policy.log_std.detach()).tolist(),
     }
     safety = config_safety_filter(cfg)
-    return export_policy(policy, spec, out, training, safety, _escape(escape, cfg),
-                         team_sizes)
+    return export_policy(policy, spec, out, training, safety,
+                         _escape(escape, cfg, escape_options), team_sizes)
 
 
-def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any]) -> EscapeConfig | None:
-    """The stall escape to record: ``escape``, or with :data:`AS_TRAINED` the run's own."""
+def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any],
+            options: Sequence[str] = ()) -> EscapeConfig | None:
+    """The stall escape to record (``options`` override its fields).
+
+    ``escape`` itself, or with :data:`AS_TRAINED` the run's own.
+    """
     if escape == AS_TRAINED:
-        return config_escape(cfg)
+        escape = config_escape(cfg)
     if escape is not None and not isinstance(escape, EscapeConfig):
         raise ValueError(f"export_checkpoint: escape must be an EscapeConfig, None or "
                          f"{AS_TRAINED!r}, got {escape!r}")
-    return escape
+    if not options:
+        return escape
+    if escape is None:
+        raise EscapeConfigError("--stall-escape-options: the model records no stall escape "
+                                "to set (add --stall-escape on)")
+    try:
+        return parse_overrides(escape, options, "--stall-escape-options")
+    except ValueError as exc:
+        raise EscapeConfigError(str(exc)) from None
 
 
 def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
-                    escape: EscapeConfig | None | str,
+                    escape: EscapeConfig | None,
                     team_sizes: tuple[int, int] | None = None) -> Path:
     """Export the student of a ``mrnav-distill`` checkpoint (DAgger: no PPO config, no sigma)."""
     cfg = checkpoint_config(state)
@@ -225,8 +242,8 @@ def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
     training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
                 "teacher": state["teacher"], "iterations": state["iteration"],
                 "wall_time_s": state["elapsed"], "config": cfg}
-    return export_policy(policy, spec, out, training, config_safety_filter(cfg),
-                         _escape(escape, cfg), team_sizes)
+    return export_policy(policy, spec, out, training, config_safety_filter(cfg), escape,
+                         team_sizes)
 
 
 def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy, dict[str, Any]]:
@@ -311,8 +328,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="record the stall escape (mrnav_ros.core.escape, its default "
                         "settings) in the sidecar, so that the nodes and mrnav-eval run it "
                         "by default (default: on when the run trained behind it)")
+    parser.add_argument("--stall-escape-options", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override the recorded escape's EscapeConfig fields (e.g. "
+                        "angle=75 growth=2); needs an escape: --stall-escape on, or a run "
+                        "trained behind it")
     args = parser.parse_args(argv)
-    if args.restamp and args.stall_escape is not None:
+    if args.restamp and (args.stall_escape is not None or args.stall_escape_options):
         parser.error("--stall-escape re-exports from a checkpoint; --restamp keeps the sidecar")
     if args.restamp and args.out is not None:
         parser.error("--restamp re-stamps the model and its sidecar in place; copy them first "
@@ -323,8 +344,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     escape = (AS_TRAINED if args.stall_escape is None
               else parse_escape_choice(args.stall_escape))
-    path = export_checkpoint(args.checkpoint, args.out, escape,  # type: ignore[arg-type]
-                             args.team_sizes)
+    try:
+        path = export_checkpoint(args.checkpoint, args.out, escape,  # type: ignore[arg-type]
+                                 args.team_sizes, args.stall_escape_options)
+    except EscapeConfigError as exc:
+        parser.error(str(exc))
     print(f"exported {path} and {sidecar_path(path)}")
     return 0
 
