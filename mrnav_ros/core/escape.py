@@ -9,12 +9,13 @@ lack the skill to drive out; it lacks the route.
 
 :class:`StallEscape` gives it one without a map. It watches the team centroid's distance to the
 goal, once per policy step. When that distance has not dropped by ``progress`` for
-``stall_steps`` steps, the team heads for a *virtual goal* ``distance`` metres to one side of
-the goal direction, from where the centroid is then, for ``duration_steps`` steps; then it
-heads for the real goal again with a fresh stall count. Successive escapes of one episode
-alternate sides (left first, as seen facing the goal). The policy gets the virtual goal in
-place of the goal in its observation (o_g), exactly as it gets guide points; the episode, its
-goal test and its metrics keep the real goal.
+``stall_steps`` steps, the team heads for a *virtual goal* ``distance`` metres from where the
+centroid is then, at ``angle`` from the goal direction (90 deg: straight to one side), for
+``duration_steps`` steps; then it heads for the real goal again with a fresh stall count.
+Successive escapes of one episode alternate sides (left first, as seen facing the goal), and
+each earlier pair of them adds ``growth`` metres to the distance. The policy gets the virtual
+goal in place of the goal in its observation (o_g), exactly as it gets guide points; the
+episode, its goal test and its metrics keep the real goal.
 
 Every input is what each robot already has: the team's positions (mocap) and the goal. Each
 policy node runs its own copy and no message is exchanged: the robots see the same mocap poses,
