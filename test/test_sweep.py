@@ -431,18 +431,28 @@ def test_killed_sweep_resumes_where_it_stopped(tmp_path: Path, ray_tmp: str) -> 
     assert json.loads((sweep / "status.json").read_text())["done"] == 1
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def free_ports(k: int) -> list[int]:
+    """``k`` distinct ports free now (all held open until each is chosen)."""
+    socks = [socket.socket() for _ in range(k)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 @pytest.mark.slow
 def test_sweep_on_a_cluster_started_with_ray_start(tmp_path: Path, ray_tmp: str) -> None:
-    port, client, dash = free_port(), free_port(), free_port()
+    # Every port Ray would otherwise take from a fixed default is set: a random port drawn for
+    # one component can be another's default (the dashboard agent's 52365 is in the
+    # ephemeral range), which `ray start` refuses.
+    port, client, dash, agent = free_ports(4)
     head = subprocess.Popen(
         [str(BIN / "ray"), "start", "--head", "--port",
          str(port), "--ray-client-server-port", str(client), "--dashboard-port", str(dash),
+         "--dashboard-agent-listen-port", str(agent),
          "--num-cpus", "1", "--temp-dir", ray_tmp, "--include-dashboard=false",
          "--disable-usage-stats"], env=sweep_env(), stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, start_new_session=True)
