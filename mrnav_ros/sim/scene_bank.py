@@ -125,8 +125,10 @@ class SceneSource:
             raise ConfigError(f"scene source: order must be 'cycle' or 'random', "
                               f"got {self.order!r}")
         replay = self.replay_failed
-        if isinstance(replay, bool) or not (0.0 <= float(replay) < 1.0):
-            raise ConfigError(f"scene source: replay_failed must be in [0, 1), got {replay!r}")
+        if isinstance(replay, bool) or not isinstance(replay, (int, float, np.floating)) \
+                or not 0.0 <= replay < 1.0:
+            raise ConfigError(f"scene source: replay_failed must be a number in [0, 1), "
+                              f"got {replay!r}")
         if replay and not (self.kind == "pool"
                            or (self.kind == "list" and self.order == "random")):
             raise ConfigError("scene source: replay_failed needs a pool or a random-order list "
@@ -178,21 +180,13 @@ class SceneSource:
         """
         scenes = str(world.get("scenes", "pool"))
         order = str(world.get("order", "cycle"))
-        replay = world.get("replay_failed", 0.0)
-        if isinstance(replay, bool) or not isinstance(replay, (int, float)):
-            raise ConfigError(f"{source}: field 'replay_failed': expected a number in [0, 1), "
-                              f"got {replay!r}")
         if scenes == "pool":
-            return cls.pool(size=int(world.get("pool_size", 1024)),
-                            seed=int(world.get("pool_seed", 0)),
-                            symmetries=bool(world.get("symmetries", True)),
-                            replay_failed=float(replay))
-        if replay and (scenes == "random" or order != "random"):
-            raise ConfigError(f"{source}: field 'replay_failed' needs scenes: pool, or a list "
-                              f"with order: random (got scenes: {scenes}, order: {order})")
-        if scenes == "random":
-            return cls.random()
-        if scenes.startswith("suite:"):
+            src = cls.pool(size=int(world.get("pool_size", 1024)),
+                           seed=int(world.get("pool_seed", 0)),
+                           symmetries=bool(world.get("symmetries", True)))
+        elif scenes == "random":
+            src = cls.random()
+        elif scenes.startswith("suite:"):
             src = cls.suite(scenes[len("suite:"):], spec, order=order)
         elif scenes.startswith("named:"):
             names = [n.strip() for n in scenes[len("named:"):].split(",") if n.strip()]
@@ -200,7 +194,12 @@ class SceneSource:
         else:
             raise ConfigError(f"{source}: field 'scenes': expected pool, random, suite:<name> "
                               f"or named:<a>,<b>, got {scenes!r}")
-        return dataclasses.replace(src, replay_failed=float(replay))
+        if "replay_failed" not in world:
+            return src
+        try:  # the source's own checks: a number in [0, 1), a pool or a random-order list
+            return dataclasses.replace(src, replay_failed=world["replay_failed"])
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: field 'replay_failed': {exc}") from None
 
 
 def obstacle_table(scenes: Sequence[Scenario], spec: TeamSpec) -> PackedScenes:
