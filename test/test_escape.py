@@ -12,6 +12,7 @@ from mrnav_ros.core.escape import (
     EscapeConfigError,
     StallEscape,
     parse_escape_choice,
+    parse_escape_options,
     resolve_escape,
 )
 from mrnav_ros.core.observation import obs_slices
@@ -122,6 +123,46 @@ def test_bad_inputs_and_settings_are_refused_by_name() -> None:
         esc.target(np.array([math.nan, 0.0]), GOAL)
     with pytest.raises(ValueError, match=r"\(1, 2\)"):
         esc.target(np.zeros((2, 2)), np.zeros((2, 2)))
+
+
+def test_settings_for_one_team_size_apply_to_that_size_only() -> None:
+    cfg = EscapeConfig(angle=75.0, by_team_size={"2": {"progress": 0.8}, 5: {"stall_steps": 30}})
+    assert cfg.by_team_size == {2: {"progress": 0.8}, 5: {"stall_steps": 30}}
+    assert cfg.for_team(2) == EscapeConfig(angle=75.0, progress=0.8)
+    assert cfg.for_team(5) == EscapeConfig(angle=75.0, stall_steps=30)
+    assert cfg.for_team(3) == EscapeConfig(angle=75.0)
+    # the record keys the table by strings (JSON) and leaves it out when empty, so a model
+    # without one keeps the record that older readers load
+    assert cfg.to_dict()["by_team_size"] == {"2": {"progress": 0.8}, "5": {"stall_steps": 30}}
+    assert EscapeConfig.from_dict(cfg.to_dict()) == cfg
+    assert set(EscapeConfig().to_dict()) == {"stall_steps", "duration_steps", "distance",
+                                              "progress", "angle", "growth"}
+    assert resolve_escape("model", cfg.to_dict(), 2) == EscapeConfig(angle=75.0, progress=0.8)
+    assert resolve_escape(cfg, None, 4) == EscapeConfig(angle=75.0)
+    assert resolve_escape("model", cfg.to_dict()) == cfg  # no team size: the table stays
+    for table, match in (({0: {}}, "team sizes"), (({"two": {}}), "team sizes"),
+                         ({True: {}}, "team sizes"), ({2: {"speed": 1.0}}, r"by_team_size\[2\]"),
+                         ({2: {"progress": -1.0}}, r"progress.*\(by_team_size\[2\]\)"),
+                         ({2: {"by_team_size": {}}}, r"by_team_size\[2\]"),
+                         ([2], "mapping")):
+        with pytest.raises(EscapeConfigError, match=match):
+            EscapeConfig(by_team_size=table)
+
+
+def test_escape_options_set_fields_for_all_teams_or_one_size() -> None:
+    cfg = parse_escape_options(EscapeConfig(), ["angle=75", "growth=2", "progress@2=0.8",
+                                                "duration_steps@5=35"])
+    assert cfg == EscapeConfig(angle=75.0, growth=2.0,
+                               by_team_size={2: {"progress": 0.8}, 5: {"duration_steps": 35}})
+    assert isinstance(cfg.by_team_size[5]["duration_steps"], int)
+    assert parse_escape_options(cfg, ["progress@2=0.9"]).by_team_size[2] == {"progress": 0.9}
+    for item, match in (("progress@x=1", "KEY@N=VALUE"), ("speed=1", "KEY@N=VALUE"),
+                        ("by_team_size=1", "KEY@N=VALUE"), ("angle", "KEY@N=VALUE"),
+                        ("progress@2=abc", r"progress needs a float.*for teams of 2"),
+                        ("progress@2=-1", r"progress must be.*for teams of 2"),
+                        ("angle=300", "angle"), ("progress@0=1", "team sizes")):
+        with pytest.raises(EscapeConfigError, match=match):
+            parse_escape_options(EscapeConfig(), [item])
 
 
 class _Recorder:
@@ -292,6 +333,13 @@ def test_a_run_trained_behind_the_escape_exports_and_evaluates_with_it(tmp_path)
     assert CheckpointController(run, SPEC, escape=None).escape is None
     turned = export_checkpoint(run, tmp_path / "t.onnx", escape_options=["angle=75", "growth=2"])
     assert OnnxPolicy.load(turned, SPEC).escape == EscapeConfig(angle=75.0, growth=2.0)
+    sized = export_checkpoint(run, tmp_path / "s.onnx", team_sizes=(2, 3),
+                              escape_options=["angle=75", "progress@2=0.8"])
+    assert OnnxPolicy.load(sized, SPEC).escape == EscapeConfig(angle=75.0)
+    assert OnnxPolicy.load(sized, SPEC.replace(n_robots=2)).escape \
+        == EscapeConfig(angle=75.0, progress=0.8)
+    assert OnnxPolicy.load(sized, SPEC.replace(n_robots=2), escape=EscapeConfig()).escape \
+        == EscapeConfig()
     with pytest.raises(EscapeConfigError, match="no stall escape"):
         export_checkpoint(run, tmp_path / "n.onnx", None, escape_options=["angle=75"])
     with pytest.raises(EscapeConfigError, match="angle"):

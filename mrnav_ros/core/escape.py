@@ -13,7 +13,8 @@ goal, once per policy step. When that distance has not dropped by ``progress`` f
 centroid is then, at ``angle`` from the goal direction (90 deg: straight to one side), for
 ``duration_steps`` steps; then it heads for the real goal again with a fresh stall count.
 Successive escapes of one episode alternate sides (left first, as seen facing the goal), and
-each earlier pair of them adds ``growth`` metres to the distance. The policy gets the virtual
+each earlier pair of them adds ``growth`` metres to the distance. ``by_team_size`` may set any
+of these for teams of one size (:meth:`EscapeConfig.for_team`). The policy gets the virtual
 goal in place of the goal in its observation (o_g), exactly as it gets guide points; the
 episode, its goal test and its metrics keep the real goal.
 
@@ -31,15 +32,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
 
-from mrnav_ros.core.spec import optional_dataclass
+from mrnav_ros.core.spec import optional_dataclass, parse_overrides
 
 __all__ = ["EscapeConfig", "EscapeConfigError", "StallEscape", "parse_escape_choice",
-           "resolve_escape"]
+           "parse_escape_options", "resolve_escape"]
 
 
 class EscapeConfigError(ValueError):
@@ -65,9 +67,39 @@ class EscapeConfig:
     growth: float = 0.0
     """Added to ``distance`` for each earlier pair of escapes in the episode [m]: the third and
     fourth escapes reach ``distance + growth``, and so on."""
+    by_team_size: Mapping[int, Mapping[str, Any]] = field(default_factory=dict, hash=False)
+    """Settings for teams of one size only, e.g. ``{2: {"progress": 0.8}}``: a team of that
+    many robots runs :meth:`for_team`, these fields replaced (keys may be digit strings, as
+    JSON writes them)."""
 
     def __post_init__(self) -> None:
         """Reject unusable settings with a message naming the field."""
+        self._check_scalars()
+        table = self.by_team_size
+        if not isinstance(table, Mapping):
+            raise EscapeConfigError(f"stall escape: by_team_size must be a mapping of team "
+                                    f"sizes to settings, got {table!r}")
+        names = {f.name for f in dataclasses.fields(self)} - {"by_team_size"}
+        clean: dict[int, dict[str, Any]] = {}
+        for key, settings in table.items():
+            size = _team_size(key)
+            if not isinstance(settings, Mapping) or set(settings) - names:
+                raise EscapeConfigError(f"stall escape: by_team_size[{size}] must map some of "
+                                        f"{sorted(names)} to values, got {settings!r}")
+            clean[size] = dict(settings)
+            try:
+                dataclasses.replace(self, by_team_size={}, **settings)
+            except EscapeConfigError as exc:
+                raise EscapeConfigError(f"{exc} (by_team_size[{size}])") from None
+        object.__setattr__(self, "by_team_size", dict(sorted(clean.items())))
+
+    def for_team(self, n_robots: int) -> "EscapeConfig":
+        """The settings a team of ``n_robots`` runs: its ``by_team_size`` entry applied."""
+        return dataclasses.replace(self, by_team_size={},
+                                   **self.by_team_size.get(int(n_robots), {}))
+
+    def _check_scalars(self) -> None:
+        """Reject unusable scalar settings with a message naming the field."""
         for name in ("stall_steps", "duration_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -87,13 +119,27 @@ class EscapeConfig:
                                         f"[{low:g}, {high:g}], got {v!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The sidecar / results form."""
-        return dataclasses.asdict(self)
+        """The sidecar / results form (``by_team_size`` only when set, keyed by strings)."""
+        out = dataclasses.asdict(self)
+        table = out.pop("by_team_size")
+        if table:
+            out["by_team_size"] = {str(n): dict(v) for n, v in table.items()}
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "EscapeConfig | None":
         """The inverse of :meth:`to_dict` (None stays None); unknown keys are an error."""
         return optional_dataclass(cls, data, "stall escape", EscapeConfigError)
+
+
+def _team_size(key: Any) -> int:
+    """A ``by_team_size`` key as a team size: an integer >= 1 or its digits."""
+    if isinstance(key, str) and key.isdigit():
+        key = int(key)
+    if isinstance(key, bool) or not isinstance(key, (int, np.integer)) or key < 1:
+        raise EscapeConfigError(f"stall escape: by_team_size keys must be team sizes "
+                                f"(integers >= 1), got {key!r}")
+    return int(key)
 
 
 def parse_escape_choice(text: str) -> "str | EscapeConfig | None":
@@ -108,15 +154,51 @@ def parse_escape_choice(text: str) -> "str | EscapeConfig | None":
     raise EscapeConfigError(f"stall escape: expected 'model', 'on' or 'off', got {text!r}")
 
 
-def resolve_escape(choice: "str | EscapeConfig | None",
-                   recorded: Mapping[str, Any] | None) -> EscapeConfig | None:
-    """The escape to run: ``choice`` itself, or for ``"model"`` the one a sidecar ``recorded``."""
+def parse_escape_options(config: EscapeConfig, items: Sequence[str],
+                         flag: str = "--stall-escape-options") -> EscapeConfig:
+    """``config`` with ``KEY=VALUE`` overrides; ``KEY@N=VALUE`` sets KEY for teams of N only.
+
+    E.g. ``angle=75 growth=2 progress@2=0.8``. Errors name ``flag`` and the item.
+    """
+    names = sorted(f.name for f in dataclasses.fields(EscapeConfig) if f.name != "by_team_size")
+    plain: list[str] = []
+    sized: list[tuple[int, str, str]] = []
+    for item in items:
+        key, sep, text = item.partition("=")
+        name, at, size = key.partition("@")
+        if not sep or name not in names or (at and not size.isdigit()):
+            raise EscapeConfigError(f"{flag}: expected KEY=VALUE or KEY@N=VALUE (N a team "
+                                    f"size) with KEY one of {names}, got {item!r}")
+        if at:
+            sized.append((int(size), name, text))
+        else:
+            plain.append(item)
+    try:
+        out = parse_overrides(config, plain, flag)
+    except ValueError as exc:
+        raise EscapeConfigError(str(exc)) from None
+    table = {n: dict(v) for n, v in out.by_team_size.items()}
+    for size, name, text in sized:
+        try:
+            typed = parse_overrides(out, [f"{name}={text}"], flag)
+        except ValueError as exc:
+            raise EscapeConfigError(f"{exc} (for teams of {size})") from None
+        table.setdefault(size, {})[name] = getattr(typed, name)
+    return dataclasses.replace(out, by_team_size=table)
+
+
+def resolve_escape(choice: "str | EscapeConfig | None", recorded: Mapping[str, Any] | None,
+                   n_robots: int | None = None) -> EscapeConfig | None:
+    """The escape to run: ``choice`` itself, or for ``"model"`` the one a sidecar ``recorded``.
+
+    With ``n_robots``, the settings of that team size (:meth:`EscapeConfig.for_team`).
+    """
     if choice == "model":
-        return EscapeConfig.from_dict(recorded)
-    if choice is None or isinstance(choice, EscapeConfig):
-        return choice
-    raise EscapeConfigError(f"stall escape: expected 'model', None or an EscapeConfig, "
-                            f"got {choice!r}")
+        choice = EscapeConfig.from_dict(recorded)
+    elif choice is not None and not isinstance(choice, EscapeConfig):
+        raise EscapeConfigError(f"stall escape: expected 'model', None or an EscapeConfig, "
+                                f"got {choice!r}")
+    return choice if choice is None or n_robots is None else choice.for_team(n_robots)
 
 
 class StallEscape:

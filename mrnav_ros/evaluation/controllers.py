@@ -125,7 +125,8 @@ class CheckpointController(TorchPolicyController):
                         else self.path.stem)
         super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)))
         trained = config_escape(cfg)
-        self.escape = resolve_escape(escape, None if trained is None else trained.to_dict())
+        self.escape = resolve_escape(escape, None if trained is None else trained.to_dict(),
+                                     spec.n_robots)
 
 
 class GuidedController(ReaimedController):

@@ -62,7 +62,12 @@ from typing import Any
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
 from mrnav_ros.console import console_main
-from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
+from mrnav_ros.core.escape import (
+    EscapeConfig,
+    EscapeConfigError,
+    parse_escape_choice,
+    parse_escape_options,
+)
 from mrnav_ros.core.guide import GuideConfig
 from mrnav_ros.core.mapping import SENSED_MARGIN, MapperConfig
 from mrnav_ros.core.safety import parse_safety_choice
@@ -207,7 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "'off'. Not combined with --guide-points, which replace it")
     parser.add_argument("--stall-escape-options", nargs="+", default=[], metavar="KEY=VALUE",
                         help="with --stall-escape on: override EscapeConfig fields (e.g. "
-                        "stall_steps=20 distance=3)")
+                        "stall_steps=20 distance=3); KEY@N=VALUE for teams of N robots only "
+                        "(e.g. progress@2=0.8)")
     return parser
 
 
@@ -226,8 +232,7 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
         if args.stall_escape_options:
             if not isinstance(escape, EscapeConfig):
                 raise EscapeConfigError("--stall-escape-options needs --stall-escape on")
-            escape = parse_overrides(escape, args.stall_escape_options,
-                                     "--stall-escape-options")
+            escape = parse_escape_options(escape, args.stall_escape_options)
     except (EscapeConfigError, ValueError) as exc:
         raise SystemExit(f"mrnav-eval: --stall-escape: {exc}") from None
 

@@ -229,7 +229,7 @@ class OnnxPolicy:
         except SafetyFilterError as exc:
             raise ModelError(f"{side}: {exc}") from None
         try:
-            escape_chosen = resolve_escape(escape, sidecar.get("stall_escape"))
+            escape_chosen = resolve_escape(escape, sidecar.get("stall_escape"), spec.n_robots)
         except EscapeConfigError as exc:
             raise ModelError(f"{side}: {exc}") from None
         policy = cls(session, sidecar, spec, path, ignored, chosen, escape_chosen)

@@ -36,10 +36,15 @@ import torch
 from torch import nn
 
 from mrnav_ros.console import console_main
-from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, parse_escape_choice
+from mrnav_ros.core.escape import (
+    EscapeConfig,
+    EscapeConfigError,
+    parse_escape_choice,
+    parse_escape_options,
+)
 from mrnav_ros.core.observation import action_description, clip_action, observation_description
 from mrnav_ros.core.safety import SafetyFilter
-from mrnav_ros.core.spec import TeamSpec, parse_overrides, parse_team_sizes
+from mrnav_ros.core.spec import TeamSpec, parse_team_sizes
 from mrnav_ros.runtime.policy import (
     FORMAT_VERSION,
     INPUT_NAME,
@@ -160,7 +165,8 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
 
     ``escape``: the stall escape to record in the sidecar; :data:`AS_TRAINED` (the default)
     records its default settings when the run trained behind it and none otherwise.
-    ``escape_options``: ``KEY=VALUE`` overrides of that escape's fields (an
+    ``escape_options``: ``KEY=VALUE`` overrides of that escape's fields, ``KEY@N=VALUE``
+    for teams of N only (:func:`mrnav_ros.core.escape.parse_escape_options`; an
     :class:`EscapeConfigError` when there is no escape to set).
     ``team_sizes``: ``(min, max)`` robots the model is to serve (default: the sizes it was
     trained for, ``PPOConfig.team_sizes`` or the spec's N). The network's teammate layer is
@@ -226,10 +232,7 @@ def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any],
     if escape is None:
         raise EscapeConfigError("--stall-escape-options: the model records no stall escape "
                                 "to set (add --stall-escape on)")
-    try:
-        return parse_overrides(escape, options, "--stall-escape-options")
-    except ValueError as exc:
-        raise EscapeConfigError(str(exc)) from None
+    return parse_escape_options(escape, options)
 
 
 def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
@@ -330,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
                         "by default (default: on when the run trained behind it)")
     parser.add_argument("--stall-escape-options", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override the recorded escape's EscapeConfig fields (e.g. "
-                        "angle=75 growth=2); needs an escape: --stall-escape on, or a run "
+                        "angle=75 growth=2; KEY@N=VALUE for teams of N robots only, e.g. "
+                        "progress@2=0.8); needs an escape: --stall-escape on, or a run "
                         "trained behind it")
     args = parser.parse_args(argv)
     if args.restamp and (args.stall_escape is not None or args.stall_escape_options):
