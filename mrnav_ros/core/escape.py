@@ -79,13 +79,13 @@ class EscapeConfig:
         if not isinstance(table, Mapping):
             raise EscapeConfigError(f"stall escape: by_team_size must be a mapping of team "
                                     f"sizes to settings, got {table!r}")
-        names = {f.name for f in dataclasses.fields(self)} - {"by_team_size"}
+        names = _settings_names()
         clean: dict[int, dict[str, Any]] = {}
         for key, settings in table.items():
             size = _team_size(key)
-            if not isinstance(settings, Mapping) or set(settings) - names:
+            if not isinstance(settings, Mapping) or set(settings) - set(names):
                 raise EscapeConfigError(f"stall escape: by_team_size[{size}] must map some of "
-                                        f"{sorted(names)} to values, got {settings!r}")
+                                        f"{names} to values, got {settings!r}")
             clean[size] = dict(settings)
             try:
                 dataclasses.replace(self, by_team_size={}, **settings)
@@ -132,6 +132,11 @@ class EscapeConfig:
         return optional_dataclass(cls, data, "stall escape", EscapeConfigError)
 
 
+def _settings_names() -> list[str]:
+    """The settings one team size may set: every field but ``by_team_size``, sorted."""
+    return sorted(f.name for f in dataclasses.fields(EscapeConfig) if f.name != "by_team_size")
+
+
 def _team_size(key: Any) -> int:
     """A ``by_team_size`` key as a team size: an integer >= 1 or its digits."""
     if isinstance(key, str) and key.isdigit():
@@ -160,7 +165,7 @@ def parse_escape_options(config: EscapeConfig, items: Sequence[str],
 
     E.g. ``angle=75 growth=2 progress@2=0.8``. Errors name ``flag`` and the item.
     """
-    names = sorted(f.name for f in dataclasses.fields(EscapeConfig) if f.name != "by_team_size")
+    names = _settings_names()
     plain: list[str] = []
     sized: list[tuple[int, str, str]] = []
     for item in items:
