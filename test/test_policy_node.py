@@ -655,6 +655,7 @@ def test_bad_model_refuses_to_start(ctx: Any, models: dict[str, Path], tmp_path:
     ("safety_filter", "sometimes", "safety_filter"),
     ("safety_filter", "-0.2", "safety_filter"),
     ("stall_escape", "sometimes", "stall_escape"),
+    ("command_gain", "fast", "command_gain"),
 ])
 def test_bad_parameters_refuse_to_start(ctx: Any, models: dict[str, Path], name: str,
                                         value: Any, match: str) -> None:

@@ -38,7 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from mrnav_ros.core.spec import optional_dataclass, parse_overrides
+from mrnav_ros.core.spec import optional_dataclass, parse_overrides, team_size_key
 
 __all__ = ["EscapeConfig", "EscapeConfigError", "StallEscape", "parse_escape_choice",
            "parse_escape_options", "resolve_escape"]
@@ -82,7 +82,7 @@ class EscapeConfig:
         names = _settings_names()
         clean: dict[int, dict[str, Any]] = {}
         for key, settings in table.items():
-            size = _team_size(key)
+            size = team_size_key(key, "stall escape", EscapeConfigError)
             if not isinstance(settings, Mapping) or set(settings) - set(names):
                 raise EscapeConfigError(f"stall escape: by_team_size[{size}] must map some of "
                                         f"{names} to values, got {settings!r}")
@@ -135,16 +135,6 @@ class EscapeConfig:
 def _settings_names() -> list[str]:
     """The settings one team size may set: every field but ``by_team_size``, sorted."""
     return sorted(f.name for f in dataclasses.fields(EscapeConfig) if f.name != "by_team_size")
-
-
-def _team_size(key: Any) -> int:
-    """A ``by_team_size`` key as a team size: an integer >= 1 or its digits."""
-    if isinstance(key, str) and key.isdigit():
-        key = int(key)
-    if isinstance(key, bool) or not isinstance(key, (int, np.integer)) or key < 1:
-        raise EscapeConfigError(f"stall escape: by_team_size keys must be team sizes "
-                                f"(integers >= 1), got {key!r}")
-    return int(key)
 
 
 def parse_escape_choice(text: str) -> "str | EscapeConfig | None":

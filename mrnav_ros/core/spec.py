@@ -294,6 +294,19 @@ def parse_overrides(defaults: Any, items: Sequence[str], flag: str) -> Any:
     return dataclasses.replace(defaults, **changes)
 
 
+def team_size_key(key: Any, label: str, error: type[Exception]) -> int:
+    """A per-team-size table's key as a team size, or ``error`` naming ``label``.
+
+    An integer >= 1 or its digits, as JSON writes them (the stall escape, the command gain).
+    """
+    if isinstance(key, str) and key.isdigit():
+        key = int(key)
+    if isinstance(key, bool) or not isinstance(key, (int, np.integer)) or key < 1:
+        raise error(f"{label}: by_team_size keys must be team sizes (integers >= 1), "
+                    f"got {key!r}")
+    return int(key)
+
+
 def optional_dataclass(cls: type, data: Any, label: str, error: type[Exception]) -> Any:
     """``None`` (the setting is off) stays None; else :func:`dataclass_from_mapping`.
 

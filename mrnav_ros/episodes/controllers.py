@@ -29,6 +29,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from mrnav_ros.core.command_gain import CommandGain
 from mrnav_ros.core.escape import EscapeConfig, StallEscape
 from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.observation import clip_action, pad_teammates
@@ -105,6 +106,8 @@ class RowPolicyController:
         self.safety: SafetyFilter | None = None
         self.escape: EscapeConfig | None = None
         """The stall escape this model is deployed with (run by :class:`EscapingController`)."""
+        self.gain = 1.0
+        """The command gain this team runs (:mod:`mrnav_ros.core.command_gain`)."""
 
     def reset(self, scenarios: Any) -> None:
         """New episodes: the decision counts start again (a reactive policy has no state)."""
@@ -157,15 +160,20 @@ class OnnxController(RowPolicyController):
 
     def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
                  safety: str | SafetyFilter | None = "model",
-                 escape: str | EscapeConfig | None = "model") -> None:
-        """Load ``path`` (checked against ``spec``); ``name`` defaults to the file stem."""
+                 escape: str | EscapeConfig | None = "model",
+                 gain: str | CommandGain | None = "model") -> None:
+        """Load ``path`` (checked against ``spec``); ``name`` defaults to the file stem.
+
+        ``safety``, ``escape`` and ``gain`` as in ``OnnxPolicy.load``.
+        """
         super().__init__(spec)
         from mrnav_ros.runtime.policy import OnnxPolicy
 
         self.path = Path(path)
-        self.policy = OnnxPolicy.load(self.path, spec, safety=safety, escape=escape)
+        self.policy = OnnxPolicy.load(self.path, spec, safety=safety, escape=escape, gain=gain)
         self.safety = self.policy.safety
         self.escape = self.policy.escape
+        self.gain = self.policy.gain
         self.name = name or self.path.stem
 
     def reset(self, scenarios: Any) -> None:
@@ -182,15 +190,16 @@ class OnnxController(RowPolicyController):
 class TorchPolicyController(RowPolicyController):
     """An in-memory torch ``RobotPolicy`` (the trainers' validation; torch is imported here).
 
-    The action is the network's Gaussian mean, norm-clipped to v_max like the ONNX runtime's,
-    then passed through ``safety`` when it is given. A recurrent policy
+    The action is the network's Gaussian mean times ``gain``
+    (:mod:`mrnav_ros.core.command_gain`), norm-clipped to v_max like the ONNX runtime's, then
+    passed through ``safety`` when it is given. A recurrent policy
     (``RecurrentRobotPolicy``) keeps one state per robot row, zeroed by :meth:`reset`. A
     policy built for a larger team reads ``spec``'s team padded, its empty teammate slots
     masked (:func:`core.observation.pad_teammates`), as the ONNX runtime does.
     """
 
     def __init__(self, policy: Any, spec: TeamSpec, name: str = "policy",
-                 safety: SafetyFilter | None = None) -> None:
+                 safety: SafetyFilter | None = None, gain: float = 1.0) -> None:
         """Wrap ``policy`` (a ``mrnav_ros.train.networks.RobotPolicy``) for ``spec``."""
         super().__init__(spec)
         import torch
@@ -198,6 +207,7 @@ class TorchPolicyController(RowPolicyController):
         self._torch = torch
         self.policy = policy
         self.safety = safety
+        self.gain = float(gain)
         self.name = name
         self._state: Any = None
         self._slots = int(policy.encoder.layout.n_mates)
@@ -225,7 +235,10 @@ class TorchPolicyController(RowPolicyController):
                 mean, self._state = self.policy.step(x, self._state, mask)
             else:
                 mean = self.policy(x, mask)
-        action = clip_action(mean.cpu().numpy(), self.spec.v_max)
+        raw = mean.cpu().numpy()
+        if self.gain != 1.0:
+            raw = raw * np.float32(self.gain)
+        action = clip_action(raw, self.spec.v_max)
         if self.safety is not None:
             commanded = action
             action = self.safety.apply(action, rows, self.spec)
@@ -247,6 +260,7 @@ class ReaimedController:
         self.inner = inner
         self.spec = spec
         self.name = inner.name
+        self.gain = getattr(inner, "gain", 1.0)
         self.deterministic = inner.deterministic
         self.path = getattr(inner, "path", None)
         self.safety = inner.safety

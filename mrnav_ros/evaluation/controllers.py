@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from mrnav_ros.baselines.apf import ApfGains, ObstacleField, apf_actions, noise_directions
+from mrnav_ros.core.command_gain import CommandGain, resolve_gain
 from mrnav_ros.core.escape import EscapeConfig, resolve_escape
 from mrnav_ros.core.guide import GuideConfig, GuidePlanner
 from mrnav_ros.core.mapping import SENSED_MARGIN, MappedGuide, MapperConfig, beam_directions
@@ -91,11 +92,13 @@ class CheckpointController(TorchPolicyController):
 
     def __init__(self, path: str | Path, spec: TeamSpec, name: str | None = None,
                  safety: str | SafetyFilter | None = "model",
-                 escape: str | EscapeConfig | None = "model") -> None:
+                 escape: str | EscapeConfig | None = "model",
+                 gain: str | CommandGain | None = "model") -> None:
         """Load the policy network from ``path`` via ``mrnav_ros.train``.
 
         ``escape="model"``: the stall escape's default settings when the run trained behind
-        it (``stall_escape`` in its config), else none.
+        it (``stall_escape`` in its config), else none. ``gain="model"``: 1 (a checkpoint
+        records no command gain; ``mrnav-export --command-gain`` adds one to a model).
         """
         from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, spec_differences
         from mrnav_ros.train.checkpoints import (
@@ -123,7 +126,8 @@ class CheckpointController(TorchPolicyController):
         policy.eval()
         name = name or (self.path.parent.name if self.path.name == CHECKPOINT_NAME
                         else self.path.stem)
-        super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)))
+        super().__init__(policy, spec, name, resolve_safety(safety, config_safety_filter(cfg)),
+                         resolve_gain(gain, None, spec.n_robots))
         trained = config_escape(cfg)
         self.escape = resolve_escape(escape, None if trained is None else trained.to_dict(),
                                      spec.n_robots)

@@ -62,6 +62,7 @@ from typing import Any
 from mrnav_ros.baselines.apf import ApfGains
 from mrnav_ros.baselines.planner import PlannerConfig, PlannerController
 from mrnav_ros.console import console_main
+from mrnav_ros.core.command_gain import CommandGainError, parse_gain_choice, parse_gain_options
 from mrnav_ros.core.escape import (
     EscapeConfig,
     EscapeConfigError,
@@ -214,6 +215,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="with --stall-escape on: override EscapeConfig fields (e.g. "
                         "stall_steps=20 distance=3); KEY@N=VALUE for teams of N robots only "
                         "(e.g. progress@2=0.8)")
+    parser.add_argument("--command-gain", nargs="+", default=["model"], metavar="GAIN",
+                        help="gain on the learned policies' commands before the clip and the "
+                        "filter (not in the paper; mrnav_ros.core.command_gain): 'model' = the "
+                        "one each model's sidecar records for the team's size (default; a "
+                        "checkpoint: 1); 'off' (1); or gains: K for every team size, N=K for "
+                        "teams of N robots (e.g. 5=1.6)")
     return parser
 
 
@@ -235,6 +242,12 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
             escape = parse_escape_options(escape, args.stall_escape_options)
     except (EscapeConfigError, ValueError) as exc:
         raise SystemExit(f"mrnav-eval: --stall-escape: {exc}") from None
+    try:
+        gain = (parse_gain_choice(args.command_gain[0]) if len(args.command_gain) == 1
+                and args.command_gain[0].lower() in ("model", "off")
+                else parse_gain_options(args.command_gain))
+    except CommandGainError as exc:
+        raise SystemExit(f"mrnav-eval: {exc}") from None
 
     sensed = args.guide_points == "sensed"
     margin = args.guide_margin if args.guide_margin is not None else \
@@ -258,10 +271,12 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
     def info(ctrls: list[Any]) -> dict[str, Any]:
         filters = [None if c.safety is None else c.safety.to_dict() for c in ctrls]
         escapes = [None if c.escape is None else c.escape.to_dict() for c in ctrls]
+        gains = [c.gain for c in ctrls]
         return {"safety_filter": filters[0] if all(f == filters[0] for f in filters)
                 else filters, "guide_points": guide_info,
                 "stall_escape": escapes[0] if all(e == escapes[0] for e in escapes)
-                else escapes}
+                else escapes,
+                "command_gain": gains[0] if all(g == gains[0] for g in gains) else gains}
 
     def guided(ctrl: Any) -> Any:
         if guide is None:
@@ -272,11 +287,13 @@ def _build_methods(args: argparse.Namespace, spec: TeamSpec) -> list[tuple[str, 
         return GuidedController(ctrl, spec, guide)
 
     for k, paths in enumerate(args.policy):
-        ctrls = [guided(OnnxController(p, spec, safety=safety, escape=escape)) for p in paths]
+        ctrls = [guided(OnnxController(p, spec, safety=safety, escape=escape,
+                                           gain=gain)) for p in paths]
         groups.append((f"policy{k + 1}" if len(args.policy) > 1 else "policy", "onnx", ctrls,
                        info(ctrls)))
     for k, paths in enumerate(args.checkpoint):
-        ctrls = [guided(CheckpointController(p, spec, safety=safety, escape=escape))
+        ctrls = [guided(CheckpointController(p, spec, safety=safety, escape=escape,
+                                                 gain=gain))
                  for p in paths]
         groups.append((f"checkpoint{k + 1}" if len(args.checkpoint) > 1 else "checkpoint",
                        "checkpoint", ctrls, info(ctrls)))

@@ -156,6 +156,9 @@ def results_markdown(methods: Sequence[MethodResult], spec: TeamSpec,
             se = m.info.get("stall_escape")
             lines.append(f"- {m.name}: map-free stall escape (not in the paper) "
                          + ("off" if se is None else json.dumps(se, sort_keys=True)))
+            cg = m.info.get("command_gain", 1.0)
+            lines.append(f"- {m.name}: command gain for this team size (not in the paper) "
+                         + json.dumps(cg))
         elif m.kind == "planner":
             lines.append(f"- {m.name}: centralized reference planner with the whole map, all "
                          "robots planned jointly before the first step (not a decentralized "

@@ -23,6 +23,9 @@ Each control tick (``control_rate``, default 2 Hz = the trained dt) it
    the model's sidecar records one or parameter ``stall_escape`` (``model`` | ``on`` | ``off``)
    asks for it, aims the goal observation at a virtual goal while the team's progress stalls;
    each robot runs its own copy on the same mocap poses, so the team agrees without messages;
+   the command gain the sidecar records for the team's size (:mod:`mrnav_ros.core.command_gain`;
+   not in the paper) scales the network's output before the clip, unless parameter
+   ``command_gain`` is ``off``;
 4. publishes ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``cmd_vel_stamped``):
    holonomic ``linear.x``/``linear.y`` in ``base_link``, ``angular.z = 0``, norm <= v_max.
 
@@ -62,6 +65,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
 from mrnav_ros.console import console_main
+from mrnav_ros.core.command_gain import CommandGainError, parse_gain_choice
 from mrnav_ros.core.escape import EscapeConfigError, StallEscape, parse_escape_choice
 from mrnav_ros.core.safety import SafetyFilterError, parse_safety_choice
 from mrnav_ros.nodes.lifecycle import StartupError, run_node
@@ -174,8 +178,12 @@ class PolicyNode(Node):
             escape_choice = parse_escape_choice(p["stall_escape"])
         except EscapeConfigError as exc:
             raise StartupError(f"parameter stall_escape: {exc}") from None
+        try:
+            gain_choice = parse_gain_choice(p["command_gain"])
+        except CommandGainError as exc:
+            raise StartupError(f"parameter command_gain: {exc}") from None
         self.policy = policy if policy is not None else \
-            self._load_policy(p["model_path"], safety, escape_choice)
+            self._load_policy(p["model_path"], safety, escape_choice, gain_choice)
         escape = getattr(self.policy, "escape", None) if escape_choice == "model" \
             else escape_choice
         self.escape = None if escape is None else StallEscape(escape)
@@ -243,7 +251,8 @@ class PolicyNode(Node):
             f"{1.0 / self.control_period:g} Hz, input timeout {timeout:g} s, v_max "
             f"{self.v_max:g} m/s, cmd_vel {'TwistStamped' if self.stamped else 'Twist'}, "
             f"safety filter {self.safety_name}, stall escape "
-            f"{'off' if self.escape is None else self.escape.config.to_dict()}")
+            f"{'off' if self.escape is None else self.escape.config.to_dict()}, command gain "
+            f"{getattr(self.policy, 'gain', 1.0):g}")
 
     # ----------------------------------------------------------------------------- setup
     def _declare_parameters(self) -> dict[str, Any]:
@@ -276,12 +285,14 @@ class PolicyNode(Node):
             "safety_filter": "model",
             "safety_filter_age": True,
             "stall_escape": "model",
+            "command_gain": "model",
             "memory_reset_distance": RESET_DISTANCE,
             "memory_reset_jump": RESET_JUMP,
         }
         return declare_parameters(self, defaults, text_numbers=("safety_filter",))
 
-    def _load_policy(self, name: str, safety: Any = "model", escape: Any = "model") -> Any:
+    def _load_policy(self, name: str, safety: Any = "model", escape: Any = "model",
+                     gain: Any = "model") -> Any:
         from mrnav_ros.runtime.policy import ModelError, OnnxPolicy
 
         try:
@@ -290,7 +301,8 @@ class PolicyNode(Node):
             raise StartupError(f"model not found: {exc}. Train and export one "
                                "(models/mrnav_policy.onnx) or set model_path.") from None
         try:
-            return OnnxPolicy.load(Path(path), self.spec, safety=safety, escape=escape)
+            return OnnxPolicy.load(Path(path), self.spec, safety=safety, escape=escape,
+                                   gain=gain)
         except ModelError as exc:
             raise StartupError(f"model {path} cannot be used: {exc}") from None
 

@@ -19,7 +19,9 @@ behind :class:`mrnav_ros.core.safety.SafetyFilter`), :meth:`OnnxPolicy.act` appl
 the clip by default; ``OnnxPolicy.load(..., safety=...)`` turns it off or sets another one.
 Likewise a recorded stall escape (``stall_escape``, :mod:`mrnav_ros.core.escape`) becomes
 :attr:`OnnxPolicy.escape`, which the callers that know the team's positions (the policy node,
-the evaluator) run; ``load(..., escape=...)`` overrides it.
+the evaluator) run; ``load(..., escape=...)`` overrides it. A recorded command gain
+(``command_gain``, :mod:`mrnav_ros.core.command_gain`) scales the output for the team's size
+before the clip; ``load(..., gain=...)`` overrides it.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from mrnav_ros.core.command_gain import CommandGain, CommandGainError, resolve_gain
 from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, resolve_escape
 from mrnav_ros.core.observation import (
     action_description,
@@ -107,7 +110,7 @@ class OnnxPolicy:
     def __init__(self, session: Any, sidecar: dict[str, Any], spec: TeamSpec, path: Path,
                  spec_differences_ignored: list[str],
                  safety: SafetyFilter | None = None,
-                 escape: EscapeConfig | None = None) -> None:
+                 escape: EscapeConfig | None = None, gain: float = 1.0) -> None:
         """Use :meth:`load`; this only stores an already checked session."""
         self._session = session
         self.sidecar = sidecar
@@ -128,6 +131,9 @@ class OnnxPolicy:
         self.escape = escape
         """The stall escape for the team around this policy (None: off). :meth:`act` does not
         run it: it needs the team's positions, which only the caller has."""
+        self.gain = float(gain)
+        """The command gain for this team (:mod:`mrnav_ros.core.command_gain`; 1: none), applied
+        to the network's output before the clip and the filter."""
         self.format_version = 2
         """The sidecar's format version (3: teammate mask, and a state if recurrent)."""
         self.max_mates = spec.n_robots - 1
@@ -140,12 +146,14 @@ class OnnxPolicy:
     @classmethod
     def load(cls, path_onnx: str | Path, spec: TeamSpec,
              safety: str | SafetyFilter | None = "model",
-             escape: str | EscapeConfig | None = "model") -> "OnnxPolicy":
+             escape: str | EscapeConfig | None = "model",
+             gain: str | CommandGain | None = "model") -> "OnnxPolicy":
         """Load and check ``path_onnx`` and its sidecar against ``spec``; ``ModelError`` if bad.
 
         ``safety``: ``"model"`` applies the safety filter the sidecar records (none if it
         records none), ``None`` none, a :class:`SafetyFilter` that one. ``escape`` chooses
-        :attr:`escape` the same way from the sidecar's ``stall_escape``.
+        :attr:`escape` the same way from the sidecar's ``stall_escape``, and ``gain``
+        :attr:`gain` from its ``command_gain`` (None: gain 1), both for ``spec``'s team size.
         """
         path = Path(path_onnx)
         if not path.is_file():
@@ -232,7 +240,11 @@ class OnnxPolicy:
             escape_chosen = resolve_escape(escape, sidecar.get("stall_escape"), spec.n_robots)
         except EscapeConfigError as exc:
             raise ModelError(f"{side}: {exc}") from None
-        policy = cls(session, sidecar, spec, path, ignored, chosen, escape_chosen)
+        try:
+            gain_chosen = resolve_gain(gain, sidecar.get("command_gain"), spec.n_robots)
+        except CommandGainError as exc:
+            raise ModelError(f"{side}: {exc}") from None
+        policy = cls(session, sidecar, spec, path, ignored, chosen, escape_chosen, gain_chosen)
         policy.format_version = int(version)
         policy.max_mates = layout_spec.n_robots - 1
         policy.hidden_size = hidden
@@ -326,6 +338,8 @@ class OnnxPolicy:
         else:
             h_next = h
         self.last_nonfinite = ~np.isfinite(raw).all(axis=-1)
+        if self.gain != 1.0:
+            raw = raw * np.float32(self.gain)
         action = clip_action(raw, self.v_max).astype(np.float32, copy=False)
         if self.safety is not None:
             commanded = action

@@ -36,6 +36,7 @@ import torch
 from torch import nn
 
 from mrnav_ros.console import console_main
+from mrnav_ros.core.command_gain import CommandGain, CommandGainError, parse_gain_options
 from mrnav_ros.core.escape import (
     EscapeConfig,
     EscapeConfigError,
@@ -90,15 +91,19 @@ class _DeterministicPolicy(nn.Module):
 def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
                   training: dict[str, Any], safety: SafetyFilter | None = None,
                   escape: EscapeConfig | None = None,
-                  team_sizes: tuple[int, int] | None = None) -> Path:
+                  team_sizes: tuple[int, int] | None = None,
+                  gain: CommandGain | None = None) -> Path:
     """Write ``onnx_path`` and its sidecar (each atomically); returns ``onnx_path``.
 
     ``safety``: the lidar safety filter the policy was trained behind (sidecar key
     ``safety_filter``; null when none). ``escape``: the stall escape the model is deployed
-    with (``stall_escape``; :mod:`mrnav_ros.core.escape`; null when none). The runtime applies
-    both by default. ``team_sizes``: the teams the model serves, ``(min, max)`` robots
-    (default: ``spec``'s size only); ``spec`` is the largest team's, whose layout the graph
-    reads (smaller teams are padded and masked, ``core.observation.pad_teammates``).
+    with (``stall_escape``; :mod:`mrnav_ros.core.escape`; null when none). ``gain``: the
+    command gain per team size (``command_gain``; :mod:`mrnav_ros.core.command_gain`; the key
+    is left out when every size runs at 1, so such a sidecar is what older runtimes read). The
+    runtime applies all three by default. ``team_sizes``: the teams the model serves,
+    ``(min, max)`` robots (default: ``spec``'s size only); ``spec`` is the largest team's,
+    whose layout the graph reads (smaller teams are padded and masked,
+    ``core.observation.pad_teammates``).
     """
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
@@ -149,6 +154,9 @@ def export_policy(policy: RobotPolicy, spec: TeamSpec, onnx_path: str | Path,
         "stall_escape": None if escape is None else escape.to_dict(),
         "training": training,
     }
+    recorded_gain = None if gain is None else gain.to_dict()
+    if recorded_gain is not None:
+        sidecar["command_gain"] = recorded_gain
     return stamp(onnx_path, sidecar)
 
 
@@ -160,8 +168,11 @@ behind it (``PPOConfig.stall_escape``), else none."""
 def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = None,
                       escape: EscapeConfig | None | str = AS_TRAINED,
                       team_sizes: tuple[int, int] | None = None,
-                      escape_options: Sequence[str] = ()) -> Path:
+                      escape_options: Sequence[str] = (),
+                      gain: CommandGain | None = None) -> Path:
     """Export the policy stored in a training checkpoint (file or run directory).
+
+    ``gain``: the command gain to record (:func:`export_policy`; None: none).
 
     ``escape``: the stall escape to record in the sidecar; :data:`AS_TRAINED` (the default)
     records its default settings when the run trained behind it and none otherwise.
@@ -193,7 +204,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     out = Path(onnx_path) if onnx_path is not None else checkpoint.parent / "policy.onnx"
     if "distill" in state:  # a mrnav-distill checkpoint: its student, trained without PPO
         return _export_student(state, spec, out, _escape(escape, checkpoint_config(state),
-                                                         escape_options), team_sizes)
+                                                         escape_options), team_sizes, gain)
     cfg = checkpoint_config(state)
     policy = make_policy(spec, init_std=cfg["init_std"], frame=cfg["policy_frame"],
                          hidden=config_hidden(cfg))
@@ -213,7 +224,7 @@ def export_checkpoint(checkpoint: str | Path, onnx_path: str | Path | None = Non
     }
     safety = config_safety_filter(cfg)
     return export_policy(policy, spec, out, training, safety,
-                         _escape(escape, cfg, escape_options), team_sizes)
+                         _escape(escape, cfg, escape_options), team_sizes, gain)
 
 
 def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any],
@@ -237,7 +248,8 @@ def _escape(escape: EscapeConfig | None | str, cfg: dict[str, Any],
 
 def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
                     escape: EscapeConfig | None,
-                    team_sizes: tuple[int, int] | None = None) -> Path:
+                    team_sizes: tuple[int, int] | None = None,
+                    gain: CommandGain | None = None) -> Path:
     """Export the student of a ``mrnav-distill`` checkpoint (DAgger: no PPO config, no sigma)."""
     cfg = checkpoint_config(state)
     policy = make_policy(spec, frame=cfg["policy_frame"], hidden=config_hidden(cfg))
@@ -246,7 +258,7 @@ def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
                 "teacher": state["teacher"], "iterations": state["iteration"],
                 "wall_time_s": state["elapsed"], "config": cfg}
     return export_policy(policy, spec, out, training, config_safety_filter(cfg), escape,
-                         team_sizes)
+                         team_sizes, gain)
 
 
 def policy_from_onnx(onnx_path: str | Path, spec: TeamSpec) -> tuple[RobotPolicy, dict[str, Any]]:
@@ -336,9 +348,15 @@ def main(argv: list[str] | None = None) -> int:
                         "angle=75 growth=2; KEY@N=VALUE for teams of N robots only, e.g. "
                         "progress@2=0.8); needs an escape: --stall-escape on, or a run "
                         "trained behind it")
+    parser.add_argument("--command-gain", nargs="+", default=[], metavar="GAIN",
+                        help="record a gain on the commands before the clip and the filter "
+                        "(mrnav_ros.core.command_gain): K for every team size, N=K for teams "
+                        "of N robots (e.g. 2=1.3 5=1.6); default: none (1)")
     args = parser.parse_args(argv)
-    if args.restamp and (args.stall_escape is not None or args.stall_escape_options):
-        parser.error("--stall-escape re-exports from a checkpoint; --restamp keeps the sidecar")
+    if args.restamp and (args.stall_escape is not None or args.stall_escape_options
+                         or args.command_gain):
+        parser.error("--stall-escape and --command-gain re-export from a checkpoint; "
+                     "--restamp keeps the sidecar")
     if args.restamp and args.out is not None:
         parser.error("--restamp re-stamps the model and its sidecar in place; copy them first "
                      "to keep the originals (--out does not apply)")
@@ -349,9 +367,10 @@ def main(argv: list[str] | None = None) -> int:
     escape = (AS_TRAINED if args.stall_escape is None
               else parse_escape_choice(args.stall_escape))
     try:
+        gain = parse_gain_options(args.command_gain) if args.command_gain else None
         path = export_checkpoint(args.checkpoint, args.out, escape,  # type: ignore[arg-type]
-                                 args.team_sizes, args.stall_escape_options)
-    except EscapeConfigError as exc:
+                                 args.team_sizes, args.stall_escape_options, gain)
+    except (EscapeConfigError, CommandGainError) as exc:
         parser.error(str(exc))
     print(f"exported {path} and {sidecar_path(path)}")
     return 0
