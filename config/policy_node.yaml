@@ -52,6 +52,9 @@
     stall_escape: model           # map-free stall escape before the policy (not in the paper):
                                   #   model = as the model's sidecar records, on, or off
                                   #   (mrnav_ros.core.escape)
+    command_gain: model           # gain on the commands before the clip and the filter (not in
+                                  #   the paper): model = what the sidecar records for the
+                                  #   team's size, or off (mrnav_ros.core.command_gain)
     memory_reset_distance: 0.5    # [m] a recurrent model's state h is zeroed when the goal
                                   #   moves farther than this (and at start); a stale tick
                                   #   does not advance it (mrnav_ros.nodes.memory)

@@ -47,6 +47,8 @@ def test_booleans_come_back_as_the_on_off_text() -> None:
     (["safety_filter:=off", "stall_escape:=on"], "off", "on"),
     (["safety_filter_age:=off"], None, None),
     (["safety_filter_age:=on"], None, None),
+    (["command_gain:=off"], None, None),
+    (["command_gain:=model"], None, None),
 ])
 def test_policy_node_takes_its_documented_values(typed: list[str], safety: str | None,
                                                  escape: str | None) -> None:
@@ -64,6 +66,7 @@ def test_policy_node_takes_its_documented_values(typed: list[str], safety: str |
             elif escape == "on":
                 assert node.escape is not None
             assert node.safety_age == ("safety_filter_age:=off" not in typed)
+            assert node.policy.gain == 1.0  # a team of three runs the shipped model at 1
         finally:
             node.destroy_node()
 
