@@ -27,13 +27,24 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.spec import team_size_key
 
-__all__ = ["GAIN_MAX", "CommandGain", "CommandGainError", "parse_gain_choice",
+__all__ = ["GAIN_MAX", "CommandGain", "CommandGainError", "gained_action", "parse_gain_choice",
            "parse_gain_options", "resolve_gain"]
 
 GAIN_MAX = 4.0
 """Largest gain accepted: beyond it every command of a trained policy is at ``v_max``."""
+
+
+def gained_action(raw: Any, gain: float, v_max: float) -> np.ndarray:
+    """The command at ``gain``: ``clip_action(gain * raw, v_max)`` (gain 1: the plain clip).
+
+    ``raw`` is the network's output ``(..., 2)``; float32 stays float32.
+    """
+    if gain != 1.0:
+        raw = np.asarray(raw) * np.float32(gain)
+    return clip_action(raw, v_max)
 
 
 class CommandGainError(ValueError):

@@ -29,10 +29,10 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from mrnav_ros.core.command_gain import CommandGain
+from mrnav_ros.core.command_gain import CommandGain, gained_action
 from mrnav_ros.core.escape import EscapeConfig, StallEscape
 from mrnav_ros.core.guide import with_goal
-from mrnav_ros.core.observation import clip_action, pad_teammates
+from mrnav_ros.core.observation import pad_teammates
 from mrnav_ros.core.safety import SafetyFilter, interventions
 from mrnav_ros.core.scenarios import Scenario
 from mrnav_ros.core.spec import TeamSpec
@@ -235,10 +235,7 @@ class TorchPolicyController(RowPolicyController):
                 mean, self._state = self.policy.step(x, self._state, mask)
             else:
                 mean = self.policy(x, mask)
-        raw = mean.cpu().numpy()
-        if self.gain != 1.0:
-            raw = raw * np.float32(self.gain)
-        action = clip_action(raw, self.spec.v_max)
+        action = gained_action(mean.cpu().numpy(), self.gain, self.spec.v_max)
         if self.safety is not None:
             commanded = action
             action = self.safety.apply(action, rows, self.spec)

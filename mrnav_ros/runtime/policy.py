@@ -34,11 +34,15 @@ from typing import Any
 
 import numpy as np
 
-from mrnav_ros.core.command_gain import CommandGain, CommandGainError, resolve_gain
+from mrnav_ros.core.command_gain import (
+    CommandGain,
+    CommandGainError,
+    gained_action,
+    resolve_gain,
+)
 from mrnav_ros.core.escape import EscapeConfig, EscapeConfigError, resolve_escape
 from mrnav_ros.core.observation import (
     action_description,
-    clip_action,
     observation_description,
     pad_teammates,
 )
@@ -338,9 +342,7 @@ class OnnxPolicy:
         else:
             h_next = h
         self.last_nonfinite = ~np.isfinite(raw).all(axis=-1)
-        if self.gain != 1.0:
-            raw = raw * np.float32(self.gain)
-        action = clip_action(raw, self.v_max).astype(np.float32, copy=False)
+        action = gained_action(raw, self.gain, self.v_max).astype(np.float32, copy=False)
         if self.safety is not None:
             commanded = action
             if moving is not None:
