@@ -246,3 +246,102 @@ def test_the_sensed_teacher_labels_a_recurrent_students_rollout(tmp_path) -> Non
     assert trainer.data.steps == 6 * 3 * SPEC.n_robots
     assert np.isfinite(trainer.data.labels).all()
     assert trainer.teacher.computed >= RECURRENT["num_envs"]  # every episode planned once
+
+
+# --- a deployed model as the teacher (mrnav_ros.train.model_teacher) -----------------------
+SHIPPED = "models/mrnav_policy.onnx"
+SHIPPED_CHECKPOINT = "models/resume/filter_anchor_s13.pt"
+
+
+def test_a_model_teacher_labels_its_command_behind_its_gain_and_filter(tmp_path) -> None:
+    from mrnav_ros.core.safety import SafetyFilter
+    from mrnav_ros.runtime.policy import OnnxPolicy
+    from mrnav_ros.train.export import main as export_main
+
+    model = tmp_path / "teacher.onnx"  # the shipped weights, teams of two at gain 1.3
+    assert export_main([SHIPPED_CHECKPOINT, "--team-sizes", "2", "6", "--command-gain", "2=1.3",
+                        "--out", str(model)]) == 0
+    pair = TeamSpec(n_robots=2)
+    cfg = DistillConfig(**{**TINY, "iterations": 1, "teacher_model": str(model),
+                           "teacher_margin": 0.3})
+    trainer = DistillTrainer(cfg, pair, tmp_path / "r")
+    assert trainer.teacher.gain == 1.3
+    assert trainer.teacher.label_safety.margin == 0.3
+    assert trainer.teacher.deploy_safety.margin == 0.05  # what the student is deployed with
+    assert trainer.teacher.escape is not None
+    first_obs = trainer.obs.copy()
+    trainer.rollout()
+    rows = TINY["num_envs"] * pair.n_robots
+    wider = OnnxPolicy.load(model, pair, escape=None,
+                            safety=SafetyFilter(margin=0.3, teammates=True))
+    expected = wider.act(first_obs.reshape(rows, -1))
+    np.testing.assert_allclose(trainer.data.labels[:rows], expected, atol=1e-6)
+    # Close to a wall the label is the filtered command, not the gained network's.
+    obs = first_obs.reshape(rows, -1)[:1].copy()
+    obs[0, -pair.n_beams:] = 0.6
+    raw = OnnxPolicy.load(model, pair, escape=None, safety=None).act(obs)
+    label = trainer.teacher.actions(np.repeat(obs[None], TINY["num_envs"], 0).reshape(
+        TINY["num_envs"], 1, -1).repeat(2, 1), np.ones(TINY["num_envs"], bool))[0, 0]
+    assert np.linalg.norm(label) < np.linalg.norm(raw[0]) - 0.1
+
+
+def test_a_recurrent_model_teacher_carries_its_state_and_zeroes_it_at_a_start(tmp_path) -> None:
+    from mrnav_ros.train.model_teacher import ModelTeacher
+
+    run = tmp_path / "rec"
+    DistillTrainer(DistillConfig(**RECURRENT), SPEC, run).train()
+    model = export_student(run / CHECKPOINT_NAME, tmp_path / "rec.onnx")
+    teacher = ModelTeacher(model, SPEC, n_envs=2)
+    obs = np.random.default_rng(1).uniform(0, 1.5, (2, SPEC.n_robots, SPEC.obs_dim))
+    fresh = teacher.actions(obs, np.ones(2, bool))
+    carried = teacher.actions(obs, np.zeros(2, bool))
+    assert np.abs(teacher.state).max() > 0
+    assert not np.allclose(carried, fresh)  # the state moved on
+    np.testing.assert_array_equal(teacher.actions(obs, np.ones(2, bool)), fresh)  # zeroed
+    with pytest.raises(ValueError, match="obs must be"):
+        teacher.actions(obs[:1], np.ones(1, bool))
+
+
+def test_the_student_starts_from_a_checkpoint_at_a_gain(tmp_path) -> None:
+    from mrnav_ros.train.networks import make_policy
+
+    source = load_checkpoint(SHIPPED_CHECKPOINT)
+    original = make_policy(SPEC, frame="goal", hidden=0)
+    original.load_state_dict(source["policy"])
+    cfg = DistillConfig(**{**TINY, "teacher_model": SHIPPED, "init_from": SHIPPED_CHECKPOINT,
+                           "init_gain": 2.0})
+    trainer = DistillTrainer(cfg, SPEC, tmp_path / "r")
+    obs = torch.as_tensor(trainer.obs.reshape(-1, SPEC.obs_dim))
+    with torch.no_grad():
+        torch.testing.assert_close(trainer.policy(obs), 2.0 * original(obs))
+    # The checkpoint records the filter and the escape the student is deployed with, so
+    # that mrnav-export writes them into the sidecar.
+    trainer.train()
+    saved = load_checkpoint(tmp_path / "r" / CHECKPOINT_NAME)
+    assert saved["config"]["safety_margin"] == 0.05 and saved["config"]["stall_escape"]
+    sidecar = json.loads(export_student(tmp_path / "r" / CHECKPOINT_NAME, tmp_path / "s.onnx")
+                         .with_suffix(".json").read_text())
+    assert sidecar["safety_filter"]["margin"] == 0.05 and sidecar["safety_filter"]["teammates"]
+    assert sidecar["stall_escape"] is not None
+    # A resume takes the run's own weights and does not need the starting checkpoint again.
+    resumed = DistillTrainer.resume(tmp_path / "r", iterations=3)
+    for key, value in saved["policy"].items():
+        torch.testing.assert_close(resumed.policy.state_dict()[key], value)
+
+
+def test_model_teacher_settings_are_checked(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="teacher_sensing"):
+        DistillConfig(teacher_model=SHIPPED, teacher_sensing="seen")
+    with pytest.raises(ConfigError, match="init_gain"):
+        DistillConfig(init_gain=0.0)
+    with pytest.raises(ConfigError, match="teacher_margin"):
+        DistillConfig(teacher_margin=float("nan"))
+    with pytest.raises(ConfigError, match="hidden=0"):
+        DistillTrainer(DistillConfig(**{**RECURRENT, "init_from": SHIPPED_CHECKPOINT}), SPEC,
+                       tmp_path / "a")
+    with pytest.raises(ConfigError, match="no checkpoint"):
+        DistillTrainer(DistillConfig(**{**TINY, "init_from": str(tmp_path / "none.pt")}), SPEC,
+                       tmp_path / "b")
+    with pytest.raises(ConfigError, match="teacher_model"):
+        DistillTrainer(DistillConfig(**{**TINY, "teacher_model": str(tmp_path / "x.onnx")}),
+                       SPEC, tmp_path / "c")

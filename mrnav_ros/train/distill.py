@@ -18,10 +18,20 @@ iteration (Ross et al. 2011, "A reduction of imitation learning to no-regret onl
    last command, which predicts the next one well, and a student that leans on it copies its
    own mistakes (causal confusion, de Haan et al. 2019). :func:`vel_reliance` measures it.
 
+The teacher is the planner (:mod:`mrnav_ros.sim.teacher`) on the map or on what the team has
+sensed (``teacher_sensing``), or, with ``teacher_model``, an exported model behind its command
+gain and its safety filter (:mod:`mrnav_ros.train.model_teacher`): distilling the shield, and
+the gain, into a student that starts from that model's own checkpoint (``init_from``, with its
+mean head times ``init_gain``).
+
 Every ``eval_every`` iterations the student is evaluated on the validation200 suite with the
 deterministic mean and no safety filter, and ``best.pt`` keeps the best by (success,
-efficiency). ``checkpoint.pt`` is written atomically every ``checkpoint_every`` iterations; a
-run resumes from it with ``mrnav-distill --resume RUN_DIR`` (the aggregated rows live in
+efficiency). A student of a model teacher is validated as it is deployed, behind the model's
+recorded stall escape, without and with its recorded filter, and selected on both
+(:func:`~mrnav_ros.train.validation.selection_key`).
+
+``checkpoint.pt`` is written atomically every ``checkpoint_every`` iterations; a run resumes
+from it with ``mrnav-distill --resume RUN_DIR`` (the aggregated rows live in
 ``RUN_DIR/data.npz``; without that file the run goes on with an empty data set). Checkpoints
 carry a PPO config and a fresh value network, so ``mrnav-train --init-from RUN_DIR/best.pt``
 fine-tunes the student with the paper's PPO.
@@ -49,7 +59,14 @@ from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
 from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
-from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME
+from mrnav_ros.train.checkpoints import (
+    BEST_NAME,
+    CHECKPOINT_NAME,
+    checkpoint_config,
+    config_hidden,
+    load_checkpoint,
+)
+from mrnav_ros.train.model_teacher import ModelTeacher
 from mrnav_ros.train.networks import RobotPolicy, TeamValue, make_policy
 from mrnav_ros.train.sequences import RowData, SequenceData
 from mrnav_ros.train.validation import NO_SELECTION, selection_key, stored_selection, validate
@@ -107,6 +124,19 @@ class DistillConfig:
     """What the teacher plans on: the map (``map``), what the team has sensed this episode
     (``seen``) or what each robot has sensed itself (``own``;
     :mod:`mrnav_ros.sim.sensed_teacher`)."""
+    teacher_model: str = ""
+    """An exported model (``.onnx`` with its sidecar) that labels the states instead of the
+    planner: its command at its recorded gain behind its safety filter
+    (:mod:`mrnav_ros.train.model_teacher`); empty: the planner."""
+    teacher_margin: float = -1.0
+    """The clearance [m] of the filter the model teacher's labels are computed behind;
+    negative: the filter its sidecar records."""
+    init_from: str = ""
+    """A checkpoint whose policy starts the student (same ``hidden`` and ``policy_frame``);
+    empty: a fresh network."""
+    init_gain: float = 1.0
+    """Factor on the starting policy's mean head (a student that starts at a teacher's command
+    gain)."""
 
     def __post_init__(self) -> None:
         """Reject meaningless values with a message naming the field."""
@@ -121,6 +151,15 @@ class DistillConfig:
                     raise ConfigError(f"DistillConfig.teacher_sensing: map, seen or own, got "
                                       f"{value!r}")
                 continue
+            if f.name in ("teacher_model", "init_from"):
+                if not isinstance(value, str):
+                    raise ConfigError(f"DistillConfig.{f.name}: a path, got {value!r}")
+                continue
+            if f.name == "teacher_margin":
+                if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                        or not math.isfinite(value):
+                    raise ConfigError(f"DistillConfig.teacher_margin: invalid value {value!r}")
+                continue
             if f.type in ("int", int):
                 least = 0 if f.name in ("seed", "eval_every", "pool_seed", "hidden") else 1
                 ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) \
@@ -132,6 +171,11 @@ class DistillConfig:
                     and math.isfinite(value) and value >= 0
             if not ok:
                 raise ConfigError(f"DistillConfig.{f.name}: invalid value {value!r}")
+        if not self.init_gain > 0:
+            raise ConfigError(f"DistillConfig.init_gain: must be > 0, got {self.init_gain!r}")
+        if self.teacher_model and self.teacher_sensing != "map":
+            raise ConfigError("DistillConfig: teacher_model replaces the planner; leave "
+                              f"teacher_sensing at map (got {self.teacher_sensing!r})")
         if self.hidden and self.num_steps % self.sequence:
             raise ConfigError(f"DistillConfig.sequence: {self.sequence} does not divide "
                               f"num_steps {self.num_steps}")
@@ -190,7 +234,9 @@ class DistillTrainer:
     """One DAgger run: ``train()`` runs it to its budget, checkpointing as it goes."""
 
     def __init__(self, cfg: DistillConfig, spec: TeamSpec, run_dir: str | Path,
-                 teacher: TeacherConfig | None = None, command: list[str] | None = None) -> None:
+                 teacher: TeacherConfig | None = None, command: list[str] | None = None,
+                 init: bool = True) -> None:
+        """A new run (``init``: start the student from ``cfg.init_from``; a resume does not)."""
         self.cfg = cfg
         self.spec = spec
         self.teacher_cfg = teacher or TeacherConfig()
@@ -213,15 +259,52 @@ class DistillTrainer:
             spec, cfg.num_envs, scenes=SceneSource.pool(cfg.pool_size, seed=cfg.pool_seed,
                                                         symmetries=cfg.symmetries),
             horizon=cfg.horizon, seed=cfg.seed, backend="fused")
-        self.teacher: TeacherFields | SensedTeacherFields = (
-            SensedTeacherFields(spec, cfg.num_envs, self.teacher_cfg, cfg.teacher_sensing)
-            if cfg.teacher_sensing != "map"
-            else TeacherFields(spec, cfg.num_envs, self.teacher_cfg))
+        self.teacher: TeacherFields | SensedTeacherFields | ModelTeacher
+        if cfg.teacher_model:
+            self.teacher = ModelTeacher(cfg.teacher_model, spec, cfg.num_envs,
+                                        cfg.teacher_margin)
+        elif cfg.teacher_sensing != "map":
+            self.teacher = SensedTeacherFields(spec, cfg.num_envs, self.teacher_cfg,
+                                               cfg.teacher_sensing)
+        else:
+            self.teacher = TeacherFields(spec, cfg.num_envs, self.teacher_cfg)
+        if init and cfg.init_from:
+            self._init_student(Path(cfg.init_from), cfg.init_gain)
         self.obs = self.world.reset(seed=cfg.seed)
         self._assign(np.arange(cfg.num_envs))
         # The student's state per robot (recurrent students) and the episode-start flags.
         self.h = torch.zeros(cfg.num_envs * spec.n_robots, max(cfg.hidden, 1))
         self.starts = np.ones(cfg.num_envs, np.bool_)
+
+    def _init_student(self, path: Path, gain: float) -> None:
+        """Start the student from the policy of the checkpoint ``path``, mean head x ``gain``."""
+        path = path / CHECKPOINT_NAME if path.is_dir() else path
+        if not path.is_file():
+            raise ConfigError(f"init_from: {path}: no checkpoint there")
+        state = load_checkpoint(path)
+        saved = checkpoint_config(state)
+        if config_hidden(saved) != self.cfg.hidden \
+                or saved.get("policy_frame", "body") != self.cfg.policy_frame:
+            raise ConfigError(f"init_from: {path} holds a policy with hidden="
+                              f"{config_hidden(saved)}, policy_frame="
+                              f"{saved.get('policy_frame', 'body')!r}; this run has hidden="
+                              f"{self.cfg.hidden}, policy_frame={self.cfg.policy_frame!r}")
+        try:
+            self.policy.load_state_dict(state["policy"])
+        except RuntimeError as exc:
+            raise ConfigError(f"init_from: {path}: {exc}") from None
+        with torch.no_grad():
+            self.policy.mean_head.weight.mul_(gain)
+            self.policy.mean_head.bias.mul_(gain)
+
+    @property
+    def validation_prefixes(self) -> tuple[str, ...]:
+        """The validations a checkpoint is selected on.
+
+        ``val`` (no filter), and ``fval`` (behind the deployed filter) for a model teacher's
+        student.
+        """
+        return ("val", "fval") if isinstance(self.teacher, ModelTeacher) else ("val",)
 
     # --- the story: rollout, label, aggregate, fit ------------------------------------------
     def _assign(self, envs: np.ndarray) -> None:
@@ -257,7 +340,9 @@ class DistillTrainer:
         h0_out = np.empty((cfg.num_steps // length, e_n, n, self.h.shape[-1]), np.float32)
         wins = ends = 0
         for t in range(cfg.num_steps):
-            labels = self.teacher.actions(self.world.positions, self.world.headings)
+            labels = (self.teacher.actions(self.obs, self.starts)
+                      if isinstance(self.teacher, ModelTeacher)
+                      else self.teacher.actions(self.world.positions, self.world.headings))
             obs_out[t], lab_out[t], starts_out[t] = self.obs, labels, self.starts
             keep = torch.as_tensor(np.repeat(~self.starts, n), dtype=torch.float32)
             self.h = self.h * keep.unsqueeze(-1)
@@ -316,8 +401,19 @@ class DistillTrainer:
                 "rows": float(self.data.steps), "lr": lr}
 
     def validate(self) -> dict[str, float]:
-        """The student on validation200 (deterministic mean, no safety filter)."""
-        return validate(self.policy, self.spec, horizon=self.cfg.horizon)
+        """The student on validation200 (deterministic mean, no safety filter).
+
+        A model teacher's student runs behind the teacher's recorded escape, and again behind
+        its recorded filter (``fval_*``), as it is deployed.
+        """
+        if not isinstance(self.teacher, ModelTeacher):
+            return validate(self.policy, self.spec, horizon=self.cfg.horizon)
+        escape, safety = self.teacher.escape, self.teacher.deploy_safety
+        row = validate(self.policy, self.spec, horizon=self.cfg.horizon, escape=escape)
+        if safety is not None:
+            row.update(validate(self.policy, self.spec, safety=safety, escape=escape,
+                                horizon=self.cfg.horizon, prefix="fval"))
+        return row
 
     def train(self) -> dict[str, float]:
         """Run iterations until the budget; checkpoint and log as it goes."""
@@ -334,7 +430,8 @@ class DistillTrainer:
             self.iteration += 1
             if cfg.eval_every and self.iteration % cfg.eval_every == 0:
                 row.update(self.validate())
-                key = selection_key(row)
+                key = selection_key(row, tuple(p for p in self.validation_prefixes
+                                               if f"{p}_success" in row))
                 if key > self.best:
                     self.best = key
                     self._save(self.run_dir / BEST_NAME, data=False)
@@ -356,7 +453,7 @@ class DistillTrainer:
             "format": FORMAT, "format_version": 1, "kind": "distill",
             # A PPO config, so that mrnav-train --init-from and mrnav-eval --checkpoint read it.
             "config": {"mode": "joint", "policy_frame": self.cfg.policy_frame,
-                       "hidden": self.cfg.hidden, "safety_margin": -1.0},
+                       "hidden": self.cfg.hidden, **self._deployment()},
             "distill": self.cfg.to_dict(), "teacher": self.teacher_cfg.to_dict(),
             "team_spec": self.spec.to_dict(), "command": self.command,
             "iteration": self.iteration, "elapsed": self.elapsed, "best": list(self.best),
@@ -366,6 +463,18 @@ class DistillTrainer:
             "numpy_rng": json.dumps(self.rng.bit_generator.state),
             "world_state": self.world.get_state() if hasattr(self.world, "get_state") else None,
         }
+
+    def _deployment(self) -> dict[str, Any]:
+        """What the student is deployed with, as PPO config keys (``mrnav-export`` records it).
+
+        A model teacher's filter and escape, else no filter.
+        """
+        if not isinstance(self.teacher, ModelTeacher) or self.teacher.deploy_safety is None:
+            return {"safety_margin": -1.0, "stall_escape": False}
+        safety = self.teacher.deploy_safety
+        return {"safety_margin": float(safety.margin), "safety_project": int(safety.n_project),
+                "safety_teammates": bool(safety.teammates),
+                "stall_escape": self.teacher.escape is not None}
 
     def _save(self, path: Path, data: bool) -> None:
         """Write ``path`` (and the data set) atomically."""
@@ -390,7 +499,7 @@ class DistillTrainer:
         spec = TeamSpec.from_dict(state["team_spec"], source=str(run_dir))
         trainer = cls(cfg, spec, run_dir, TeacherConfig(**{
             k: tuple(v) if isinstance(v, list) else v for k, v in state["teacher"].items()}),
-            command=state["command"])
+            command=state["command"], init=False)
         trainer.policy.load_state_dict(state["policy"])
         trainer.value.load_state_dict(state["value"])
         trainer.optimizer.load_state_dict(state["optimizer"])
