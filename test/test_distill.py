@@ -323,6 +323,10 @@ def test_the_student_starts_from_a_checkpoint_at_a_gain(tmp_path) -> None:
                          .with_suffix(".json").read_text())
     assert sidecar["safety_filter"]["margin"] == 0.05 and sidecar["safety_filter"]["teammates"]
     assert sidecar["stall_escape"] is not None
+    # The sidecar names the model that labelled the data, not the planner's settings.
+    teacher = sidecar["training"]["teacher"]
+    assert teacher["model"] == SHIPPED and teacher["gain"] == 1.0
+    assert teacher["onnx_sha256"] == json.loads(open(SHIPPED[:-5] + ".json").read())["onnx_sha256"]
     # A resume takes the run's own weights and does not need the starting checkpoint again.
     resumed = DistillTrainer.resume(tmp_path / "r", iterations=3)
     for key, value in saved["policy"].items():

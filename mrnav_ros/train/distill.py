@@ -455,6 +455,8 @@ class DistillTrainer:
             "config": {"mode": "joint", "policy_frame": self.cfg.policy_frame,
                        "hidden": self.cfg.hidden, **self._deployment()},
             "distill": self.cfg.to_dict(), "teacher": self.teacher_cfg.to_dict(),
+            "teacher_model": (self.teacher.describe() if isinstance(self.teacher, ModelTeacher)
+                              else None),
             "team_spec": self.spec.to_dict(), "command": self.command,
             "iteration": self.iteration, "elapsed": self.elapsed, "best": list(self.best),
             "history": self.history,

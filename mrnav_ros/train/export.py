@@ -255,7 +255,8 @@ def _export_student(state: dict[str, Any], spec: TeamSpec, out: Path,
     policy = make_policy(spec, frame=cfg["policy_frame"], hidden=config_hidden(cfg))
     policy.load_state_dict(state["policy"])
     training = {"command": state["command"], "method": "dagger", "distill": state["distill"],
-                "teacher": state["teacher"], "iterations": state["iteration"],
+                "teacher": state.get("teacher_model") or state["teacher"],
+                "iterations": state["iteration"],
                 "wall_time_s": state["elapsed"], "config": cfg}
     return export_policy(policy, spec, out, training, config_safety_filter(cfg), escape,
                          team_sizes, gain)

@@ -72,6 +72,19 @@ class ModelTeacher:
         """The command gain of the labels (the sidecar's, for this team size)."""
         return self.policy.gain
 
+    def describe(self) -> dict[str, Any]:
+        """What labelled the data, for checkpoints and sidecars.
+
+        The file and its digest, the gain and filter of the labels, and the filter and escape
+        the student is deployed with.
+        """
+        def record(value: Any) -> Any:
+            return None if value is None else value.to_dict()
+
+        return {"model": str(self.path), "onnx_sha256": self.policy.sidecar.get("onnx_sha256"),
+                "gain": self.gain, "label_filter": record(self.label_safety),
+                "deploy_filter": record(self.deploy_safety), "escape": record(self.escape)}
+
     def assign(self, env: int, *_: Any, **__: Any) -> None:
         """A new scene in environment ``env``: nothing to build (a model needs no map)."""
 
