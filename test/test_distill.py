@@ -346,6 +346,9 @@ def test_model_teacher_settings_are_checked(tmp_path) -> None:
     with pytest.raises(ConfigError, match="no checkpoint"):
         DistillTrainer(DistillConfig(**{**TINY, "init_from": str(tmp_path / "none.pt")}), SPEC,
                        tmp_path / "b")
+    with pytest.raises(ConfigError, match="another team"):  # 4 robots: another observation
+        DistillTrainer(DistillConfig(**{**TINY, "init_from": SHIPPED_CHECKPOINT}),
+                       TeamSpec(n_robots=4, connectivity="mst"), tmp_path / "d")
     with pytest.raises(ConfigError, match="teacher_model"):
         DistillTrainer(DistillConfig(**{**TINY, "teacher_model": str(tmp_path / "x.onnx")}),
                        SPEC, tmp_path / "c")

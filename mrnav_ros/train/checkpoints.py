@@ -19,11 +19,11 @@ import torch
 
 from mrnav_ros.core.escape import EscapeConfig
 from mrnav_ros.core.safety import SafetyFilter
-from mrnav_ros.core.spec import ConfigError
+from mrnav_ros.core.spec import SPEC_FIELDS_CHECKED, ConfigError, TeamSpec, spec_differences
 
 __all__ = ["BEST_NAME", "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "SAFE_GLOBALS",
            "checkpoint_config", "config_escape", "config_hidden", "config_safety_filter",
-           "load_checkpoint"]
+           "load_checkpoint", "load_init_checkpoint"]
 
 CHECKPOINT_NAME = "checkpoint.pt"
 """The checkpoint's file name in a run directory."""
@@ -95,3 +95,34 @@ def config_escape(config: dict[str, Any]) -> EscapeConfig | None:
     a checkpoint and ``mrnav-eval --checkpoint``.
     """
     return EscapeConfig() if config.get("stall_escape") else None
+
+
+def load_init_checkpoint(source: str | Path, spec: TeamSpec, hidden: int, frame: str
+                         ) -> tuple[dict[str, Any], Path, TeamSpec]:
+    """The checkpoint a run starts its policy from (``init_from``): ``(state, path, its spec)``.
+
+    ``source`` is a checkpoint file or a run directory holding one. ConfigError, naming
+    ``init_from``, when there is none, when it was trained for another observation or action
+    than ``spec``'s, or when its policy's ``hidden`` size or ``policy_frame`` differ from this
+    run's. The one check, used by the PPO trainer and the distiller.
+    """
+    path = Path(source)
+    path = path / CHECKPOINT_NAME if path.is_dir() else path
+    if not path.is_file():
+        raise ConfigError(f"init_from: {path}: no checkpoint there")
+    state = load_checkpoint(path)
+    theirs = TeamSpec.from_dict(state["team_spec"], source=str(path))
+    diffs = spec_differences(theirs.to_dict(), spec, SPEC_FIELDS_CHECKED,
+                             ("checkpoint", "this run"))
+    if diffs:
+        raise ConfigError(f"init_from: {path} was trained for another team (observation "
+                          f"or action): " + "; ".join(diffs))
+    saved = checkpoint_config(state)
+    if config_hidden(saved) != hidden:
+        raise ConfigError(f"init_from: {path} holds a policy with hidden="
+                          f"{config_hidden(saved)} (0: reactive), this run has hidden="
+                          f"{hidden}; set hidden: {config_hidden(saved)}")
+    if saved.get("policy_frame", "body") != frame:
+        raise ConfigError(f"init_from: {path} has policy_frame="
+                          f"{saved.get('policy_frame', 'body')!r}, this run {frame!r}")
+    return state, path, theirs

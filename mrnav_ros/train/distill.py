@@ -54,18 +54,13 @@ import torch
 
 from mrnav_ros.console import console_main
 from mrnav_ros.core.observation import clip_action, obs_slices
+from mrnav_ros.core.safety import SafetyFilter
 from mrnav_ros.core.spec import ConfigError, TeamSpec, parse_overrides
 from mrnav_ros.sim.sensed_teacher import SensedTeacherFields
 from mrnav_ros.sim.teacher import TeacherConfig
 from mrnav_ros.sim.teacher_fields import TeacherFields
 from mrnav_ros.sim.world import BatchedWorld, SceneSource
-from mrnav_ros.train.checkpoints import (
-    BEST_NAME,
-    CHECKPOINT_NAME,
-    checkpoint_config,
-    config_hidden,
-    load_checkpoint,
-)
+from mrnav_ros.train.checkpoints import BEST_NAME, CHECKPOINT_NAME, load_init_checkpoint
 from mrnav_ros.train.model_teacher import ModelTeacher
 from mrnav_ros.train.networks import RobotPolicy, TeamValue, make_policy
 from mrnav_ros.train.sequences import RowData, SequenceData
@@ -278,17 +273,8 @@ class DistillTrainer:
 
     def _init_student(self, path: Path, gain: float) -> None:
         """Start the student from the policy of the checkpoint ``path``, mean head x ``gain``."""
-        path = path / CHECKPOINT_NAME if path.is_dir() else path
-        if not path.is_file():
-            raise ConfigError(f"init_from: {path}: no checkpoint there")
-        state = load_checkpoint(path)
-        saved = checkpoint_config(state)
-        if config_hidden(saved) != self.cfg.hidden \
-                or saved.get("policy_frame", "body") != self.cfg.policy_frame:
-            raise ConfigError(f"init_from: {path} holds a policy with hidden="
-                              f"{config_hidden(saved)}, policy_frame="
-                              f"{saved.get('policy_frame', 'body')!r}; this run has hidden="
-                              f"{self.cfg.hidden}, policy_frame={self.cfg.policy_frame!r}")
+        state, path, _ = load_init_checkpoint(path, self.spec, self.cfg.hidden,
+                                              self.cfg.policy_frame)
         try:
             self.policy.load_state_dict(state["policy"])
         except RuntimeError as exc:
@@ -301,10 +287,15 @@ class DistillTrainer:
     def validation_prefixes(self) -> tuple[str, ...]:
         """The validations a checkpoint is selected on.
 
-        ``val`` (no filter), and ``fval`` (behind the deployed filter) for a model teacher's
-        student.
+        ``val`` (no filter), and ``fval`` (behind the deployed filter) for the student of a
+        model teacher that records one: what :meth:`validate` reports.
         """
-        return ("val", "fval") if isinstance(self.teacher, ModelTeacher) else ("val",)
+        return ("val", "fval") if self._deploy_safety is not None else ("val",)
+
+    @property
+    def _deploy_safety(self) -> SafetyFilter | None:
+        """The filter the student is deployed with: a model teacher's recorded one, else none."""
+        return self.teacher.deploy_safety if isinstance(self.teacher, ModelTeacher) else None
 
     # --- the story: rollout, label, aggregate, fit ------------------------------------------
     def _assign(self, envs: np.ndarray) -> None:
@@ -408,11 +399,11 @@ class DistillTrainer:
         """
         if not isinstance(self.teacher, ModelTeacher):
             return validate(self.policy, self.spec, horizon=self.cfg.horizon)
-        escape, safety = self.teacher.escape, self.teacher.deploy_safety
+        escape = self.teacher.escape
         row = validate(self.policy, self.spec, horizon=self.cfg.horizon, escape=escape)
-        if safety is not None:
-            row.update(validate(self.policy, self.spec, safety=safety, escape=escape,
-                                horizon=self.cfg.horizon, prefix="fval"))
+        if self._deploy_safety is not None:
+            row.update(validate(self.policy, self.spec, safety=self._deploy_safety,
+                                escape=escape, horizon=self.cfg.horizon, prefix="fval"))
         return row
 
     def train(self) -> dict[str, float]:
@@ -430,8 +421,7 @@ class DistillTrainer:
             self.iteration += 1
             if cfg.eval_every and self.iteration % cfg.eval_every == 0:
                 row.update(self.validate())
-                key = selection_key(row, tuple(p for p in self.validation_prefixes
-                                               if f"{p}_success" in row))
+                key = selection_key(row, self.validation_prefixes)
                 if key > self.best:
                     self.best = key
                     self._save(self.run_dir / BEST_NAME, data=False)
@@ -471,9 +461,10 @@ class DistillTrainer:
 
         A model teacher's filter and escape, else no filter.
         """
-        if not isinstance(self.teacher, ModelTeacher) or self.teacher.deploy_safety is None:
+        safety = self._deploy_safety
+        if safety is None:
             return {"safety_margin": -1.0, "stall_escape": False}
-        safety = self.teacher.deploy_safety
+        assert isinstance(self.teacher, ModelTeacher)
         return {"safety_margin": float(safety.margin), "safety_project": int(safety.n_project),
                 "safety_teammates": bool(safety.teammates),
                 "stall_escape": self.teacher.escape is not None}

@@ -81,7 +81,6 @@ from mrnav_ros.core.guide import with_goal
 from mrnav_ros.core.metrics import EpisodeStatus
 from mrnav_ros.core.observation import clip_action
 from mrnav_ros.core.spec import (
-    SPEC_FIELDS_CHECKED,
     ConfigError,
     TeamSpec,
     load_yaml_mapping,
@@ -92,8 +91,8 @@ from mrnav_ros.train.checkpoints import (
     BEST_NAME,
     CHECKPOINT_NAME,
     checkpoint_config,
-    config_hidden,
     load_checkpoint,
+    load_init_checkpoint,
 )
 from mrnav_ros.train.config import PPOConfig
 from mrnav_ros.train.lanes import RolloutBuffer, TeamLane, lane_specs
@@ -288,36 +287,19 @@ class PPOTrainer:
                                   f"{policy.encoder.frame!r}, this run {self.cfg.policy_frame!r}")
             self.policy.load_state_dict(policy.state_dict())
             return
-        path = path / CHECKPOINT_NAME if path.is_dir() else path
-        if not path.is_file():
-            raise ConfigError(f"init_from: {path}: no checkpoint there")
-        state = load_checkpoint(path)
-        theirs = TeamSpec.from_dict(state["team_spec"], source=str(path))
-        labels = ("checkpoint", "this run")
-        diffs = spec_differences(theirs.to_dict(), self.spec, SPEC_FIELDS_CHECKED, labels)
-        if diffs:
-            raise ConfigError(f"init_from: {path} was trained for another team (observation "
-                              f"or action): " + "; ".join(diffs))
+        state, path, theirs = load_init_checkpoint(path, self.spec, self.cfg.hidden,
+                                                   self.cfg.policy_frame)
         # Reward weights, dt, arena or d may change: fine-tuning under another reward.
+        labels = ("checkpoint", "this run")
         self.init_spec_changes = spec_differences(theirs.to_dict(), self.spec, labels=labels)
         if self.init_spec_changes:
             print(f"init_from: {path}: team spec changes: " + "; ".join(self.init_spec_changes),
                   file=sys.stderr, flush=True)
         saved = checkpoint_config(state)
-        if config_hidden(saved) != self.cfg.hidden:
-            raise ConfigError(f"init_from: {path} holds a policy with hidden="
-                              f"{config_hidden(saved)} (0: reactive), this run has hidden="
-                              f"{self.cfg.hidden}; set hidden: {config_hidden(saved)}")
-        for key in ("policy_frame", "mode"):
-            mine = getattr(self.cfg, key)
-            if key == "mode":
-                # ippo's value sees one robot, the others' see the team: shapes differ.
-                if (saved.get(key) == "ippo") != (mine == "ippo"):
-                    raise ConfigError(f"init_from: {path} has mode {saved.get(key)!r}, its "
-                                      f"value network does not fit mode {mine!r}")
-            elif saved.get(key, "body") != mine:
-                raise ConfigError(f"init_from: {path} has {key}={saved.get(key, 'body')!r}, "
-                                  f"this run {mine!r}")
+        # ippo's value sees one robot, the others' see the team: shapes differ.
+        if (saved.get("mode") == "ippo") != (self.cfg.mode == "ippo"):
+            raise ConfigError(f"init_from: {path} has mode {saved.get('mode')!r}, its "
+                              f"value network does not fit mode {self.cfg.mode!r}")
         try:
             self.policy.load_state_dict(state["policy"])
             self.value.load_state_dict(state["value"])
